@@ -1,0 +1,57 @@
+"""The ``calib-app`` command: argument parsing and exit codes only.
+
+Each subcommand lives in ``calib_app/commands/<name>.py`` with ``HELP``, ``DESCRIPTION``, ``add_arguments(parser)``
+and ``run(args) -> int``; those modules import heavy libraries inside ``run`` so ``--help`` stays fast.
+Exit codes: 0 success, 1 failure of the task itself (e.g. a calibration that did not converge), 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from calib_app import __version__
+from calib_app.errors import InputError
+
+COMMANDS = ("demo", "serve", "calibrate", "overlay", "synth", "train", "eval", "bench")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="calib-app",
+        description="Camera-LiDAR calibration and visual QA in the browser, built on MaFreeI2P pose retrieval. "
+                    "Convention: p_cam = T_cam_lidar @ p_lidar, camera frame x right, y down, z forward.")
+    parser.add_argument("--version", action="version", version=f"calib-app {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        module = importlib.import_module(f"calib_app.commands.{name.replace('-', '_')}")
+        p = sub.add_parser(name, help=module.HELP, description=module.DESCRIPTION,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except InputError as e:
+        print(f"calib-app {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"calib-app {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+def entry() -> None:
+    sys.exit(main())
+
+
+if __name__ == "__main__":
+    entry()
