@@ -10,6 +10,7 @@ top-left pixel, as in OpenCV. Distortion models, with OpenCV's coefficient order
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -117,9 +118,54 @@ class PinholeCamera:
                     & (v >= -0.5 + margin) & (v < self.height - 0.5 - margin))
 
     def in_frustum(self, p_cam: np.ndarray, min_depth: float = 0.1, max_depth: float = np.inf) -> np.ndarray:
-        """Mask (N,) of camera-frame points in front of the camera (min_depth < z < max_depth) that land in the image."""
+        """Mask (N,) of camera-frame points in front of the camera (min_depth < z < max_depth) that land in the image.
+
+        With distortion, points far outside the field of view can fold back into the image (the distortion
+        polynomial turns round); ``in_fov`` removes them.
+        """
         uv, z = self.project(p_cam)
-        return (z > min_depth) & (z < max_depth) & self.in_image(uv)
+        return (z > min_depth) & (z < max_depth) & self.in_image(uv) & self.in_fov(p_cam)
+
+    @functools.cached_property  # frozen dataclass: cached_property writes the instance __dict__ directly
+    def max_normalized_radius(self) -> float:
+        """Largest undistorted radius sqrt(x^2 + y^2) (x = X/Z, y = Y/Z) that can really be seen in the image.
+
+        The smaller of: where the radial distortion stops being monotonic (beyond it, points fold back), and
+        1.2 x the undistorted radius of the farthest image corner (margin for tangential terms). inf without
+        distortion.
+        """
+        if not self.is_distorted:
+            return float("inf")
+        if self.distortion_model == "plumb_bob":
+            k1, k2, _, _, k3 = self.dist
+            r = np.linspace(0.0, 20.0, 200001)[1:]  # up to ~87 deg off axis
+            r2 = r * r
+            rd = r * (1 + r2 * (k1 + r2 * (k2 + r2 * k3)))
+        else:
+            k1, k2, k3, k4 = self.dist
+            theta = np.linspace(0.0, np.pi / 2, 200001)[1:-1]
+            t2 = theta * theta
+            rd = theta * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))  # distorted radius is theta_d
+            r = np.tan(theta)
+        turning = np.flatnonzero((np.diff(rd) <= 0) | (rd[1:] <= 0))
+        last = turning[0] if turning.size else r.size - 1  # rd increases on r[0..last]
+        corners = np.array([[-0.5, -0.5], [self.width - 0.5, -0.5], [-0.5, self.height - 0.5],
+                            [self.width - 0.5, self.height - 0.5]])
+        y = (corners[:, 1] - self.cy) / self.fy
+        x = (corners[:, 0] - self.cx - self.K[0, 1] * y) / self.fx
+        rd_corner = float(np.sqrt(x * x + y * y).max())
+        reach = np.flatnonzero(rd[: last + 1] >= rd_corner)
+        if reach.size == 0:  # the whole monotonic range lies inside the image
+            return float(r[last]) if turning.size else float("inf")
+        return float(min(r[last], 1.2 * r[reach[0]])) if turning.size else float(1.2 * r[reach[0]])
+
+    def in_fov(self, p_cam: np.ndarray) -> np.ndarray:
+        """Mask (N,) of points with z > 0 whose undistorted radius is below ``max_normalized_radius``."""
+        p = np.asarray(p_cam, dtype=np.float64)
+        z = p[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.hypot(p[:, 0], p[:, 1]) / z
+        return (z > 0) & (r < self.max_normalized_radius)
 
     # ---------------------------------------------------------------------------------------- resize and crop
     def scaled(self, sx: float, sy: float | None = None) -> "PinholeCamera":

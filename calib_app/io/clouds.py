@@ -1,0 +1,181 @@
+"""Point-cloud files: KITTI ``.bin``, ``.pcd``/``.ply`` (open3d, intensity kept), ``.npy``/``.npz``.
+
+Every reader returns a ``Cloud`` of finite float32 points in the LiDAR frame, or raises ``InputError`` naming the file
+(missing, truncated, non-finite, empty, unknown format). Writers are atomic.
+"""
+
+from __future__ import annotations
+
+import io
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from calib_app.errors import InputError
+from calib_app.io.atomic import atomic_path, atomic_write_bytes
+
+CLOUD_SUFFIXES = (".bin", ".pcd", ".ply", ".npy", ".npz")
+
+
+@dataclass(frozen=True, eq=False)
+class Cloud:
+    """A LiDAR scan.
+
+    points: (N, 3) float32 x, y, z in the LiDAR frame (metres).
+    intensity: (N,) float32 reflectance as the file stores it (KITTI: 0..1, many drivers: 0..255), or None.
+    path: the file it came from ("" when built in memory).
+    """
+
+    points: np.ndarray
+    intensity: np.ndarray | None = None
+    path: str = ""
+
+    def __post_init__(self) -> None:
+        points = np.ascontiguousarray(self.points, dtype=np.float32)
+        if points.ndim != 2 or points.shape[1] != 3:
+            raise ValueError(f"points must be (N, 3), got {points.shape}")
+        intensity = self.intensity
+        if intensity is not None:
+            intensity = np.ascontiguousarray(intensity, dtype=np.float32).reshape(-1)
+            if intensity.shape[0] != points.shape[0]:
+                raise ValueError(f"intensity must be ({points.shape[0]},), got {intensity.shape}")
+        object.__setattr__(self, "points", points)
+        object.__setattr__(self, "intensity", intensity)
+        object.__setattr__(self, "path", str(self.path))
+
+    def __len__(self) -> int:
+        return int(self.points.shape[0])
+
+
+# ------------------------------------------------------------------------------------------------------------ reading
+def read_cloud(path: str | Path) -> Cloud:
+    """Read a point cloud by extension (.bin, .pcd, .ply, .npy, .npz) and validate it (finite, non-empty)."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in CLOUD_SUFFIXES:
+        raise InputError(path, f"unknown point-cloud extension {path.suffix or '(none)'!r}; "
+                               f"expected one of {', '.join(CLOUD_SUFFIXES)}")
+    if not path.is_file():
+        raise InputError(path, "no such file")
+    if suffix == ".bin":
+        points, intensity = _read_kitti_bin(path)
+    elif suffix in (".pcd", ".ply"):
+        points, intensity = _read_open3d(path)
+    elif suffix == ".npy":
+        points, intensity = _split_array(path, _load_npy(path, path.read_bytes()))
+    else:
+        points, intensity = _read_npz(path)
+    return _validated(path, points, intensity)
+
+
+def _read_kitti_bin(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    size = path.stat().st_size
+    if size % 16:
+        raise InputError(path, f"size {size} bytes is not a multiple of 16 (KITTI .bin holds float32 x, y, z, "
+                               f"intensity per point): truncated or not a KITTI scan")
+    data = np.fromfile(path, dtype="<f4").reshape(-1, 4)  # (N, 4)
+    return data[:, :3], data[:, 3]
+
+
+def _read_open3d(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    import open3d as o3d
+
+    # The tensor API keeps extra per-point attributes (intensity) that the legacy reader drops.
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):  # our error replaces its warning
+        pcd = o3d.t.io.read_point_cloud(str(path))
+    if "positions" not in pcd.point or pcd.point["positions"].shape[0] == 0:
+        raise InputError(path, "no points (empty cloud, or not a readable "
+                               f"{path.suffix.lower()[1:].upper()} file)")
+    points = pcd.point["positions"].numpy().astype(np.float32).reshape(-1, 3)  # (N, 3)
+    intensity = None
+    for key in ("intensity", "intensities", "reflectance", "scalar_intensity"):
+        if key in pcd.point:
+            intensity = pcd.point[key].numpy().astype(np.float32).reshape(-1)  # (N,)
+            break
+    return points, intensity
+
+
+def _reason(e: Exception) -> str:
+    """First line of an exception's message (or its type), for a one-line InputError."""
+    return str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+
+
+def _load_npy(path: Path, data: bytes) -> np.ndarray:
+    try:
+        return np.load(io.BytesIO(data), allow_pickle=False)
+    except (ValueError, OSError, EOFError) as e:
+        raise InputError(path, f"not a readable .npy array ({_reason(e)})") from None
+
+
+def _read_npz(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
+        raise InputError(path, f"not a readable .npz archive ({_reason(e)})") from None
+    if not arrays:
+        raise InputError(path, "the .npz archive holds no arrays (empty cloud)")
+    if "points" in arrays:
+        points, intensity = _split_array(path, arrays["points"])
+        if "intensity" in arrays:
+            intensity = np.asarray(arrays["intensity"]).reshape(-1)
+            if intensity.shape[0] != points.shape[0]:
+                raise InputError(path, f"'intensity' has {intensity.shape[0]} values for {points.shape[0]} points")
+        return points, intensity
+    return _split_array(path, next(iter(arrays.values())))
+
+
+def _split_array(path: Path, a: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """(N, 3) or (N, 4) array -> points (N, 3), intensity (N,) or None."""
+    if a.ndim != 2 or a.shape[1] not in (3, 4):
+        raise InputError(path, f"expected an (N, 3) or (N, 4) array (x, y, z[, intensity]), got shape {a.shape}")
+    if not np.issubdtype(a.dtype, np.number) or np.issubdtype(a.dtype, np.complexfloating):
+        raise InputError(path, f"expected a real numeric array, got dtype {a.dtype}")
+    return a[:, :3], (a[:, 3] if a.shape[1] == 4 else None)
+
+
+def _validated(path: Path, points: np.ndarray, intensity: np.ndarray | None) -> Cloud:
+    points = np.asarray(points, dtype=np.float32)
+    if points.shape[0] == 0:
+        raise InputError(path, "empty cloud (0 points)")
+    bad = ~np.isfinite(points).all(axis=1)
+    if bad.any():
+        raise InputError(path, f"{int(bad.sum())} of {points.shape[0]} points have NaN/inf coordinates "
+                               f"(first at index {int(np.argmax(bad))})")
+    if intensity is not None:
+        intensity = np.asarray(intensity, dtype=np.float32)
+        bad = ~np.isfinite(intensity)
+        if bad.any():
+            raise InputError(path, f"{int(bad.sum())} of {points.shape[0]} intensity values are NaN/inf")
+    return Cloud(points, intensity, str(path))
+
+
+# ------------------------------------------------------------------------------------------------------------ writing
+def write_cloud(path: str | Path, cloud: Cloud) -> Path:
+    """Write ``cloud`` atomically as .bin (KITTI; intensity 0 when absent), .npy ((N, 3) or (N, 4)), .pcd or .ply."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    points = cloud.points
+    if suffix == ".bin":
+        inten = cloud.intensity if cloud.intensity is not None else np.zeros(len(cloud), np.float32)
+        data = np.concatenate([points, inten[:, None]], axis=1).astype("<f4")  # (N, 4)
+        return atomic_write_bytes(path, data.tobytes())
+    if suffix == ".npy":
+        arr = points if cloud.intensity is None else np.concatenate([points, cloud.intensity[:, None]], axis=1)
+        buf = io.BytesIO()
+        np.save(buf, arr.astype(np.float32))
+        return atomic_write_bytes(path, buf.getvalue())
+    if suffix in (".pcd", ".ply"):
+        import open3d as o3d
+
+        pcd = o3d.t.geometry.PointCloud()
+        pcd.point["positions"] = o3d.core.Tensor(points)
+        if cloud.intensity is not None:
+            pcd.point["intensity"] = o3d.core.Tensor(cloud.intensity[:, None].copy())  # (N, 1)
+        with atomic_path(path) as tmp:
+            if not o3d.t.io.write_point_cloud(str(tmp), pcd):
+                raise OSError(f"{path}: open3d could not write the point cloud")
+        return path
+    raise ValueError(f"cannot write point clouds as {path.suffix!r}; use .bin, .npy, .pcd or .ply")

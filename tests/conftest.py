@@ -1,0 +1,81 @@
+"""Shared fixtures: the real KITTI frames in ../shared/data (skipped when absent) and small synthetic inputs.
+
+The KITTI frames are CC BY-NC-SA: tests read them in place and never copy them into the repository.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = REPO / ".." / "shared" / "data"
+KITTI_OBJECT = SHARED_DATA / "kitti_object"
+KITTI_FRAME_IDS = ("000000", "000001", "000002")
+
+
+@dataclass(frozen=True)
+class KittiFrame:
+    """Paths of one KITTI object-detection frame (calib serves as both intrinsics and extrinsic, camera 2)."""
+
+    id: str
+    cloud: Path
+    image: Path
+    calib: Path
+    label: Path
+
+
+def kitti_frame_paths(frame_id: str) -> KittiFrame:
+    d = KITTI_OBJECT / frame_id
+    return KittiFrame(frame_id, d / "velodyne" / f"{frame_id}.bin", d / "image_2" / f"{frame_id}.png",
+                      d / "calib" / f"{frame_id}.txt", d / "label_2" / f"{frame_id}.txt")
+
+
+def _require(frame: KittiFrame) -> KittiFrame:
+    missing = [p for p in (frame.cloud, frame.image, frame.calib, frame.label) if not p.is_file()]
+    if missing:
+        pytest.skip(f"KITTI frame {frame.id} not available ({missing[0]} missing)")
+    return frame
+
+
+@pytest.fixture(scope="session")
+def kitti_object() -> Path:
+    """The folder ../shared/data/kitti_object; skips the test when it is absent."""
+    if not KITTI_OBJECT.is_dir():
+        pytest.skip(f"KITTI object frames not available at {KITTI_OBJECT}")
+    return KITTI_OBJECT
+
+
+@pytest.fixture(scope="session")
+def kitti_frame(kitti_object: Path) -> KittiFrame:
+    """Frame 000000 (one pedestrian)."""
+    return _require(kitti_frame_paths("000000"))
+
+
+@pytest.fixture(params=KITTI_FRAME_IDS)
+def any_kitti_frame(request: pytest.FixtureRequest, kitti_object: Path) -> KittiFrame:
+    """Each of the three frames in turn."""
+    return _require(kitti_frame_paths(request.param))
+
+
+@pytest.fixture
+def tmp_dir(tmp_path: Path) -> Path:
+    """A fresh empty folder for the test's outputs."""
+    return tmp_path
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(0)
+
+
+@pytest.fixture
+def kitti_like_camera():
+    """A KITTI-sized undistorted camera (camera 2 of object frame 000001)."""
+    from calib_app.geometry.camera import PinholeCamera
+
+    K = np.array([[721.5377, 0.0, 609.5593], [0.0, 721.5377, 172.854], [0.0, 0.0, 1.0]])
+    return PinholeCamera(1242, 375, K)

@@ -1,0 +1,121 @@
+"""Point-cloud readers and writers: every format round-trips, every bad file is a one-line InputError."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from calib_app.errors import InputError
+from calib_app.io.clouds import Cloud, read_cloud, write_cloud
+
+
+@pytest.fixture
+def cloud(rng) -> Cloud:
+    pts = rng.uniform(-40, 40, (257, 3)).astype(np.float32)
+    return Cloud(pts, rng.uniform(0, 1, 257).astype(np.float32))
+
+
+@pytest.mark.parametrize("suffix", [".bin", ".npy", ".pcd", ".ply"])
+def test_write_read_round_trip_keeps_points_and_intensity(tmp_path, cloud, suffix):
+    path = write_cloud(tmp_path / f"scan{suffix}", cloud)
+    back = read_cloud(path)
+    assert back.points.dtype == np.float32 and back.points.shape == (257, 3)
+    assert np.array_equal(back.points, cloud.points)
+    assert back.intensity is not None and np.allclose(back.intensity, cloud.intensity)
+    assert back.path == str(path) and len(back) == 257
+    assert [p.name for p in tmp_path.iterdir()] == [f"scan{suffix}"]  # no temp file left behind
+
+
+@pytest.mark.parametrize("suffix", [".npy", ".pcd", ".ply"])
+def test_clouds_without_intensity(tmp_path, cloud, suffix):
+    path = write_cloud(tmp_path / f"xyz{suffix}", Cloud(cloud.points))
+    back = read_cloud(path)
+    assert back.intensity is None and np.array_equal(back.points, cloud.points)
+
+
+def test_kitti_bin_layout(tmp_path):
+    data = np.array([[1, 2, 3, 0.5], [4, 5, 6, 0.25]], dtype="<f4")
+    (tmp_path / "k.bin").write_bytes(data.tobytes())
+    c = read_cloud(tmp_path / "k.bin")
+    assert np.array_equal(c.points, data[:, :3]) and np.array_equal(c.intensity, data[:, 3])
+
+
+def test_npz_with_named_keys_or_first_array(tmp_path, cloud):
+    np.savez(tmp_path / "named.npz", points=cloud.points, intensity=cloud.intensity)
+    c = read_cloud(tmp_path / "named.npz")
+    assert np.array_equal(c.points, cloud.points) and np.array_equal(c.intensity, cloud.intensity)
+    np.savez(tmp_path / "first.npz", np.c_[cloud.points, cloud.intensity])
+    c = read_cloud(tmp_path / "first.npz")
+    assert np.array_equal(c.points, cloud.points) and np.allclose(c.intensity, cloud.intensity)
+
+
+def test_real_kitti_scan(kitti_frame):
+    c = read_cloud(kitti_frame.cloud)
+    assert len(c) == kitti_frame.cloud.stat().st_size // 16 and c.intensity is not None
+    assert 0.0 <= c.intensity.min() and c.intensity.max() <= 1.0
+    assert 50 < np.linalg.norm(c.points, axis=1).max() < 130  # an HDL-64 sees ~120 m
+
+
+def _bad(tmp_path, name: str, data: bytes) -> str:
+    (tmp_path / name).write_bytes(data)
+    return str(tmp_path / name)
+
+
+@pytest.mark.parametrize("name,data,match", [
+    ("odd.bin", b"\0" * 13, "size 13 bytes is not a multiple of 16"),
+    ("truncated.bin", np.ones((10, 4), "<f4").tobytes()[:-4], "156 bytes is not a multiple of 16"),
+    ("empty.bin", b"", "empty cloud"),
+    ("nan.bin", np.array([[1, 2, 3, 0], [np.nan, 0, 0, 0]], "<f4").tobytes(), "1 of 2 points have NaN/inf"),
+    ("inf.bin", np.array([[np.inf, 2, 3, 0]], "<f4").tobytes(), "NaN/inf"),
+    ("nan_intensity.bin", np.array([[1, 2, 3, np.nan]], "<f4").tobytes(), "intensity values are NaN/inf"),
+    ("garbage.pcd", b"not a pcd file\n", "no points"),
+    ("garbage.ply", b"ply\nformat nonsense\n", "no points"),
+    ("garbage.npy", b"\x93NUMPYgarbage", "not a readable .npy"),
+    ("garbage.npz", b"PK\x03\x04garbage", "not a readable .npz"),
+    ("scan.xyz", b"1 2 3\n", "unknown point-cloud extension"),
+])
+def test_bad_files_raise_input_error_naming_the_file(tmp_path, name, data, match):
+    path = _bad(tmp_path, name, data)
+    with pytest.raises(InputError, match=match) as e:
+        read_cloud(path)
+    assert str(e.value).startswith(path) and "\n" not in str(e.value)
+
+
+def test_bad_arrays(tmp_path):
+    np.save(tmp_path / "wide.npy", np.zeros((5, 6), np.float32))
+    with pytest.raises(InputError, match=r"\(N, 3\) or \(N, 4\).*\(5, 6\)"):
+        read_cloud(tmp_path / "wide.npy")
+    np.save(tmp_path / "empty.npy", np.zeros((0, 3), np.float32))
+    with pytest.raises(InputError, match="empty cloud"):
+        read_cloud(tmp_path / "empty.npy")
+    np.save(tmp_path / "nan.npy", np.array([[0, 0, np.nan]]))
+    with pytest.raises(InputError, match="NaN/inf"):
+        read_cloud(tmp_path / "nan.npy")
+    np.savez(tmp_path / "mismatch.npz", points=np.zeros((3, 3)), intensity=np.zeros(2))
+    with pytest.raises(InputError, match="'intensity' has 2 values for 3 points"):
+        read_cloud(tmp_path / "mismatch.npz")
+    np.savez(tmp_path / "none.npz")
+    with pytest.raises(InputError, match="no arrays"):
+        read_cloud(tmp_path / "none.npz")
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(InputError, match="no such file"):
+        read_cloud(tmp_path / "nope.bin")
+
+
+def test_empty_pcd_is_an_error(tmp_path):
+    write_cloud(tmp_path / "one.pcd", Cloud(np.zeros((1, 3), np.float32)))
+    text = (tmp_path / "one.pcd").read_text(errors="replace")
+    (tmp_path / "zero.pcd").write_text(text.replace("POINTS 1", "POINTS 0").replace("WIDTH 1", "WIDTH 0"))
+    with pytest.raises(InputError, match="no points"):
+        read_cloud(tmp_path / "zero.pcd")
+
+
+def test_cloud_validates_shapes():
+    with pytest.raises(ValueError, match=r"\(N, 3\)"):
+        Cloud(np.zeros((4, 2)))
+    with pytest.raises(ValueError, match=r"intensity must be \(4,\)"):
+        Cloud(np.zeros((4, 3)), np.zeros(3))
+    with pytest.raises(ValueError, match="cannot write"):
+        write_cloud("x.txt", Cloud(np.zeros((1, 3))))
