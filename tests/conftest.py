@@ -5,6 +5,7 @@ The KITTI frames are CC BY-NC-SA: tests read them in place and never copy them i
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -12,7 +13,10 @@ import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED_DATA = REPO / ".." / "shared" / "data"
+# ../shared/data beside the checkout; CALIB_APP_SHARED_DATA overrides it (e.g. a CI clone elsewhere).
+SHARED_DATA = Path(os.environ.get("CALIB_APP_SHARED_DATA", REPO / ".." / "shared" / "data"))
+if not SHARED_DATA.is_dir() and Path("/work/shared/data").is_dir():
+    SHARED_DATA = Path("/work/shared/data")
 KITTI_OBJECT = SHARED_DATA / "kitti_object"
 KITTI_FRAME_IDS = ("000000", "000001", "000002")
 
