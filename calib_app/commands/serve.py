@@ -4,21 +4,52 @@ from __future__ import annotations
 
 import argparse
 
-from calib_app.commands import not_built
+from calib_app.errors import InputError
 
 HELP = 'Serve a calibration session in the browser.'
-DESCRIPTION = 'Opens (or creates) a session under sessions/NAME and serves the web app with viser.\nEither --session NAME, or --cloud/--image/--intrinsics [--init] to start a new one.'
+DESCRIPTION = '''Opens (or creates) a session under sessions/NAME and serves the web app with viser.
+  calib-app serve --session NAME                                 reopen a session exactly as it was left
+  calib-app serve [--session NAME] --cloud F --image F --intrinsics F [--init F] [--gt F]   start a new one
+Sessions live under $CALIB_APP_SESSIONS (default ./sessions). The URL is printed; Ctrl-C stops the server.'''
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--host', default='127.0.0.1', help='address to listen on (default 127.0.0.1: this machine only)')
-    p.add_argument('--port', type=int, default=8080, help='port (default 8080)')
-    p.add_argument('--session', help='session name under sessions/ to open or create')
+    p.add_argument('--port', type=int, default=8080, help='port (default 8080; 0 picks a free one)')
+    p.add_argument('--session', help='session name ([A-Za-z0-9_-], up to 64): reopen it, or the name of a new one')
     p.add_argument('--cloud', help='point cloud: KITTI .bin, .pcd, .ply, .npy or .npz')
     p.add_argument('--image', help='camera image (PNG or JPEG)')
     p.add_argument('--intrinsics', help='camera_info YAML, OpenCV YAML or KITTI calib file')
     p.add_argument('--init', help='initial T_cam_lidar: calibration YAML, 3x4/4x4 text matrix or KITTI calib')
+    p.add_argument('--gt', help='ground-truth T_cam_lidar, same formats as --init (the app then shows errors)')
+    p.add_argument('--method', help='scorer for Run (default: learned when the shipped checkpoint exists, else edge)')
+    p.add_argument('--schedule', help='fine (default with --init) or paper (default without)')
+    p.add_argument('--copy-inputs', action='store_true', help='copy the input files into the session folder')
+    p.add_argument('--sessions-root', help='folder holding the sessions (default $CALIB_APP_SESSIONS or ./sessions)')
 
 
 def run(args: argparse.Namespace) -> int:
-    return not_built('serve', 6)
+    from calib_app.app.launch import create_session_from_files, serve_forever, start_app
+    from calib_app.sessions import Session
+
+    if not 0 <= args.port <= 65535:
+        raise InputError(None, f"--port must be 0..65535, got {args.port}")
+    files = {k: getattr(args, k) for k in ("cloud", "image", "intrinsics")}
+    given = [k for k, v in files.items() if v]
+    if not given:
+        if not args.session:
+            raise InputError(None, "give --session NAME, or --cloud, --image and --intrinsics for a new session")
+        for k in ("init", "gt", "method", "schedule"):
+            if getattr(args, k):
+                raise InputError(None, f"--{k} only applies to a new session (with --cloud/--image/--intrinsics)")
+        session = Session.open(args.session, args.sessions_root)
+    else:
+        missing = [k for k in files if not files[k]]
+        if missing:
+            raise InputError(None, "a new session needs --cloud, --image and --intrinsics; missing "
+                                   + ", ".join(f"--{k}" for k in missing))
+        session = create_session_from_files(args.session, **files, init=args.init, gt=args.gt, method=args.method,
+                                            schedule=args.schedule, copy_inputs=args.copy_inputs,
+                                            root=args.sessions_root)
+    app = start_app(session, host=args.host, port=args.port, root=args.sessions_root)
+    return serve_forever(app)

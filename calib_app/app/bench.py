@@ -1,0 +1,215 @@
+"""App benchmark (not a test): nudge -> overlay server time, the same while a Run is going, and the first render of
+the demo in headless Chromium (when playwright and Chromium are installed).
+
+    from calib_app.app.bench import benchmark_app
+    print(benchmark_app())          # or: python -m calib_app.app.bench [--small] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+
+def _stats(xs: list[float]) -> dict[str, float]:
+    xs = sorted(xs)
+    return {"n": len(xs), "median_ms": 1000 * statistics.median(xs), "p90_ms": 1000 * xs[int(0.9 * (len(xs) - 1))],
+            "max_ms": 1000 * xs[-1]}
+
+
+def _nudges(app: Any, n: int) -> list[float]:
+    out = []
+    for i in range(n):
+        axis = ("yaw", "pitch", "roll", "x", "y", "z")[i % 6]
+        app._on_nudge(axis, f"{axis} " + ("+" if i % 2 == 0 else "-"))  # what the button callback does
+        if not app.wait_idle(30):
+            raise TimeoutError("nudge not drawn in 30 s")
+        out.append(app.timings["nudge_to_overlay"])
+    return out
+
+
+def _chromium() -> str | None:
+    for p in ("/usr/lib/chromium/chromium", "/usr/bin/chromium", shutil.which("chromium") or ""):
+        if p and os.path.exists(p):
+            return p
+    return None
+
+
+def _browser_first_render(url: str, timeout: float = 120.0) -> dict[str, float] | str:
+    """Seconds from page.goto to the GUI, to the overlay image, and to a drawn 3D view (coloured canvas pixels)."""
+    try:
+        import cv2
+        import numpy as np
+        from playwright.sync_api import sync_playwright
+    except ImportError as e:
+        return f"skipped: {e}"
+    exe = _chromium()
+    if exe is None:
+        return "skipped: Chromium not installed"
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=exe, headless=True, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            t0 = time.perf_counter()
+            page.goto(url)
+            page.get_by_role("button", name="Run", exact=True).wait_for(timeout=timeout * 1000)
+            t_gui = time.perf_counter() - t0
+            page.get_by_text("Overlay image", exact=True).locator("xpath=..").locator("img").wait_for(
+                timeout=timeout * 1000)
+            t_overlay = time.perf_counter() - t0
+            canvas = page.locator("canvas").first
+            t_scene = None
+            while time.perf_counter() - t0 < timeout:
+                png = canvas.screenshot()
+                a = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR).astype(np.int16)
+                if ((a.max(axis=2) - a.min(axis=2)) >= 40).mean() > 0.02:
+                    t_scene = time.perf_counter() - t0
+                    break
+                time.sleep(0.1)
+            # a nudge as the browser sees it: click -> new overlay image in the page
+            src = page.get_by_text("Overlay image", exact=True).locator("xpath=..").locator("img").get_attribute("src")
+            t1 = time.perf_counter()
+            page.get_by_role("button", name="Yaw +", exact=True).click()
+            img = page.get_by_text("Overlay image", exact=True).locator("xpath=..").locator("img")
+            while img.get_attribute("src") == src and time.perf_counter() - t1 < 30:
+                time.sleep(0.01)
+            t_click = time.perf_counter() - t1
+        finally:
+            browser.close()
+    return {"gui_s": t_gui, "overlay_s": t_overlay, "scene_drawn_s": t_scene if t_scene is not None else float("nan"),
+            "nudge_click_to_new_overlay_s": t_click}
+
+
+def _demo_in_browser(root: Path, small: bool) -> dict[str, float] | str:
+    """``calib-app demo`` as a user starts it (its own process), then the first render in headless Chromium."""
+    import re
+    import signal
+    import subprocess
+    import sys
+
+    args = [sys.executable, "-m", "calib_app", "demo", "--port", "0", "--session", "bench_browser",
+            "--sessions-root", str(root)] + (["--small"] if small else [])
+    log = root / "demo.log"
+    with open(log, "w") as f:
+        proc = subprocess.Popen(args, stdout=f, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        end = time.monotonic() + 120
+        url = None
+        while url is None and time.monotonic() < end and proc.poll() is None:
+            m = re.search(r"at (http://\S+)", log.read_text())
+            url = m.group(1) if m else None
+            time.sleep(0.2)
+        if url is None:
+            return f"skipped: calib-app demo printed no URL ({log.read_text()[-300:]})"
+        return _browser_first_render(url)
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(30)
+
+
+def _median_ms(fn, n: int = 10) -> float:
+    ts = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return 1000 * statistics.median(ts)
+
+
+def _overlay_and_blas(scene: Any) -> dict[str, float]:
+    """The overlay at display size drawn by calib_app.overlay.draw_overlay vs render.overlay_dots, and one
+    (N, 3) @ (3, 3) product with numpy's OpenBLAS on its default threads vs one thread."""
+    import numpy as np
+
+    from calib_app.app import render
+    from calib_app.app.launch import limit_blas_threads
+    from calib_app.app.server import OVERLAY_MAX_WIDTH
+    from calib_app.overlay import draw_overlay
+
+    cam, _ = render.display_camera(scene.camera, OVERLAY_MAX_WIDTH)
+    img = render.resize_for_display(scene.image, scene.camera, cam)
+    out = {"draw_overlay_ms": _median_ms(lambda: draw_overlay(img, scene.points, cam, scene.T_cam_lidar, alpha=0.8)),
+           "overlay_dots_ms": _median_ms(lambda: render.overlay_dots(img, scene.points, cam, scene.T_cam_lidar,
+                                                                     alpha=0.8))}
+    p = np.asarray(scene.points, dtype=np.float64)
+    R = np.asarray(scene.T_cam_lidar)[:3, :3]
+    limit_blas_threads(os.cpu_count() or 1)
+    out[f"matmul_{len(p)}x3_blas_{os.cpu_count()}_threads_ms"] = _median_ms(lambda: p @ R.T)
+    limit_blas_threads(1)
+    out[f"matmul_{len(p)}x3_blas_1_thread_ms"] = _median_ms(lambda: p @ R.T)
+    return out
+
+
+def benchmark_app(small: bool = False, n_nudges: int = 30, browser: bool = True) -> dict[str, Any]:
+    """Measure the app on a fresh demo session (full-size demo unless ``small``) in a temporary folder.
+
+    Returns {"scene": ..., "nudge_to_overlay": stats, "nudge_to_overlay_during_run": stats, "run_s": ...,
+    "browser_first_render": {...} or a "skipped" string}. Server times run from the button callback to the new
+    overlay image handed to viser (drawing and JPEG encoding included, network excluded); the browser numbers are
+    for ``calib-app demo`` in its own process, seconds from page.goto.
+    """
+    from calib_app.app.controller import SessionController
+    from calib_app.app.demo import create_demo_session
+    from calib_app.app.launch import limit_blas_threads
+    from calib_app.app.server import CalibApp
+
+    blas_limited = limit_blas_threads(1)  # as start_app does
+    root = Path(tempfile.mkdtemp(prefix="calib-app-bench-"))
+    try:
+        t0 = time.perf_counter()
+        session = create_demo_session("bench", root, small=small)
+        t_make = time.perf_counter() - t0
+        session.claim()
+        ctl = SessionController.open(session)
+        app = CalibApp(ctl, host="127.0.0.1", port=0)
+        try:
+            out: dict[str, Any] = {"scene": {"points": int(len(ctl.scene.points)), "image": list(ctl.scene.camera.size),
+                                             "method": ctl.method, "make_demo_s": t_make},
+                                 "blas_threads_limited": blas_limited}
+            app.wait_idle(30)
+            from types import SimpleNamespace
+
+            out["draw"] = _overlay_and_blas(SimpleNamespace(camera=ctl.scene.camera, image=ctl.scene.image,
+                                                            points=ctl.scene.points, T_cam_lidar=ctl.T_current))
+            _nudges(app, 3)  # warm up (first JPEG encode, caches)
+            out["nudge_to_overlay"] = _stats(_nudges(app, n_nudges))
+            out["overlay_draw"] = {"last_ms": 1000 * app.timings["overlay_draw"]}
+            t0 = time.perf_counter()
+            app._on_run()
+            during = []
+            while app.running:
+                during += _nudges(app, 1)
+            app.wait_idle(60)
+            out["run_s"] = time.perf_counter() - t0
+            out["nudge_to_overlay_during_run"] = _stats(during) if during else "run ended before a nudge"
+        finally:
+            app.stop()
+        out["browser_first_render"] = _demo_in_browser(root, small) if browser else "skipped"
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+    return out
+
+
+if __name__ == "__main__":
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--small", action="store_true")
+    ap.add_argument("--nudges", type=int, default=30)
+    ap.add_argument("--no-browser", action="store_true")
+    ap.add_argument("--json")
+    a = ap.parse_args()
+    res = benchmark_app(small=a.small, n_nudges=a.nudges, browser=not a.no_browser)
+    text = json.dumps(res, indent=1)
+    print(text)
+    if a.json:
+        Path(a.json).write_text(text + "\n")

@@ -1,0 +1,309 @@
+"""The app's state and its operations, without viser: one object per open session.
+
+``SessionController`` owns the loaded inputs, the runs' traces, the iteration being viewed and the editable
+T_cam_lidar (``PoseEditor``). Every operation updates memory first, then persists to the session folder (history
+line + session.json), so the viser layer only has to call one method and redraw. Methods are not thread-safe on
+their own: the app calls them from its single command thread (``calib_app.app.server``); ``run_retrieval`` is the
+exception, made to run in a worker thread and touching only its arguments and the scorer.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from calib_app.app import engine
+from calib_app.app.state import NUDGE_AXES, PoseEditor, delta_between
+from calib_app.errors import InputError
+from calib_app.geometry.camera import PinholeCamera
+from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
+from calib_app.geometry.se3 import invert, matrix_to_axis_angle
+from calib_app.sessions import Session
+
+
+@dataclass(frozen=True, eq=False)
+class SceneData:
+    """The inputs of one session: points (N, 3) float32 in the LiDAR frame, intensity (N,) or None, image
+    (H, W, 3) uint8 RGB, its camera, and the initial guess / ground truth T_cam_lidar (4, 4) when known."""
+
+    points: np.ndarray
+    intensity: np.ndarray | None
+    image: np.ndarray
+    camera: PinholeCamera
+    T_init: np.ndarray | None
+    T_gt: np.ndarray | None
+
+
+def load_scene(session: Session) -> SceneData:
+    """Read a session's inputs with the io readers (InputError naming the file when one is missing or bad)."""
+    from calib_app.io.clouds import read_cloud
+    from calib_app.io.images import read_image
+    from calib_app.io.intrinsics import check_image_matches, read_intrinsics
+
+    inputs = session.state["inputs"]
+    for kind in ("cloud", "image"):
+        if kind not in inputs:
+            raise InputError(session.path / "session.json", f"session has no {kind} input")
+    cloud = read_cloud(inputs["cloud"])
+    image = read_image(inputs["image"])
+    camera = session.camera()
+    if camera is None:
+        if "intrinsics" not in inputs:
+            raise InputError(session.path / "session.json", "session has no intrinsics")
+        camera = read_intrinsics(inputs["intrinsics"], image_size=(image.shape[1], image.shape[0]))
+    check_image_matches(camera, image, inputs["image"], inputs.get("intrinsics", "session.json"))
+    return SceneData(cloud.points, cloud.intensity, image, camera, session.matrix("T_init"), session.matrix("T_gt"))
+
+
+def camera_frame_error(T_cam_lidar: np.ndarray, T_gt: np.ndarray) -> dict[str, float]:
+    """How far T is from the ground truth, as the camera-frame correction D = T_gt @ inv(T) (the nudge that would
+    fix it): pitch / yaw / roll = the rotation vector of D about camera x / y / z (deg), x / y / z its translation
+    (m); plus RTE (m) and the geodesic RRE (deg)."""
+    D = np.asarray(T_gt) @ invert(np.asarray(T_cam_lidar))
+    rv = np.degrees(matrix_to_axis_angle(D[:3, :3]))
+    return {"pitch_deg": float(rv[0]), "yaw_deg": float(rv[1]), "roll_deg": float(rv[2]),
+            "x_m": float(D[0, 3]), "y_m": float(D[1, 3]), "z_m": float(D[2, 3]),
+            "rte_m": float(rte_m(T_cam_lidar, T_gt)), "rre_deg": float(rre_geodesic_deg(T_cam_lidar, T_gt))}
+
+
+class SessionController:
+    """State and operations of one open session (see the module docstring)."""
+
+    def __init__(self, session: Session, scene: SceneData):
+        self.session = session
+        self.scene = scene
+        self.deferred = False                      # True: edits are written at flush() (see _persist)
+        self._pending: list[tuple[str, np.ndarray, dict[str, Any]]] = []
+        st = session.state
+        T_start = session.matrix("T_current")
+        if T_start is None:
+            T_start = engine.start_pose(scene)
+        self.editor = PoseEditor(T_start, [np.asarray(T) for T in st.get("undo", [])],
+                                 [np.asarray(T) for T in st.get("redo", [])])
+        self.rotation_step_deg = float(st["extra"].get("rotation_step_deg", 0.1))
+        self.translation_step_m = float(st["extra"].get("translation_step_m", 0.01))
+        self.method = st.get("method") or engine.default_method()
+        self.schedule = st.get("schedule") or "fine"
+        self.run_id: str | None = st["view"].get("run")
+        self.trace: Any = None
+        self.iteration = int(st["view"].get("iteration", 0))
+        if self.run_id is not None:
+            self._load_trace(self.run_id)
+        self.iteration = min(max(self.iteration, 0), self.n_iterations)
+
+    @classmethod
+    def open(cls, session: Session) -> "SessionController":
+        return cls(session, load_scene(session))
+
+    # ---------------------------------------------------------------------------------------------- accessors
+    @property
+    def T_current(self) -> np.ndarray:
+        return self.editor.current
+
+    @property
+    def T_estimate(self) -> np.ndarray | None:
+        return self.session.matrix("T_estimate")
+
+    @property
+    def T_accepted(self) -> np.ndarray | None:
+        acc = self.session.state.get("accepted")
+        return None if acc is None else np.asarray(acc["T_cam_lidar"], dtype=np.float64)
+
+    @property
+    def n_iterations(self) -> int:
+        return 0 if self.trace is None else engine.n_iterations(self.trace)
+
+    def runs(self) -> list[str]:
+        return [r["id"] for r in self.session.state["runs"]]
+
+    def pose_at(self, k: int) -> np.ndarray:
+        """T_cam_lidar after k iterations of the viewed run (k = 0: where it started)."""
+        if self.trace is None:
+            return engine.start_pose(self.scene)
+        return engine.pose_after(self.trace, k)
+
+    def iteration_info(self, k: int | None = None) -> dict[str, Any] | None:
+        """What the Iterations panel shows for slider value k (None before any run or at k = 0)."""
+        k = self.iteration if k is None else k
+        if self.trace is None or k <= 0:
+            return None
+        info = engine.iteration_summary(self.trace, k - 1)
+        info["delta"] = delta_between(self.pose_at(k - 1), self.pose_at(k))
+        if self.scene.T_gt is not None:
+            info["error"] = camera_frame_error(self.pose_at(k), self.scene.T_gt)
+        return info
+
+    def error(self, T: np.ndarray | None = None) -> dict[str, float] | None:
+        if self.scene.T_gt is None:
+            return None
+        return camera_frame_error(self.T_current if T is None else T, self.scene.T_gt)
+
+    # ------------------------------------------------------------------------------------------------- edits
+    def nudge(self, axis: str, sign: int) -> np.ndarray:
+        """Move T_current by one step (the current step sizes) about / along a camera axis; sign is +1 or -1."""
+        if axis not in NUDGE_AXES:
+            raise ValueError(f"unknown nudge axis {axis!r}")
+        if sign not in (1, -1):
+            raise ValueError(f"sign must be +1 or -1, got {sign!r}")
+        step = self.rotation_step_deg if axis in ("roll", "pitch", "yaw") else self.translation_step_m
+        T = self.editor.nudge(axis, sign * step)
+        self._persist("nudge", axis=axis, amount=sign * step, unit="deg" if axis in ("roll", "pitch", "yaw") else "m")
+        return T
+
+    def set_pose(self, T_cam_lidar: np.ndarray, source: str = "gizmo") -> np.ndarray:
+        """Make T the current extrinsic (e.g. from the transform gizmo); undoable."""
+        T = self.editor.set(T_cam_lidar)
+        self._persist("set", source=source)
+        return T
+
+    def undo(self) -> bool:
+        ok = self.editor.undo()
+        if ok:
+            self._persist("undo")
+        return ok
+
+    def redo(self) -> bool:
+        ok = self.editor.redo()
+        if ok:
+            self._persist("redo")
+        return ok
+
+    def reset_to_estimate(self) -> bool:
+        """Back to the latest run's estimate (or the initial guess before any run); False when already there."""
+        target = self.T_estimate
+        if target is None:
+            target = engine.start_pose(self.scene)
+        if np.array_equal(target, self.T_current):
+            return False
+        self.editor.set(target)
+        self._persist("reset")
+        return True
+
+    def set_steps(self, rotation_step_deg: float | None = None, translation_step_m: float | None = None) -> None:
+        if rotation_step_deg is not None:
+            self.rotation_step_deg = float(rotation_step_deg)
+        if translation_step_m is not None:
+            self.translation_step_m = float(translation_step_m)
+        self.session.state["extra"].update(rotation_step_deg=self.rotation_step_deg,
+                                           translation_step_m=self.translation_step_m)
+        self.session.save()
+
+    def set_method(self, method: str | None = None, schedule: str | None = None) -> None:
+        if method is not None:
+            self.method = method
+        if schedule is not None:
+            self.schedule = schedule
+        self.session.update(method=self.method, schedule=self.schedule)
+
+    # --------------------------------------------------------------------------------------------- iterations
+    def select_iteration(self, k: int) -> int:
+        k = min(max(int(k), 0), self.n_iterations)
+        if k != self.iteration:
+            self.iteration = k
+            self._save_view()
+        return k
+
+    def select_run(self, run_id: str) -> None:
+        if self.session.run(run_id) is None:
+            raise ValueError(f"no run {run_id!r} in session {self.session.name!r}")
+        self._load_trace(run_id)
+        self.iteration = self.n_iterations
+        self._save_view()
+
+    def _load_trace(self, run_id: str) -> None:
+        run = self.session.run(run_id)
+        path = self.session.path / run["trace"]
+        self.trace = engine.load_trace(path)
+        self.run_id = run_id
+
+    def _save_view(self) -> None:
+        self.flush()
+        self.session.state["view"] = {"run": self.run_id, "iteration": self.iteration}
+        self.session.save()
+
+    # --------------------------------------------------------------------------------------------------- runs
+    def run_retrieval(self, method: str, schedule: str, progress: Callable[[int, int], None] | None = None,
+                      T_start: np.ndarray | None = None) -> tuple[Any, float]:
+        """Run the retrieval (blocking; meant for a worker thread) from T_start (default: the initial guess, else
+        the camera looking along the LiDAR's +x axis). Returns (trace, seconds). Touches no controller state."""
+        T0 = engine.start_pose(self.scene) if T_start is None else T_start
+        t0 = time.perf_counter()
+        trace = engine.run(method, schedule, self.scene, T0, progress=progress)
+        return trace, time.perf_counter() - t0
+
+    def finish_run(self, trace: Any, method: str, schedule: str, seconds: float) -> str:
+        """Store a finished run's trace, make its result the estimate and the current extrinsic (undoable), and
+        view its last iteration. Returns the run id."""
+        self.flush()
+        run_id = self.session.next_run_id()
+        path = self.session.trace_path(run_id)
+        engine.save_trace(trace, path)
+        T_final = engine.final_pose(trace)
+        self.session.add_run(run_id, method=method, schedule=schedule, T_cam_lidar=T_final, seconds=seconds,
+                             n_iterations=engine.n_iterations(trace), score=engine.final_score(trace))
+        self.trace, self.run_id = trace, run_id
+        self.iteration = engine.n_iterations(trace)
+        self.editor.set(T_final)
+        self._persist("estimate", run=run_id)
+        return run_id
+
+    # ------------------------------------------------------------------------------------------ accept / save
+    def accept(self) -> dict[str, Any]:
+        """Mark T_current as accepted (history and session.json, written before this returns)."""
+        self.flush()
+        acc = {"T_cam_lidar": self.T_current.tolist(), "time": self.session.log("accept",
+                                                                            T_cam_lidar=self.T_current)["time"]}
+        self.session.state["accepted"] = acc
+        self.session.save()
+        return acc
+
+    def save_calibration(self) -> Path:
+        """Write sessions/NAME/calibration.yaml for the accepted extrinsic (T_current when none was accepted).
+
+        The file is complete on disk (atomic write, fsync) before this returns; then the save is recorded.
+        """
+        from calib_app.io.calibration import Calibration, make_provenance, write_calibration
+
+        self.flush()
+        T = self.T_accepted if self.T_accepted is not None else self.T_current
+        inputs = {k: v for k, v in self.session.state["inputs"].items() if k in ("cloud", "image", "intrinsics")}
+        run = self.session.run(self.run_id) if self.run_id else None
+        method = "manual" if run is None else f"mafreei2p-{run['method']}"
+        if run is not None and not np.allclose(T, np.asarray(run["T_cam_lidar"]), atol=1e-12):
+            method += "+manual"
+        calib = Calibration(T, self.scene.camera, method=method, score=None if run is None else run.get("score"),
+                            provenance=make_provenance(inputs, session=self.session.name,
+                                                       run=self.run_id, accepted=self.T_accepted is not None))
+        path = write_calibration(self.session.calibration_path, calib)
+        rec = self.session.log("save", path=str(path), T_cam_lidar=T)
+        self.session.state["saved"] = {"path": str(path), "time": rec["time"], "T_cam_lidar": T.tolist()}
+        self.session.save()
+        return path
+
+    # ---------------------------------------------------------------------------------------------- persistence
+    def _persist(self, event: str, **data: Any) -> None:
+        """Record an edit: a history line (with the resulting T) and the state file, now or, when ``deferred``,
+        at the next ``flush()`` (the app draws first and writes right after, so fsync is not in the nudge's
+        latency; the order of events is kept)."""
+        self._pending.append((event, self.T_current.copy(), data))
+        if not self.deferred:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the edits recorded since the last flush (history lines in order, then session.json once)."""
+        if not self._pending:
+            return
+        pending, self._pending = self._pending, []
+        for event, T, data in pending:
+            self.session.log(event, T_cam_lidar=T, **data)
+        st = self.session.state
+        st.update(self.editor_state())
+        st["view"] = {"run": self.run_id, "iteration": self.iteration}
+        self.session.save()
+
+    def editor_state(self) -> dict[str, Any]:
+        return self.editor.to_lists()

@@ -1,0 +1,249 @@
+"""The app's one door to the retrieval engine: scorers, runs, traces, heatmap pictures and the live score.
+
+Everything the app knows about ``calib_app.retrieval`` goes through here, so the rest of ``calib_app/app`` works
+with plain arrays. Iteration numbering follows the app's ``Iteration`` slider: k = 0 is the start (the run's
+T_init), k = 1..n is the pose chosen by trace iteration k - 1.
+"""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from calib_app.app import render
+
+AXIS_NAMES = {"rx": "rx pitch (deg)", "ry": "ry yaw (deg)", "rz": "rz roll (deg)",
+              "tx": "tx (m)", "ty": "ty (m)", "tz": "tz (m)"}
+AXIS_PAIRS = ("tx-tz", "ry-tx", "ry-tz", "rx-ry", "rx-rz", "ry-rz", "tx-ty", "ty-tz",
+              "rx-tx", "rx-ty", "rx-tz", "ry-ty", "rz-tx", "rz-ty", "rz-tz")
+SCHEDULES = ("fine", "paper")
+
+
+# ---------------------------------------------------------------------------------------------------- scorers
+# Runs go through the calibrate job (calib_app.calibrate.calibrate_frame), so the app and `calib-app calibrate`
+# give the same result for the same method and schedule (network views, the auto plan, the final guard).
+FEATURE_METHODS = ("learned", "distance")
+_model_cache: dict[tuple[str, float], Any] = {}
+_model_lock = threading.Lock()
+
+
+def checkpoint_path() -> Path | None:
+    """The shipped checkpoint, when present."""
+    from calib_app.calibrate import default_checkpoint
+
+    return default_checkpoint()
+
+
+def available_methods() -> list[str]:
+    """Methods the app can run here: ``edge`` (training-free), ``auto`` and, with the shipped checkpoint,
+    ``learned`` and ``distance``."""
+    from calib_app.retrieval.scorers import build_scorer
+
+    out = []
+    try:
+        build_scorer("edge")
+        out.append("edge")
+    except (ValueError, ImportError):
+        pass
+    if checkpoint_path() is not None:
+        out = ["learned", *out, "distance"]
+    return [*out, "auto"] if "edge" in out else out
+
+
+def default_method() -> str:
+    """``learned`` when the shipped checkpoint is there, else the training-free ``edge`` scorer."""
+    return "learned" if checkpoint_path() is not None else "edge"
+
+
+def available_schedules() -> list[str]:
+    return list(SCHEDULES)
+
+
+def learned_model() -> Any:
+    """The shipped checkpoint's LearnedModel (loaded once; reloaded when the file changes)."""
+    from calib_app.calibrate import load_learned_model
+
+    path = checkpoint_path()
+    if path is None:
+        raise ValueError("the learned and distance methods need static/checkpoints/mafree_small_synth.pt, "
+                         "which is missing")
+    key = (str(path), path.stat().st_mtime)
+    with _model_lock:
+        if key not in _model_cache:
+            _model_cache.clear()
+            _model_cache[key] = load_learned_model(path)
+        return _model_cache[key]
+
+
+def make_frame(scene: Any) -> Any:
+    from calib_app.retrieval.scorers import Frame
+
+    return Frame(points=scene.points, image=scene.image, camera=scene.camera, intensity=scene.intensity)
+
+
+def start_pose(scene: Any) -> np.ndarray:
+    """Where a run starts without an initial guess: the camera looking along the LiDAR's +x axis (as calibrate)."""
+    from calib_app.calibrate import T_CAM_LIDAR_AXES
+
+    return np.array(scene.T_init if scene.T_init is not None else T_CAM_LIDAR_AXES, dtype=np.float64)
+
+
+def run(method: str, schedule: str, scene: Any, T_init: np.ndarray,
+        progress: Callable[[int, int], None] | None = None) -> Any:
+    """One retrieval run on a SceneData from T_init (4, 4), as ``calib-app calibrate`` does it; returns the Trace.
+
+    schedule ``fine`` refines around T_init (6-DoF); ``paper`` is the global search (yaw circle, +-10 m), started at
+    T_init. ``auto`` plans its own stages (learned/edge global then edge fine for ``paper``; edge fine for ``fine``).
+    A method that calibrate does not plan (any scorer registered with ``register_scorer``) runs one stage.
+    """
+    from calib_app.calibrate import METHODS, calibrate_frame
+
+    if method not in METHODS:  # any other registered scorer: one retrieval stage with it
+        from calib_app.retrieval.scorers import build_scorer
+        from calib_app.retrieval.solver import retrieve
+
+        return retrieve(build_scorer(method), make_frame(scene), T_init, schedule, progress=progress,
+                        T_gt=scene.T_gt, method=method)
+    model = learned_model() if method in FEATURE_METHODS or (method == "auto" and schedule == "paper"
+                                                             and checkpoint_path() is not None) else None
+    result = calibrate_frame(make_frame(scene), T_init=np.asarray(T_init, dtype=np.float64), method=method,
+                             model=model, schedule=None if method == "auto" else schedule, T_gt=scene.T_gt,
+                             progress=progress, global_search=schedule == "paper")
+    return result.merged_trace()
+
+
+class _LiveScorer:
+    """Scores single poses for the live score, at the fine schedule's last level.
+
+    One prepared frame per (scene, method, reference pose). Scorers with a per-pose reference set (``edge``:
+    anchored edge points, ``at_scale``) are anchored once at ``T_ref`` (the estimate), so every nudge is rated
+    against the same points and the numbers are comparable; the network scorers see the points in T_ref's camera
+    frame (as during a run) and get the level. ``auto`` is scored with ``edge`` (its fine stage).
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._key: tuple[int, str, bytes] | None = None
+        self._scorer: Any = None
+        self._prepared: Any = None
+        self._level: Any = None
+
+    def __call__(self, method: str, scene: Any, T_cam_lidar: np.ndarray, T_ref: np.ndarray | None = None) -> float:
+        from calib_app.calibrate import learned_frame, make_scorer, search_level
+        from calib_app.retrieval.schedule import load_schedule
+
+        method = "edge" if method == "auto" else method
+        T = np.asarray(T_cam_lidar, dtype=np.float64)
+        T_ref = T if T_ref is None else np.asarray(T_ref, dtype=np.float64)
+        with self._lock:
+            key = (id(scene), method, T_ref.tobytes())
+            if key != self._key:
+                fine = load_schedule("fine")
+                level = search_level(fine, fine.n_iterations - 1)
+                if method in FEATURE_METHODS:
+                    model = learned_model()
+                    self._scorer = make_scorer(method, model, T_ref)
+                    view = learned_frame(make_frame(scene), model.data)
+                    self._prepared, self._level = self._scorer.prepare(view), level
+                else:
+                    if self._key is None or self._key[:2] != key[:2]:
+                        self._scorer = make_scorer(method, None, T_ref)
+                        self._base = self._scorer.prepare(make_frame(scene))
+                    if hasattr(self._scorer, "at_scale"):
+                        self._prepared = self._scorer.at_scale(self._base, T_ref,
+                                                               np.radians(max(level.rot_step_deg)),
+                                                               max(level.trans_step_m))
+                        self._level = None
+                    else:
+                        self._prepared, self._level = self._base, level
+                self._key = key
+            kwargs = {} if self._level is None else {"level": self._level}
+            return float(np.asarray(self._scorer.score(self._prepared, T[None], **kwargs)).reshape(-1)[0])
+
+
+score_pose = _LiveScorer()
+
+
+# ----------------------------------------------------------------------------------------------------- traces
+def load_trace(path: str | Path) -> Any:
+    from calib_app.retrieval.trace import Trace
+
+    return Trace.load(path)
+
+
+def save_trace(trace: Any, path: str | Path) -> Path:
+    """Write the trace .npz and its .json summary (both atomic)."""
+    return trace.save(path)
+
+
+def n_iterations(trace: Any) -> int:
+    return int(trace.n_iterations)
+
+
+def pose_after(trace: Any, k: int) -> np.ndarray:
+    """T_cam_lidar after k iterations: k = 0 the run's start, k >= 1 the candidate iteration k - 1 chose."""
+    k = int(k)
+    if not 0 <= k <= trace.n_iterations:
+        raise ValueError(f"k must be 0..{trace.n_iterations}, got {k}")
+    return np.array(trace.T_init if k == 0 else trace.iterations[k - 1].T_chosen, dtype=np.float64)
+
+
+def final_pose(trace: Any) -> np.ndarray:
+    """The run's result (the last choice, or T_init when the solver's final guard kept it)."""
+    return np.array(trace.T_final, dtype=np.float64)
+
+
+def final_score(trace: Any) -> float | None:
+    s = trace.guard.get("final_score") if trace.guard else None
+    return None if s is None or not np.isfinite(s) else float(s)
+
+
+def iteration_arrays(trace: Any, i: int) -> dict[str, Any]:
+    """Trace iteration i: T_center (4, 4), T_candidates (M, 4, 4), scores (M,), chosen index."""
+    it = trace.iterations[i]
+    scores = np.asarray(it.scores, dtype=np.float64)
+    return {"T_center": it.T_center, "T_candidates": it.T_cand, "scores": np.where(np.isfinite(scores), scores, np.nan),
+            "chosen": int(it.chosen)}
+
+
+def iteration_summary(trace: Any, i: int) -> dict[str, Any]:
+    """Ranges, candidate count, best and centre score of trace iteration i, for the Iterations panel."""
+    it = trace.iterations[i]
+    lv = it.level
+    rot = ", ".join(f"{a} ±{r:.3g}°" for a, r, n in zip(("rx", "ry", "rz"), lv.rot_range_deg, lv.rot_counts) if n > 1)
+    tr = ", ".join(f"{a} ±{r:.3g} m" for a, r, n in zip(("tx", "ty", "tz"), lv.trans_range_m, lv.trans_counts)
+                   if n > 1)
+    return {"ranges_text": " · ".join(x for x in (rot, tr) if x) or "none", "n_candidates": int(len(it.scores)),
+            "best_score": float(it.chosen_score), "center_score": float(it.center_score),
+            "grid": tuple(int(x) for x in it.shape), "seconds": float(it.t_total_s)}
+
+
+def _heatmap_image(hm: Any, title: str) -> np.ndarray:
+    if len(hm.axes) == 1:
+        return render.draw_score_curve(hm.values[0], hm.scores, hm.chosen[0], title=title,
+                                       x_label=AXIS_NAMES[hm.axes[0]])
+    return render.draw_heatmap(hm.scores, hm.chosen, title=title, row_label=AXIS_NAMES[hm.axes[0]],
+                               col_label=AXIS_NAMES[hm.axes[1]], row_ticks=(hm.values[0][0], hm.values[0][-1]),
+                               col_ticks=(hm.values[1][0], hm.values[1][-1]))
+
+
+def heatmap_images(trace: Any, i: int, pair: str = AXIS_PAIRS[0]) -> dict[str, np.ndarray]:
+    """The Heatmaps panel's pictures for trace iteration i: "translation" (the translation grid at the chosen
+    rotation), "rotation" (score over the angles at the chosen translation) and "pair" (two axes, maximised over
+    the others)."""
+    a, b = pair.split("-")
+    return {"translation": _heatmap_image(trace.heatmap_translation(i), f"translation, iteration {i + 1}"),
+            "rotation": _heatmap_image(trace.heatmap_rotation(i), f"score over angle, iteration {i + 1}"),
+            "pair": _heatmap_image(trace.heatmap_pair(i, a, b), f"{a} x {b} (max over rest), it. {i + 1}")}
+
+
+# -------------------------------------------------------------------------------------------------- edge view
+def edge_maps(scene: Any, display_image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(image edges (h, w) bool of the display-size image, LiDAR depth-edge points (E, 3)) for the edge view."""
+    from calib_app.retrieval.image_edges import detect_image_edges
+    from calib_app.retrieval.lidar_edges import detect_depth_edges
+
+    return detect_image_edges(display_image), detect_depth_edges(scene.points).points

@@ -1,0 +1,115 @@
+"""Starting the app: a session from the user's files (validated before anything is written), serving until Ctrl-C."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import signal
+import threading
+from pathlib import Path
+from typing import Any
+
+from calib_app.errors import InputError
+
+_BLAS_SETTERS = ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads", "openblas_set_num_threads64_",
+                 "openblas_set_num_threads")
+
+
+def limit_blas_threads(n: int = 1) -> bool:
+    """Run numpy's OpenBLAS on ``n`` threads; True when it could be set.
+
+    The app's hot paths are many small products ((N, 3) @ (3, 3)); with OpenBLAS's default threads on a busy
+    2-core machine one such product of 113k points took 144 ms instead of 0.5 ms (measured here), which alone broke
+    the 100 ms nudge budget. Equivalent to OPENBLAS_NUM_THREADS=1, but works after numpy is imported.
+    """
+    import ctypes
+    import glob
+    import os
+
+    import numpy
+
+    libs = glob.glob(os.path.join(os.path.dirname(numpy.__file__), os.pardir, "numpy.libs", "*openblas*.so*"))
+    for path in libs:
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for name in _BLAS_SETTERS:
+            setter = getattr(lib, name, None)
+            if setter is not None:
+                setter(int(n))
+                return True
+    return False
+from calib_app.sessions import Session, validate_session_name
+
+
+def create_session_from_files(name: str | None, *, cloud: str | Path, image: str | Path, intrinsics: str | Path,
+                              init: str | Path | None = None, gt: str | Path | None = None,
+                              method: str | None = None, schedule: str | None = None, copy_inputs: bool = False,
+                              root: str | Path | None = None) -> Session:
+    """Read and check every input (InputError naming the bad file), then create the session.
+
+    name defaults to ``session_YYYYmmdd_HHMMSS``; schedule defaults to ``fine`` with an initial guess and to the
+    global ``paper`` schedule without one; method defaults to ``learned`` when the shipped checkpoint is there,
+    else ``edge``.
+    """
+    from calib_app.app import engine
+    from calib_app.io.clouds import read_cloud
+    from calib_app.io.extrinsics import read_extrinsic
+    from calib_app.io.images import read_image
+    from calib_app.io.intrinsics import check_image_matches, read_intrinsics
+
+    name = name or _dt.datetime.now().strftime("session_%Y%m%d_%H%M%S")
+    validate_session_name(name)
+    if Session.exists(name, root):
+        raise InputError(None, f"session {name!r} already exists: open it with --session {name} alone")
+    read_cloud(cloud)
+    img = read_image(image)
+    camera = read_intrinsics(intrinsics, image_size=(img.shape[1], img.shape[0]))
+    check_image_matches(camera, img, image, intrinsics)
+    T_init = None if init is None else read_extrinsic(init)
+    T_gt = None if gt is None else read_extrinsic(gt)
+    schedule = schedule or ("fine" if T_init is not None else "paper")
+    if schedule not in engine.available_schedules() and not Path(schedule).is_file():
+        raise InputError(schedule, f"unknown schedule; use one of {', '.join(engine.available_schedules())}")
+    method = method or engine.default_method()
+    if method not in engine.available_methods():
+        raise InputError(None, f"--method {method!r} is not available here; use one of "
+                               f"{', '.join(engine.available_methods())}")
+    return Session.create(name, cloud=cloud, image=image, intrinsics=intrinsics, init=init, gt=gt, camera=camera,
+                          T_init=T_init, T_gt=T_gt, method=method,
+                          schedule=schedule, copy_inputs=copy_inputs, root=root)
+
+
+def start_app(session: Session, *, host: str = "127.0.0.1", port: int = 8080,
+              root: str | Path | None = None) -> Any:
+    """Claim the session (refused if another server has it), load it and start serving; returns the CalibApp."""
+    from calib_app.app.controller import SessionController
+    from calib_app.app.server import CalibApp
+
+    limit_blas_threads(1)
+    session.claim()
+    try:
+        controller = SessionController.open(session)
+        return CalibApp(controller, host=host, port=port, sessions_root=root)
+    except BaseException:
+        session.release()
+        raise
+
+
+def serve_forever(app: Any, what: str = "session") -> int:
+    """Print the URL and serve until Ctrl-C or SIGTERM; then finish queued work and release the session."""
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    print(f"calib-app: serving {what} {app.ctl.session.name!r} at {app.url}  (Ctrl-C to stop)", flush=True)
+    if app.host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"calib-app: listening on {app.host}: anyone who can reach this address can use the app", flush=True)
+    try:
+        while not stop.wait(0.5):
+            pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        app.stop()
+    print("calib-app: stopped; the session is saved", flush=True)
+    return 0

@@ -1,0 +1,39 @@
+"""calib-app serve / demo: every bad input exits 2 with one line naming the problem, and no session is left behind."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def run(tmp_path: Path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "calib_app", *args], cwd=REPO, capture_output=True, text=True,
+                          timeout=120, env={**os.environ, "CALIB_APP_SESSIONS": str(tmp_path / "sessions")})
+
+
+@pytest.mark.slow
+def test_bad_inputs_exit_2_without_traceback(tmp_path: Path) -> None:
+    (tmp_path / "a.bin").write_bytes(b"x" * 13)  # not a multiple of 16 bytes
+    (tmp_path / "b.png").write_bytes(b"not a png")
+    cases = ((["serve"], "give --session"),
+             (["serve", "--session", "../x"], "not allowed"),
+             (["serve", "--session", "nope"], "no session 'nope'"),
+             (["serve", "--cloud", str(tmp_path / "a.bin")], "missing --image, --intrinsics"),
+             (["serve", "--cloud", str(tmp_path / "a.bin"), "--image", str(tmp_path / "b.png"), "--intrinsics",
+               str(tmp_path / "c.yaml")], "a.bin"),
+             (["serve", "--session", "x", "--init", "t.txt"], "--init only applies to a new session"),
+             (["serve", "--session", "x", "--port", "70000"], "--port must be"),
+             (["demo", "--session", "a/b"], "not allowed"),
+             (["serve", "--cloud", str(REPO / "nope.bin"), "--image", "x", "--intrinsics", "y"], "nope.bin"))
+    for args, needle in cases:
+        r = run(tmp_path, *args)
+        assert r.returncode == 2, (args, r.stdout, r.stderr)
+        assert needle in r.stderr and "Traceback" not in r.stderr, (args, r.stderr)
+        assert len(r.stderr.strip().splitlines()) == 1, (args, r.stderr)
+    assert not (tmp_path / "sessions").exists() or not any((tmp_path / "sessions").iterdir())

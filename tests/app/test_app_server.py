@@ -1,0 +1,145 @@
+"""CalibApp in-process (a real viser server on a free port, no browser): commands, redraws, Run in a worker."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from calib_app.app.controller import SessionController
+from calib_app.app.state import apply_nudge
+
+
+@pytest.fixture
+def app(new_session, oracle):
+    from calib_app.app.server import CalibApp
+
+    session = new_session()
+    session.claim()
+    a = CalibApp(SessionController.open(session), host="127.0.0.1", port=0)
+    yield a
+    a.stop()
+
+
+def wait_run(app, timeout: float = 60.0) -> None:
+    end = time.monotonic() + timeout
+    while app.running and time.monotonic() < end:
+        time.sleep(0.05)
+    assert not app.running
+    assert app.wait_idle(30)
+
+
+def test_serves_on_a_free_local_port(app) -> None:
+    assert app.url.startswith("http://localhost:") and app.port > 0
+    assert "T_cam_lidar" in app.md_result.content and "not accepted yet" in app.md_result.content
+
+
+def test_nudge_button_redraws_overlay_and_moves_the_gizmo(app) -> None:
+    T0 = app.ctl.T_current.copy()
+    before = app.img_overlay.image.copy()
+    app.dd_rstep.value = "0.5"                 # as a browser would: the callback queues the step change
+    app._on_nudge("yaw", "Yaw +")
+    assert app.wait_idle(30)
+    np.testing.assert_allclose(app.ctl.T_current, apply_nudge(T0, "yaw", 0.5), atol=1e-14)
+    assert not np.array_equal(app.img_overlay.image, before)
+    wxyz, pos = np.asarray(app.gizmo.wxyz), np.asarray(app.gizmo.position)
+    np.testing.assert_allclose(pos, np.linalg.inv(app.ctl.T_current)[:3, 3], atol=1e-9)
+    assert abs(np.linalg.norm(wxyz) - 1) < 1e-9
+    assert app.timings["nudge_to_overlay"] > 0
+    app.submit(app._cmd_edit, "undo")
+    assert app.wait_idle(30)
+    np.testing.assert_array_equal(app.ctl.T_current, T0)
+
+
+def test_second_run_press_is_ignored_while_running(app) -> None:
+    app.dd_method.options = ("oracle", *app.dd_method.options)
+    app.dd_method.value = "oracle"
+    app._on_run()
+    app._on_run()  # while the first is still going
+    assert app.ignored_run_presses == 1
+    wait_run(app)
+    assert app.ctl.runs() == ["run_001"]
+    assert app.sl_iter.max == 9 and app.sl_iter.value == 9
+    assert "iteration 9 / 9" in app.md_iter.content
+    assert app.dd_trace.value == "run_001"
+    hm9 = app.img_trans.image.copy()
+    app.submit(app._cmd_iteration, 1)
+    assert app.wait_idle(30)
+    assert "iteration 1 / 9" in app.md_iter.content and not np.array_equal(app.img_trans.image, hm9)
+    app._on_run()  # a second run once the first is done is fine
+    wait_run(app)
+    assert app.ctl.runs() == ["run_001", "run_002"]
+
+
+def test_gizmo_drag_previews_then_commits_one_undo_step(app) -> None:
+    T0 = app.ctl.T_current.copy()
+    T_new = apply_nudge(T0, "x", 0.1)
+    app.submit(app._cmd_gizmo, T_new, False)  # drag in progress: overlay only
+    assert app.wait_idle(30)
+    np.testing.assert_array_equal(app.ctl.T_current, T0)
+    app.submit(app._cmd_gizmo, T_new, True)   # release
+    assert app.wait_idle(30)
+    np.testing.assert_allclose(app.ctl.T_current, T_new, atol=1e-12)
+    assert app.ctl.session.history()[-1]["source"] == "gizmo"
+    assert app.ctl.undo()
+    np.testing.assert_array_equal(app.ctl.T_current, T0)
+
+
+def test_accept_and_save(app) -> None:
+    app.submit(app._cmd_accept)
+    app.submit(app._cmd_save, None)
+    assert app.wait_idle(30)
+    path = app.ctl.session.path / "calibration.yaml"
+    assert path.is_file() and str(path) in app.md_saved.content and "accepted" in app.md_result.content
+
+
+def test_play_steps_through_every_iteration(app, monkeypatch) -> None:
+    import calib_app.app.server as server
+
+    monkeypatch.setattr(server, "PLAY_PERIOD_S", 0.05)
+    app.dd_method.options = ("oracle", *app.dd_method.options)
+    app.dd_method.value = "oracle"
+    app._on_run()
+    wait_run(app)
+    seen = []
+    app.sl_iter.on_update(lambda e: seen.append(int(e.target.value)))
+    app._on_play()
+    end = time.monotonic() + 30
+    while app._playing.is_set() and time.monotonic() < end:
+        time.sleep(0.05)
+    assert app.wait_idle(30)
+    assert seen == list(range(0, 10)) and app.ctl.iteration == 9
+
+
+def test_views_redraw_on_their_controls(app) -> None:
+    overlay = app.img_overlay.image.copy()
+    app.cb_edges.value = True
+    assert app.wait_idle(30)
+    edges = app.img_overlay.image.copy()
+    assert not np.array_equal(edges, overlay)
+    app.cb_edges.value = False
+    app.sl_blend.value = 0.2
+    assert app.wait_idle(30)
+    assert not np.array_equal(app.img_overlay.image, overlay) and not np.array_equal(app.img_overlay.image, edges)
+    colours = np.asarray(app.cloud_handle.colors).copy()
+    app.dd_cloud_colour.value = "height"
+    assert app.wait_idle(30)
+    assert not np.array_equal(np.asarray(app.cloud_handle.colors), colours)
+    assert app.cloud_handle.points.dtype == np.float32
+
+
+def test_open_another_session_from_the_list(app, new_session) -> None:
+    other = new_session("other")
+    other_ctl = SessionController.open(other)
+    other_ctl.nudge("z", +1)
+    first = app.ctl.session
+    app.dd_session.options = ("s", "other")
+    app.submit(app._cmd_open_session, "other")
+    assert app.wait_idle(30)
+    assert app.ctl.session.name == "other"
+    np.testing.assert_array_equal(app.ctl.T_current, other_ctl.T_current)
+    first.claim()  # the first session was released ...
+    first.release()
+    with pytest.raises(Exception, match="another calib-app server"):
+        type(other).open("other", other.path.parent).claim()  # ... and the new one is held
