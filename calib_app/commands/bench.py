@@ -3,16 +3,64 @@
 from __future__ import annotations
 
 import argparse
+import importlib
+import sys
 
-from calib_app.commands import not_built
+from calib_app.errors import InputError
 
 HELP = 'Benchmark retrieval latency, throughput and memory against a GEMM bound.'
-DESCRIPTION = 'Per-iteration latency (projection + scatter, scoring), candidates/s, peak memory, scaling with points\nand candidates, and a same-run GEMM for the FLOP/s bound.'
+DESCRIPTION = '''Per-iteration latency (projection + scatter, scoring), candidates/s, peak memory, scaling with points
+and candidates, and a same-run GEMM for the FLOP/s bound.
+
+The paper-size case: 40960 points of a synthetic 64-beam scan, a 512x160 image (features 128x40, f=32), the paper
+schedule (9 iterations x 729 candidates), and a random-weight 10-conv similarity net (or --model MODULE:FACTORY,
+called as FACTORY(in_channels) -> nn.Module). Takes about a minute; --quick skips the scaling runs.'''
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument('--json', help='write the results as JSON here')
+    p.add_argument('--json', metavar='OUT', help='write the results as JSON here')
+    p.add_argument('--quick', action='store_true', help='skip the scaling runs')
+    p.add_argument('--threads', type=int, help='torch threads (default: all cores)')
+    p.add_argument('--workers', type=int, help='chunk worker threads (default: the torch thread count)')
+    p.add_argument('--points', type=int, default=40960, help='points in the paper-size case (default 40960)')
+    p.add_argument('--f', type=int, default=32, help='feature dimension f (default 32)')
+    p.add_argument('--model', metavar='MODULE:FACTORY', help='similarity net to time instead of the bench one')
+    p.add_argument('--repeats', type=int, default=3,
+                   help='paper-size retrievals to run; the fastest is reported with the median (default 3)')
+
+
+def _load_model(spec: str, in_channels: int):
+    module_name, _, attr = spec.partition(':')
+    if not module_name or not attr:
+        raise InputError(spec, 'expected --model MODULE:FACTORY')
+    try:
+        factory = getattr(importlib.import_module(module_name), attr)
+    except (ImportError, AttributeError) as e:
+        raise InputError(spec, f'cannot load the model factory ({e})') from None
+    return factory(in_channels)
 
 
 def run(args: argparse.Namespace) -> int:
-    return not_built('bench', 4)
+    if args.points < 100:
+        raise InputError('--points', f'must be >= 100, got {args.points}')
+    if args.f < 1:
+        raise InputError('--f', f'must be >= 1, got {args.f}')
+    for name in ('threads', 'workers', 'repeats'):
+        v = getattr(args, name)
+        if v is not None and v < 1:
+            raise InputError(f'--{name}', f'must be >= 1, got {v}')
+    from calib_app.bench import format_report, run_bench, write_json
+
+    similarity = _load_model(args.model, 2 * args.f + 2) if args.model else None
+    kwargs = {}
+    if args.quick:
+        kwargs.update(scaling_points=(), scaling_candidates=())
+    res = run_bench(n_points=args.points, f=args.f, similarity=similarity, model_name=args.model,
+                    threads=args.threads, workers=args.workers, repeats=args.repeats,
+                    log=lambda s: print(f'bench: {s}', file=sys.stderr), **kwargs)
+    res['arguments'] = {k: getattr(args, k) for k in ('quick', 'threads', 'workers', 'points', 'f', 'model', 'repeats')}
+    print(format_report(res))
+    if args.json:
+        write_json(res, args.json)
+        print(f'wrote {args.json}', file=sys.stderr)
+    return 0
