@@ -4,10 +4,16 @@ from __future__ import annotations
 
 import argparse
 
-from calib_app.commands import not_built
-
 HELP = 'Estimate T_cam_lidar from one scan and one image with MaFreeI2P pose retrieval.'
-DESCRIPTION = 'Global retrieval (paper schedule) without --init; 6-DoF fine retrieval around --init otherwise;\n--method auto does global then fine. Writes the calibration YAML.'
+DESCRIPTION = '''Global retrieval (paper schedule) without --init; 6-DoF fine retrieval (fine schedule) around --init.
+--method auto: without --init, learned global retrieval (edge when no checkpoint is found) then edge fine
+retrieval; with --init, edge fine retrieval only. The result never scores below the start: if it does, the start
+is kept and the run says so. Writes the calibration YAML (parent folders are created); on bad input nothing is
+written and the exit code is 2; exit 1 when the scores carry no signal (nothing written).
+
+example (a KITTI object frame; its calib file serves as intrinsics):
+  calib-app calibrate --cloud velodyne/000000.bin --image image_2/000000.png --intrinsics calib/000000.txt \\
+      --init guess.yaml --method edge --out calib.yaml --trace trace.npz --json'''
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -15,13 +21,62 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--image', required=True, help='camera image (PNG or JPEG)')
     p.add_argument('--intrinsics', required=True, help='camera_info YAML, OpenCV YAML or KITTI calib file')
     p.add_argument('--init', help='initial T_cam_lidar (calibration YAML, 3x4/4x4 text, KITTI calib)')
-    p.add_argument('--method', default='auto', help='scorer: learned, edge, distance or auto')
-    p.add_argument('--checkpoint', help='model checkpoint for --method learned')
-    p.add_argument('--schedule', help='paper, fine or a schedule YAML file')
-    p.add_argument('--out', required=True, help='calibration YAML to write')
-    p.add_argument('--trace', help='also write the per-iteration trace (.npz plus .json summary)')
+    p.add_argument('--method', default='auto', help='scorer: learned, edge, distance or auto (default auto)')
+    p.add_argument('--checkpoint', help='model checkpoint for the learned/distance scorers (default: the shipped '
+                                        'static/checkpoints/mafree_small_synth.pt when present)')
+    p.add_argument('--schedule', help='paper, fine or a schedule YAML file (default: paper without --init, fine '
+                                      'with it; with --method auto it sets the fine stage)')
+    p.add_argument('--out', required=True, help='calibration YAML to write (.yaml or .yml)')
+    p.add_argument('--trace', help='also write the trace (.npz plus a .json summary beside it; with two stages both '
+                                   'are in one trace, iterations chained)')
     p.add_argument('--json', action='store_true', help='print the result as JSON on stdout')
 
 
 def run(args: argparse.Namespace) -> int:
-    return not_built('calibrate', 4)
+    import json
+    import sys
+
+    import numpy as np
+
+    from calib_app.calibrate import CalibrationFailed, run_calibrate
+    from calib_app.geometry.se3 import invert, rotation_angle
+
+    bar = None
+    if sys.stderr.isatty():
+        from tqdm import tqdm
+
+        bar = tqdm(total=0, desc='retrieve', unit='it', file=sys.stderr, leave=False)
+
+    def progress(done: int, total: int) -> None:
+        if bar is not None:
+            bar.total = total
+            bar.n = done
+            bar.refresh()
+
+    try:
+        result, paths = run_calibrate(args.cloud, args.image, args.intrinsics, args.out, init=args.init,
+                                      method=args.method, checkpoint=args.checkpoint, schedule=args.schedule,
+                                      trace=args.trace, progress=progress)
+    except CalibrationFailed as e:
+        print(f'calib-app calibrate: failed: {e}; nothing was written', file=sys.stderr)
+        return 1
+    finally:
+        if bar is not None:
+            bar.close()
+    if result.reverted:
+        print(f'calib-app calibrate: warning: the result scored below the start ({result.found_score:.6g} vs '
+              f'{result.start_score:.6g} by its own scorer); kept the starting T_cam_lidar', file=sys.stderr)
+    if args.json:
+        print(json.dumps(result.to_json(paths), indent=1, allow_nan=True))
+        return 0
+    D = invert(result.T_start) @ result.T_cam_lidar
+    moved_deg = float(np.degrees(rotation_angle(D[:3, :3])))
+    moved_m = float(np.linalg.norm(D[:3, 3]))
+    stages = ', '.join(f"{s['scorer']} {s['schedule']} ({s['iterations'][1] - s['iterations'][0]} it)"
+                       for s in result.stage_summary())
+    print(f'wrote {paths["out"]}: {result.method}, score {result.score:.6g} (start {result.start_score:.6g}), '
+          f'{stages}, {result.timings["total_s"]:.1f} s; moved {moved_deg:.3f} deg, {moved_m:.4f} m from the start'
+          + (' (reverted to the start)' if result.reverted else ''))
+    if paths['trace']:
+        print(f'wrote {paths["trace"]} and {paths["trace_json"]}')
+    return 0

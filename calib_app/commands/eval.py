@@ -4,23 +4,57 @@ from __future__ import annotations
 
 import argparse
 
-from calib_app.commands import not_built
-
 HELP = 'Evaluate registration or calibration accuracy on a dataset.'
-DESCRIPTION = 'RR, RTE, RRE (mean +- std over successes), geodesic RRE, per-iteration errors and the ablation rows.'
+DESCRIPTION = '''RR, RTE, RRE (mean +- std over the successes, 5 m / 10 deg), geodesic RRE, medians over all pairs,
+the errors after iterations 1, 3, 5, 7, 9 (the seed's Table 3) and, with --ablation, the rows baseline, +ZOIF, +W2d,
++W3d. The paper protocol runs global retrieval from the protocol's start; calib runs fine retrieval around the
+perturbed extrinsic. A per-pair CSV goes to --csv, or beside --json (same name, .csv). Bad input: exit 2.
+
+example (a synthetic set from `calib-app synth`, training-free scorer, calibration protocol):
+  calib-app eval --data synth_set --split all --protocol calib --method edge --json eval.json'''
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--data', required=True, help='dataset folder in the KITTI Odometry layout')
-    p.add_argument('--checkpoint', help='model checkpoint')
-    p.add_argument('--method', default='learned', help='scorer')
-    p.add_argument('--protocol', choices=['paper', 'calib'], default='paper', help='paper (global registration) or calib (6-DoF perturbation)')
-    p.add_argument('--split', default='test', help='split (default test)')
+    p.add_argument('--checkpoint', help='model checkpoint (default: the shipped one when the method needs it)')
+    p.add_argument('--method', default='auto', help='learned, edge, distance or auto (as in calibrate; default auto)')
+    p.add_argument('--protocol', default='paper', help='paper (global registration) or calib (6-DoF perturbation)')
+    p.add_argument('--split', default='test', help='train (sequences 0-8), test (9-10, default) or all')
     p.add_argument('--limit', type=int, help='evaluate at most N pairs')
-    p.add_argument('--iterations', type=int, help='number of retrieval iterations')
+    p.add_argument('--iterations', type=int, help='run only the first K iterations of every stage')
+    p.add_argument('--schedule', help='replace the schedule (paper, fine or a YAML file; auto: its fine stage)')
+    p.add_argument('--size', help='protocol size: paper or small (default: the checkpoint\'s, else paper)')
+    p.add_argument('--rotation-deg', type=float, help='calib protocol: per-axis rotation bound (default 10)')
+    p.add_argument('--translation-m', type=float, help='calib protocol: per-axis translation bound (default 0.5)')
+    p.add_argument('--seed', type=int, default=0, help='seed of the protocol\'s test transforms (default 0)')
     p.add_argument('--ablation', action='store_true', help='also report baseline, +ZOIF, +W2d, +W3d')
     p.add_argument('--json', help='write the metrics as JSON here')
+    p.add_argument('--csv', help='write the per-pair CSV here (default: beside --json)')
+    p.add_argument('--no-progress', action='store_true', help='no progress bar')
 
 
 def run(args: argparse.Namespace) -> int:
-    return not_built('eval', 4)
+    import sys
+    from pathlib import Path
+
+    from calib_app.calibrate import check_output
+    from calib_app.errors import InputError
+    from calib_app.evaluate import evaluate, format_report, write_outputs
+
+    json_path = None if args.json is None else check_output(args.json, ('.json',), '--json')
+    csv_path = None if args.csv is None else check_output(args.csv, ('.csv',), '--csv')
+    if csv_path is None and json_path is not None:
+        csv_path = json_path.with_suffix('.csv')
+    if json_path is not None and csv_path is not None and Path(json_path).resolve() == Path(csv_path).resolve():
+        raise InputError(csv_path, '--csv and --json must differ')
+    report = evaluate(args.data, method=args.method, checkpoint=args.checkpoint, protocol=args.protocol,
+                      split=args.split, limit=args.limit, iterations=args.iterations, ablation=args.ablation,
+                      size=args.size, schedule=args.schedule, rotation_deg=args.rotation_deg,
+                      translation_m=args.translation_m, seed=args.seed, progress=not args.no_progress)
+    print(format_report(report))
+    for p in write_outputs(report, json_path, csv_path):
+        print(f'wrote {p}')
+    if report.summaries and all(r['failed'] for r in report.rows):
+        print('calib-app eval: every pair failed (flat scores)', file=sys.stderr)
+        return 1
+    return 0

@@ -1,0 +1,651 @@
+"""The calibrate job: files -> Frame -> scorer(s) -> pose retrieval -> calibration YAML, trace and a JSON result.
+
+Stages (``plan_stages``), each one ``calib_app.retrieval.retrieve`` run with one scorer and one schedule:
+
+    method     no initial guess (--init absent)             with an initial guess
+    learned    learned, paper schedule (global)             learned, fine schedule (6-DoF)
+    edge       edge, paper schedule                         edge, fine schedule (+ refine)
+    distance   distance, paper schedule                     distance, fine schedule
+    auto       learned paper (edge paper when no            edge fine (+ refine)
+               checkpoint is found), then edge fine (+ refine)
+
+Without an initial guess the search starts from ``T_CAM_LIDAR_AXES``: the camera looking along the LiDAR's +x axis
+with LiDAR z up (camera y down) and both at the same place; the paper schedule then searches the full circle of yaw
+and +-10 m on the ground plane, as MaFreeI2P does. "+ refine": when ``calib_app.retrieval.refine`` exists (its
+``refine_point_to_line``: robust point-to-line LM on LiDAR outlines vs image edges), it follows an edge fine stage
+(the training-free method is grid + LM: the edge scorer's own schedule leaves translation to it). The edge stage's
+default schedule is ``calib_app.retrieval.edge_scorer.fine_schedule()`` when that module
+offers one (the scorer's own coarse-to-fine plan), else the engine's ``fine``.
+
+Inputs per scorer (one Frame each, all in the LiDAR frame so that every stage searches T_cam_lidar directly):
+    edge       the whole scan and the full image with the camera as read; a distorted camera is passed as is (the
+               edge scorer projects with the distortion model).
+    learned,   the checkpoint's protocol view: the image undistorted with cv2 (same K), resized and centre-cropped
+    distance   as the network was trained (train_config.data: e.g. x0.25 and 80x256), the scan voxelised and sampled
+               to ``num_points``. The network sees the points in the stage's start camera frame (``p = T_start @
+               p_lidar``, as in the ``paper``/``calib`` protocols), the engine projects the LiDAR-frame points.
+The guard: after the last stage the result is scored against the starting pose with the last stage's scorer at its
+last level; the starting pose is kept (and ``reverted`` set) if it scores better, so a run never ends worse, in the
+scorer's terms, than it started.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from calib_app.errors import InputError
+from calib_app.geometry.camera import PinholeCamera
+
+METHODS = ("learned", "edge", "distance", "auto")
+FEATURE_SCORERS = ("learned", "distance")  # scorers that need the network's features (a checkpoint)
+SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[1] / "static" / "checkpoints" / "mafree_small_synth.pt"
+
+# LiDAR (x forward, y left, z up) -> camera (x right, y down, z forward) at the same origin: the global search's start.
+T_CAM_LIDAR_AXES = np.array([[0.0, -1.0, 0.0, 0.0],
+                             [0.0, 0.0, -1.0, 0.0],
+                             [1.0, 0.0, 0.0, 0.0],
+                             [0.0, 0.0, 0.0, 1.0]])
+
+Progress = Callable[[int, int], None]
+
+
+class CalibrationFailed(Exception):
+    """The task itself failed (exit code 1): e.g. every candidate of every iteration scored the same (no signal)."""
+
+
+# ---------------------------------------------------------------------------------------------------------- inputs
+@dataclass(frozen=True, eq=False)
+class CalibrationInputs:
+    """What ``calibrate`` reads: cloud (io.clouds.Cloud), image (H, W, 3) uint8 RGB, camera, T_init (4, 4) or None,
+    paths {role: path}."""
+
+    cloud: Any
+    image: np.ndarray
+    camera: PinholeCamera
+    T_init: np.ndarray | None
+    paths: dict[str, str]
+
+    def frame(self):
+        from calib_app.retrieval.scorers import Frame
+
+        return Frame(points=self.cloud.points, image=self.image, camera=self.camera, intensity=self.cloud.intensity)
+
+
+def load_inputs(cloud: str | Path, image: str | Path, intrinsics: str | Path,
+                init: str | Path | None = None) -> CalibrationInputs:
+    """Read and cross-check the input files; InputError (naming the file) on any problem."""
+    from calib_app.io.clouds import read_cloud
+    from calib_app.io.extrinsics import read_extrinsic
+    from calib_app.io.images import read_image
+    from calib_app.io.intrinsics import check_image_matches, read_intrinsics
+
+    c = read_cloud(cloud)
+    img = read_image(image)
+    h, w = img.shape[:2]
+    camera = read_intrinsics(intrinsics, image_size=(w, h))
+    check_image_matches(camera, img, image, intrinsics)
+    T_init = None if init is None else read_extrinsic(init)
+    paths = {"cloud": str(cloud), "image": str(image), "intrinsics": str(intrinsics)}
+    if init is not None:
+        paths["init"] = str(init)
+    return CalibrationInputs(c, img, camera, T_init, paths)
+
+
+# ----------------------------------------------------------------------------------------------------------- model
+@dataclass(frozen=True, eq=False)
+class LearnedModel:
+    """A loaded MaFreeI2P network and the protocol view it was trained on (``data``: a ProtocolConfig)."""
+
+    model: Any
+    data: Any
+    path: str
+
+
+def default_checkpoint() -> Path | None:
+    """The shipped checkpoint (static/checkpoints/mafree_small_synth.pt) when present."""
+    return SHIPPED_CHECKPOINT if SHIPPED_CHECKPOINT.is_file() else None
+
+
+def load_learned_model(path: str | Path) -> LearnedModel:
+    """Load a checkpoint (torch.load weights_only=True); InputError when it is missing or unreadable."""
+    from calib_app.data.protocol import ProtocolConfig, protocol_config
+    from calib_app.model.mafree import load_model, read_checkpoint
+
+    path = Path(path)
+    ckpt = read_checkpoint(path)  # InputError for missing / foreign / non-weights_only files
+    model = load_model(path)
+    data = (ckpt.get("train_config") or {}).get("data")
+    cfg = ProtocolConfig.from_dict(data, f"{path}:train_config.data") if data else protocol_config("paper", "small")
+    return LearnedModel(model, cfg, str(path))
+
+
+def resolve_checkpoint(method: str, checkpoint: str | Path | None, has_init: bool) -> Path | None:
+    """The checkpoint a run will use: the one given, else the shipped one when the plan wants the network.
+
+    InputError when ``method`` needs the network (learned, distance) and no checkpoint exists."""
+    if checkpoint is not None:
+        return Path(checkpoint)
+    if method in FEATURE_SCORERS:
+        found = default_checkpoint()
+        if found is None:
+            raise InputError(None, f"--method {method} needs a model checkpoint: pass --checkpoint FILE (the shipped "
+                                   f"{SHIPPED_CHECKPOINT.relative_to(SHIPPED_CHECKPOINT.parents[2])} is missing)")
+        return found
+    if method == "auto" and not has_init:
+        return default_checkpoint()
+    return None
+
+
+# ----------------------------------------------------------------------------------------------------------- plans
+@dataclass(frozen=True)
+class Stage:
+    """One retrieval run: the scorer's name (learned, edge, distance), its schedule and its role (global, fine)."""
+
+    scorer: str
+    schedule: Any  # calib_app.retrieval.Schedule
+    role: str
+
+
+def plan_stages(method: str, has_init: bool, has_model: bool, schedule: Any = None) -> list[Stage]:
+    """The stages of a run (see the module docstring). ``schedule`` (a Schedule, name or path) replaces the
+    schedule of a single-stage method, and of the fine stage of ``auto``."""
+    from calib_app.retrieval.schedule import load_schedule
+
+    if method not in METHODS:
+        raise InputError(None, f"unknown --method {method!r}; expected one of {', '.join(METHODS)}")
+    if method in FEATURE_SCORERS and not has_model:
+        raise InputError(None, f"--method {method} needs a model checkpoint (--checkpoint FILE)")
+    custom = None if schedule is None else load_schedule(schedule)
+    if method != "auto":
+        role = "fine" if has_init else "global"
+        return [Stage(method, custom or (default_fine_schedule(method) if has_init else load_schedule("paper")), role)]
+    fine = Stage("edge", custom or default_fine_schedule("edge"), "fine")
+    if has_init:
+        return [fine]
+    return [Stage("learned" if has_model else "edge", load_schedule("paper"), "global"), fine]
+
+
+def default_fine_schedule(scorer: str):
+    """The fine stage's schedule for ``scorer``: ``calib_app.retrieval.<scorer>_scorer.fine_schedule()`` when that
+    module offers one, else the engine's ``fine``."""
+    import importlib
+    import importlib.util
+
+    from calib_app.retrieval.schedule import load_schedule
+
+    name = f"calib_app.retrieval.{scorer}_scorer"
+    if importlib.util.find_spec(name) is not None:
+        own = getattr(importlib.import_module(name), "fine_schedule", None)
+        if callable(own):
+            return load_schedule(own())
+    return load_schedule("fine")
+
+
+# ----------------------------------------------------------------------------------------------------- scorer views
+def undistorted_image(image: np.ndarray, camera: PinholeCamera) -> tuple[np.ndarray, PinholeCamera]:
+    """The image undistorted with cv2 keeping K (plumb_bob: cv2.undistort; equidistant: cv2.fisheye), and its
+    pinhole camera; an undistorted camera is returned as is."""
+    if not camera.is_distorted:
+        return image, camera
+    import cv2
+
+    if camera.distortion_model == "equidistant":
+        out = cv2.fisheye.undistortImage(image, camera.K, camera.dist.reshape(4, 1), Knew=camera.K)
+    else:
+        out = cv2.undistort(image, camera.K, camera.opencv_dist())
+    return np.ascontiguousarray(out), camera.undistorted()
+
+
+def learned_frame(frame, data, seed: int = 0):
+    """The network's view of a raw Frame (LiDAR frame, full image): undistorted, resized by ``data.resize`` (or by
+    the smallest factor that still covers the crop, when that is larger) and centre-cropped to ``data.crop``; the
+    scan voxelised (``data.voxel_size``) and sampled to ``data.num_points`` with a generator seeded by ``seed``.
+    Points stay in the LiDAR frame."""
+    from calib_app.data.protocol import resize_crop, sample_fixed, voxel_downsample
+    from calib_app.retrieval.scorers import Frame
+
+    img, cam = undistorted_image(frame.image, frame.camera)
+    ch, cw = data.crop
+    # the trained scale, or the smallest one whose image still covers the crop (images smaller than KITTI's)
+    scale = max(float(data.resize), cw / cam.width, ch / cam.height)
+    img, cam = resize_crop(img, cam, scale, (ch, cw), None)
+    pts, inten = voxel_downsample(frame.points, frame.intensity, data.voxel_size)
+    keep = sample_fixed(len(pts), data.num_points, np.random.default_rng(seed))
+    return Frame(points=pts[keep], image=img, camera=cam, intensity=inten[keep])
+
+
+class PointsInStartFrame:
+    """Backbone adapter: the engine passes LiDAR-frame points, the network gets ``T_start @ p`` (the camera frame of
+    the stage's start pose, the frame it was trained in). F3d keeps the point order, so nothing else changes."""
+
+    def __init__(self, features: Callable, T_start_lidar: np.ndarray):
+        self.features = features
+        self.T = np.asarray(T_start_lidar, dtype=np.float64)
+
+    def __call__(self, image, points):
+        import torch
+
+        T = torch.as_tensor(self.T)
+        p = (points.to(torch.float64) @ T[:3, :3].T + T[:3, 3]).to(torch.float32)  # (N, 3)
+        return self.features(image, p)
+
+
+def make_scorer(name: str, model: LearnedModel | None, T_start: np.ndarray, cost_volume: Any = None,
+                features: dict | None = None):
+    """A scorer for one stage. ``features`` (precomputed F2d/F3d/y2d/y3d) skips the network (used by ablations)."""
+    from calib_app.retrieval.scorers import FixedFeatures, build_scorer
+    from calib_app.retrieval.cost_volume import CostVolumeConfig
+
+    if name not in FEATURE_SCORERS:
+        return build_scorer(name)
+    if model is None and features is None:
+        raise InputError(None, f"the {name} scorer needs a model checkpoint")
+    backbone = FixedFeatures(**features) if features is not None else PointsInStartFrame(model.model.features, T_start)
+    config = cost_volume or CostVolumeConfig()
+    if name == "learned":
+        return build_scorer("learned", backbone=backbone, similarity=model.model.similarity, config=config)
+    return build_scorer("distance", backbone=backbone, config=config)
+
+
+# ------------------------------------------------------------------------------------------------------------ result
+@dataclass
+class StageRun:
+    """One executed stage: its plan, trace and wall time (seconds, preparation included)."""
+
+    stage: Stage
+    trace: Any
+    seconds: float
+
+
+@dataclass
+class CalibrationResult:
+    """The outcome of ``calibrate_frame``.
+
+    T_cam_lidar: (4, 4) the result; T_start: where the search started (T_init or T_CAM_LIDAR_AXES); T_init: the
+    given guess or None; score / start_score: the last stage's scores of T_cam_lidar and T_start at its last level;
+    reverted: True when T_start was kept because it scored better (found_score: the score of what the search had
+    found); stages: what ran; timings: seconds.
+    """
+
+    T_cam_lidar: np.ndarray
+    T_start: np.ndarray
+    T_init: np.ndarray | None
+    score: float
+    start_score: float
+    reverted: bool
+    stages: list[StageRun]
+    timings: dict[str, float] = field(default_factory=dict)
+    T_gt: np.ndarray | None = None
+    found_score: float = float("nan")
+    refine: dict | None = None
+
+    @property
+    def method(self) -> str:
+        """e.g. ``mafreei2p-edge`` or ``mafreei2p-learned+edge`` (the calibration YAML's method)."""
+        return "mafreei2p-" + "+".join([s.stage.scorer for s in self.stages] + (["refine"] if self.refine else []))
+
+    @property
+    def iterations(self) -> int:
+        return int(sum(s.trace.n_iterations for s in self.stages))
+
+    def iteration_poses(self) -> np.ndarray:
+        """(K, 4, 4): the pose chosen after each retrieval iteration, stages chained (the seed's Table 3 rows)."""
+        Ts = [it.T_chosen for s in self.stages for it in s.trace.iterations]
+        return np.stack(Ts) if Ts else np.zeros((0, 4, 4))
+
+    def stage_summary(self) -> list[dict]:
+        out, first = [], 0
+        for s in self.stages:
+            n = s.trace.n_iterations
+            out.append({"scorer": s.stage.scorer, "role": s.stage.role, "schedule": s.stage.schedule.name,
+                        "iterations": [first, first + n], "seconds": s.seconds, "guard": dict(s.trace.guard)})
+            first += n
+        return out
+
+    def merged_trace(self):
+        """All retrieval stages as one Trace (schedule levels and iterations concatenated, e.g. ``paper+fine``);
+        its guard is the whole run's (init_score = T_start's score, final_score = the result's)."""
+        from calib_app.retrieval.schedule import Schedule
+        from calib_app.retrieval.trace import Trace
+
+        runs = self.stages
+        if len(runs) == 1 and not self.reverted and np.array_equal(runs[0].trace.T_final, self.T_cam_lidar):
+            return runs[0].trace
+        levels, iterations = [], []
+        for s in runs:
+            levels.extend(s.trace.schedule.levels)
+            iterations.extend(dataclasses.replace(it, index=len(iterations) + k)
+                              for k, it in enumerate(s.trace.iterations))
+        schedule = Schedule(name="+".join(s.trace.schedule.name for s in runs), levels=tuple(levels))
+        return Trace(method="+".join(s.trace.method for s in runs), schedule=schedule, T_init=self.T_start.copy(),
+                     T_final=self.T_cam_lidar.copy(), iterations=iterations, T_gt=self.T_gt,
+                     guard={"init_score": self.start_score, "final_score": self.score, "reverted": self.reverted},
+                     t_prepare_s=float(sum(s.trace.t_prepare_s for s in runs)))
+
+    def to_json(self, paths: dict[str, Any] | None = None) -> dict:
+        return {"T_cam_lidar": self.T_cam_lidar.tolist(), "score": self.score, "method": self.method,
+                "iterations": self.iterations, "reverted": self.reverted, "start_score": self.start_score,
+                "found_score": self.found_score,
+                "T_start": self.T_start.tolist(), "T_init": None if self.T_init is None else self.T_init.tolist(),
+                "stages": self.stage_summary(), "refine": self.refine, "timings": dict(self.timings),
+                "paths": {k: (None if v is None else str(v)) for k, v in (paths or {}).items()}}
+
+
+# --------------------------------------------------------------------------------------------------------- running
+def search_level(schedule: Any, k: int):
+    """The engine's SearchLevel of level k of ``schedule`` (what scale-aware scorers are told)."""
+    from calib_app.retrieval.scorers import SearchLevel
+
+    lv = schedule.levels[k]
+    return SearchLevel(iteration=k, n_iterations=schedule.n_iterations, rot_range_deg=lv.rot_range_deg,
+                       rot_step_deg=lv.rot_step_deg, trans_range_m=lv.trans_range_m, trans_step_m=lv.trans_step_m)
+
+
+def _flat(trace) -> bool:
+    """True when every iteration scored all its candidates the same (no information in the scores)."""
+    for it in trace.iterations:
+        s = np.asarray(it.scores)
+        s = s[np.isfinite(s)]
+        if s.size and s.max() > s.min():
+            return False
+    return True
+
+
+def _refine_function() -> Callable | None:
+    """``refine_point_to_line(scorer, prepared, T) -> result with .T_cam_lidar`` from calib_app.retrieval.refine,
+    when that module exists (the training-free scorer's continuous stage)."""
+    import importlib
+    import importlib.util
+
+    if importlib.util.find_spec("calib_app.retrieval.refine") is None:
+        return None
+    mod = importlib.import_module("calib_app.retrieval.refine")
+    return getattr(mod, "refine_point_to_line", None)
+
+
+def _is_edge_scorer(scorer) -> bool:
+    from calib_app.retrieval.edge_scorer import EdgeScorer
+
+    return isinstance(scorer, EdgeScorer)
+
+
+def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto", model: LearnedModel | None = None,
+                    schedule: Any = None, *, n_iterations: int | None = None, T_gt: np.ndarray | None = None,
+                    net_frame=None, cost_volume: Any = None, features: dict | None = None, seed: int = 0,
+                    progress: Progress | None = None, refine: bool = True,
+                    global_search: bool | None = None) -> CalibrationResult:
+    """Run the stages of ``method`` on one Frame (LiDAR-frame points, full image) and apply the guard.
+
+    T_init: (4, 4) initial T_cam_lidar or None (global search from T_CAM_LIDAR_AXES); model: the network for the
+    learned / distance scorers; schedule: see ``plan_stages``; n_iterations: run only the first levels of every
+    stage's schedule; net_frame: the network's view (default ``learned_frame(frame, model.data, seed)``; eval passes
+    the protocol's item); cost_volume: CostVolumeConfig for the feature scorers (the ablation switches);
+    features: precomputed network outputs for ``net_frame`` (skips the network); progress(done, total) per iteration;
+    refine: use calib_app.retrieval.refine after an edge fine stage when it exists; global_search: plan as
+    without an initial guess but start at T_init (eval's ``paper`` protocol), default ``T_init is None``.
+    Raises CalibrationFailed when every stage's scores were flat.
+    """
+    from calib_app.retrieval.solver import retrieve
+
+    t_all = time.perf_counter()
+    T_start = T_CAM_LIDAR_AXES.copy() if T_init is None else np.asarray(T_init, dtype=np.float64)
+    global_search = T_init is None if global_search is None else bool(global_search)
+    stages = plan_stages(method, not global_search, model is not None or features is not None, schedule)
+    if features is not None and any(s.scorer in FEATURE_SCORERS for s in stages[1:]):
+        raise ValueError("precomputed features only fit a first stage (they were computed at T_init)")
+    if n_iterations is not None:
+        stages = [dataclasses.replace(s, schedule=s.schedule.replace(
+            levels=s.schedule.levels[:max(1, min(n_iterations, s.schedule.n_iterations))])) for s in stages]
+    total = sum(s.schedule.n_iterations for s in stages)
+    done = [0]
+    runs: list[StageRun] = []
+    timings = {"views_s": 0.0, "prepare_s": 0.0, "retrieve_s": 0.0, "refine_s": 0.0}
+    T = T_start
+    last = None  # (scorer, prepared, schedule) of the last retrieval stage, for the guard
+    for stage in stages:
+        t0 = time.perf_counter()
+        if stage.scorer in FEATURE_SCORERS:
+            if net_frame is None:
+                net_frame = learned_frame(frame, model.data, seed)
+            view = net_frame
+        else:
+            view = frame
+        timings["views_s"] += time.perf_counter() - t0
+        scorer = make_scorer(stage.scorer, model, T, cost_volume, features)
+        t0 = time.perf_counter()
+        prepared = scorer.prepare(view)
+        t_prepare = time.perf_counter() - t0
+        timings["prepare_s"] += t_prepare
+
+        def step(k: int, n: int, base: int = done[0]) -> None:
+            if progress is not None:
+                progress(base + k, total)
+
+        t0 = time.perf_counter()
+        trace = retrieve(scorer, None, T, stage.schedule, prepared=prepared, T_gt=T_gt, method=stage.scorer,
+                         progress=step)
+        timings["retrieve_s"] += time.perf_counter() - t0
+        done[0] += stage.schedule.n_iterations
+        trace.t_prepare_s = t_prepare
+        runs.append(StageRun(stage, trace, time.perf_counter() - t0 + t_prepare))
+        T = trace.T_final
+        last = (scorer, prepared, stage.schedule)
+    if all(_flat(r.trace) for r in runs):
+        raise CalibrationFailed("every candidate scored the same in every iteration: no usable signal (is the scan "
+                                "in view at the start pose? check --init and the intrinsics; with a network: is the "
+                                "checkpoint trained?)")
+    refined = None
+    fn = _refine_function() if (refine and stages[-1].scorer == "edge" and stages[-1].role == "fine") else None
+    if fn is not None and _is_edge_scorer(last[0]):
+        t0 = time.perf_counter()
+        res = fn(last[0], last[1], T)
+        timings["refine_s"] = time.perf_counter() - t0
+        T_refined = np.asarray(getattr(res, "T_cam_lidar", res), dtype=np.float64)
+        refined = {"moved_from_grid": not np.array_equal(T_refined, T), "guard": dict(getattr(res, "guard", {})),
+                   "rounds": len(getattr(res, "rounds", []))}
+        T = T_refined
+    scorer, prepared, sched = last
+    final_s, start_s = np.asarray(scorer.score(prepared, np.stack([T, T_start]),
+                                               level=search_level(sched, sched.n_iterations - 1)), dtype=np.float64)
+    final_s = -np.inf if np.isnan(final_s) else float(final_s)
+    start_s = -np.inf if np.isnan(start_s) else float(start_s)
+    found_s = final_s
+    reverted = bool(start_s > final_s) and not np.array_equal(T, T_start)
+    if reverted:
+        T = T_start
+    elif np.array_equal(T, T_start) and any(r.trace.guard.get("reverted") for r in runs):
+        reverted = True  # a stage's own guard already went back to the start
+        found_s = min(float(r.trace.guard.get("final_score", final_s)) for r in runs if r.trace.guard.get("reverted"))
+    timings["total_s"] = time.perf_counter() - t_all
+    return CalibrationResult(T_cam_lidar=np.array(T, dtype=np.float64, copy=True), T_start=T_start.copy(),
+                             T_init=None if T_init is None else T_start.copy(),
+                             score=start_s if reverted else final_s, start_score=start_s, reverted=reverted,
+                             stages=runs, timings=timings,
+                             T_gt=None if T_gt is None else np.asarray(T_gt, dtype=np.float64), found_score=found_s,
+                             refine=refined)
+
+
+# ------------------------------------------------------------------------------------------------------------- job
+def check_output(path: str | Path, suffixes: tuple[str, ...], what: str) -> Path:
+    """An output path we may write: the right extension, not a folder, and a parent that is (or can be made) a
+    folder. Missing parent folders are created when writing."""
+    path = Path(path)
+    if path.suffix.lower() not in suffixes:
+        raise InputError(path, f"{what} must end in {' or '.join(suffixes)}")
+    if path.is_dir():
+        raise InputError(path, f"{what} is a folder; give a file name")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputError(path, f"cannot create it: {parent} is not a folder")
+            break
+    return path
+
+
+def _save_trace(result: CalibrationResult, path: Path) -> Path:
+    """The merged trace (.npz + .json); the JSON summary also gets the stage list (which iterations each ran)."""
+    from calib_app.io.atomic import atomic_write_text
+
+    result.merged_trace().save(path)
+    summary_path = path.with_suffix(".json")
+    summary = json.loads(summary_path.read_text())
+    summary["stages"] = result.stage_summary()
+    summary["reverted"] = result.reverted
+    atomic_write_text(summary_path, json.dumps(summary, indent=1, allow_nan=True) + "\n")
+    return summary_path
+
+
+def run_calibrate(cloud: str | Path, image: str | Path, intrinsics: str | Path, out: str | Path,
+                  init: str | Path | None = None, method: str = "auto", checkpoint: str | Path | None = None,
+                  schedule: str | None = None, trace: str | Path | None = None,
+                  progress: Progress | None = None) -> tuple[CalibrationResult, dict[str, Any]]:
+    """The whole ``calib-app calibrate`` job. Every input is read and checked before anything is written.
+
+    Returns (result, paths) where paths = {out, trace, trace_json, inputs...}. Raises InputError (bad input,
+    nothing written) or CalibrationFailed (nothing written)."""
+    from calib_app.io.calibration import Calibration, make_provenance, write_calibration
+    from calib_app.retrieval.schedule import load_schedule
+
+    out = check_output(out, (".yaml", ".yml"), "--out")
+    trace_path = None if trace is None else check_output(trace, (".npz",), "--trace")
+    if trace_path is not None and (trace_path.resolve() == out.resolve()
+                                   or trace_path.with_suffix(".json").resolve() == out.resolve()):
+        raise InputError(trace_path, "--trace and its .json summary must differ from --out")
+    if method not in METHODS:
+        raise InputError(None, f"unknown --method {method!r}; expected one of {', '.join(METHODS)}")
+    sched = None if schedule is None else load_schedule(schedule)
+    inputs = load_inputs(cloud, image, intrinsics, init)
+    ckpt = resolve_checkpoint(method, checkpoint, inputs.T_init is not None)
+    model = None if ckpt is None else load_learned_model(ckpt)
+    plan = plan_stages(method, inputs.T_init is not None, model is not None, sched)
+    if checkpoint is not None and not any(s.scorer in FEATURE_SCORERS for s in plan):
+        print(f"calib-app calibrate: note: --checkpoint is not used by --method {method}"
+              f"{' with --init' if inputs.T_init is not None else ''}", file=sys.stderr)
+    t0 = time.perf_counter()
+    result = calibrate_frame(inputs.frame(), inputs.T_init, method, model, sched, progress=progress)
+    paths: dict[str, Any] = {"out": str(out), "trace": None, "trace_json": None, **inputs.paths,
+                             "checkpoint": None if ckpt is None else str(ckpt)}
+    if trace_path is not None:
+        paths["trace_json"] = str(_save_trace(result, trace_path))
+        paths["trace"] = str(trace_path)
+    provenance = make_provenance(
+        {k: v for k, v in {**inputs.paths, "checkpoint": paths["checkpoint"]}.items() if v is not None},
+        command="calibrate", method_requested=method, stages=result.stage_summary(), reverted=result.reverted,
+        start_score=result.start_score, T_start=result.T_start.tolist(), refine=result.refine,
+        seconds=time.perf_counter() - t0,
+        trace=paths["trace"])
+    write_calibration(out, Calibration(result.T_cam_lidar, inputs.camera, method=result.method, score=result.score,
+                                       provenance=provenance))
+    return result, paths
+
+
+# ------------------------------------------------------------------------------------------- perturbation study
+def perturbation_study(frames: list[tuple[str, str, str, str]], n: int = 10, rotation_deg: float = 2.0,
+                       translation_m: float = 0.1, seed: int = 0, method: str = "edge",
+                       schedule: str | None = None, workdir: str | Path | None = None) -> dict:
+    """Run ``calib-app calibrate --init <perturbed truth>`` (the CLI itself, in this process) ``n`` times per frame.
+
+    frames: (name, cloud, image, intrinsics) with the truth read from the intrinsics file as an extrinsic (KITTI
+    calib files hold both). Perturbation k of frame f: roll, pitch, yaw each U(+-rotation_deg) and x, y, z each
+    U(+-translation_m), applied in the camera frame (T_init = T_delta @ T_true), from default_rng([seed, f, k]).
+    Returns {"frames": {name: {"runs": [...], "median_rot_deg", "median_trans_cm", "max_rot_deg",
+    "max_trans_cm", "worse_than_start"}}, "settings": {...}}; errors are geodesic degrees and |dt| in cm.
+    """
+    import tempfile
+
+    from calib_app.cli import main
+    from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
+    from calib_app.geometry.se3 import T_from_xyz_rpy
+    from calib_app.io.calibration import read_calibration
+    from calib_app.io.extrinsics import read_extrinsic
+
+    out: dict[str, Any] = {"settings": {"n": n, "rotation_deg": rotation_deg, "translation_m": translation_m,
+                                        "seed": seed, "method": method, "schedule": schedule}, "frames": {}}
+    with tempfile.TemporaryDirectory(dir=workdir) as tmp:
+        for f, (name, cloud, image, intrinsics) in enumerate(frames):
+            T_true = read_extrinsic(intrinsics)
+            runs = []
+            for k in range(n):
+                rng = np.random.default_rng([seed, f, k])
+                T_delta = T_from_xyz_rpy(rng.uniform(-translation_m, translation_m, 3),
+                                         np.radians(rng.uniform(-rotation_deg, rotation_deg, 3)))
+                T_init = T_delta @ T_true
+                init_path = Path(tmp) / f"{name}_{k}_init.txt"
+                init_path.write_text("\n".join(" ".join(repr(float(x)) for x in row) for row in T_init) + "\n")
+                out_path = Path(tmp) / f"{name}_{k}.yaml"
+                argv = ["calibrate", "--cloud", str(cloud), "--image", str(image), "--intrinsics", str(intrinsics),
+                        "--init", str(init_path), "--method", method, "--out", str(out_path)]
+                if schedule is not None:
+                    argv += ["--schedule", schedule]
+                t0 = time.perf_counter()
+                rc = main(argv)
+                seconds = time.perf_counter() - t0
+                if rc != 0:
+                    runs.append({"k": k, "rc": rc})
+                    continue
+                cal = read_calibration(out_path)
+                T = cal.T_cam_lidar
+                runs.append({"k": k, "rc": rc, "seconds": seconds, "score": cal.score,
+                             "reverted": bool(cal.provenance.get("reverted")),
+                             "start_rot_deg": float(rre_geodesic_deg(T_init, T_true)),
+                             "start_trans_cm": 100 * float(rte_m(T_init, T_true)),
+                             "rot_deg": float(rre_geodesic_deg(T, T_true)),
+                             "trans_cm": 100 * float(rte_m(T, T_true))})
+            ok = [r for r in runs if r["rc"] == 0]
+            rot = np.array([r["rot_deg"] for r in ok])
+            tr = np.array([r["trans_cm"] for r in ok])
+            worse = sum(r["rot_deg"] > r["start_rot_deg"] or r["trans_cm"] > r["start_trans_cm"] for r in ok)
+            nan = float("nan")
+            out["frames"][name] = {
+                "runs": runs, "ok": len(ok), "reverted": sum(r["reverted"] for r in ok),
+                "median_rot_deg": float(np.median(rot)) if ok else nan, "max_rot_deg": float(rot.max()) if ok else nan,
+                "median_trans_cm": float(np.median(tr)) if ok else nan, "max_trans_cm": float(tr.max()) if ok else nan,
+                "start_median_rot_deg": float(np.median([r["start_rot_deg"] for r in ok])) if ok else nan,
+                "start_median_trans_cm": float(np.median([r["start_trans_cm"] for r in ok])) if ok else nan,
+                "worse_than_start": int(worse)}
+    return out
+
+
+def _study_main(argv: list[str] | None = None) -> int:
+    """``python -m calib_app.calibrate FRAME_DIR... [--n 10] [--json out.json]``: the perturbation study on KITTI
+    object-layout frame folders (DIR/velodyne/ID.bin, DIR/image_2/ID.png, DIR/calib/ID.txt, ID = the folder name)."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m calib_app.calibrate", description=_study_main.__doc__)
+    p.add_argument("frames", nargs="+", help="KITTI object-layout frame folders")
+    p.add_argument("--n", type=int, default=10)
+    p.add_argument("--rotation-deg", type=float, default=2.0)
+    p.add_argument("--translation-m", type=float, default=0.1)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--method", default="edge")
+    p.add_argument("--schedule")
+    p.add_argument("--json")
+    a = p.parse_args(argv)
+    frames = []
+    for d in map(Path, a.frames):
+        i = d.name
+        frames.append((i, str(d / "velodyne" / f"{i}.bin"), str(d / "image_2" / f"{i}.png"),
+                       str(d / "calib" / f"{i}.txt")))
+    res = perturbation_study(frames, a.n, a.rotation_deg, a.translation_m, a.seed, a.method, a.schedule)
+    print(f"{'frame':<8} {'runs':>4} {'start med':>16} {'median':>16} {'max':>16} {'worse':>5} {'reverted':>8}")
+    for name, r in res["frames"].items():
+        print(f"{name:<8} {r['ok']:>4} {r['start_median_rot_deg']:7.3f}° {r['start_median_trans_cm']:5.2f} cm "
+              f"{r['median_rot_deg']:7.3f}° {r['median_trans_cm']:5.2f} cm {r['max_rot_deg']:7.3f}° "
+              f"{r['max_trans_cm']:5.2f} cm {r['worse_than_start']:>5} {r['reverted']:>8}")
+    if a.json:
+        from calib_app.io.atomic import atomic_write_text
+
+        atomic_write_text(a.json, json.dumps(res, indent=1, allow_nan=True) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_study_main())

@@ -1,0 +1,315 @@
+"""The eval job: run the calibrate pipeline over a protocol's pairs and report the seed's metrics.
+
+For each pair of a ``paper`` or ``calib`` PairDataset (calib_app.data.protocol) the search starts where the protocol
+puts it (the identity in the cloud frame, i.e. T_cam_lidar_init = T_cloud_lidar) and runs
+``calib_app.calibrate.calibrate_frame``: the ``paper`` protocol plans as a run without an initial guess (global
+retrieval, paper schedule), ``calib`` as one with it (fine schedule). Inputs per scorer as in calibrate: the
+learned/distance scorers get the protocol's own item (voxelised, sampled, resized and cropped, exactly what the
+network is evaluated on), the edge scorer the pair's whole scan and full image (its edge detector needs the scan
+order and the full resolution) with the same initial guess and truth.
+
+Errors are computed in the protocol's frame (T_cam_cloud, as CorrI2P/CFI2P do): RTE (m), RRE as the sum of absolute
+Euler angles (deg) and as the geodesic angle (deg); RR = share with RTE < 5 m and RRE < 10 deg; mean +- std over
+the successful pairs; medians (and maxima) over all pairs, which is what calibration users look at. "after
+iteration k" rows use the pose each trace chose at iteration k (stages chained), the seed's Table 3.
+``ablation`` reruns the learned stage with the cost-volume switches of the seed's ablation, cumulative:
+baseline (no ZOIF, no W2d, no W3d), +ZOIF, +W2d, +W3d (= the full model), on the same network features.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from calib_app.errors import InputError
+
+TABLE3_ITERATIONS = (1, 3, 5, 7, 9)
+ABLATION = (("baseline", dict(zoif=False, use_w2d=False, use_w3d=False)),
+            ("+ZOIF", dict(zoif=True, use_w2d=False, use_w3d=False)),
+            ("+W2d", dict(zoif=True, use_w2d=True, use_w3d=False)),
+            ("+W3d", dict(zoif=True, use_w2d=True, use_w3d=True)))
+CSV_FIELDS = ("variant", "method", "index", "sequence", "frame", "camera", "success", "rte_m", "rre_deg", "rre_geodesic_deg",
+              "roll_deg", "pitch_deg", "yaw_deg", "x_m", "y_m", "z_m", "init_rte_m", "init_rre_geodesic_deg",
+              "score", "start_score", "reverted", "failed", "iterations", "seconds")
+
+
+@dataclass
+class EvalReport:
+    """What ``evaluate`` returns: the run's settings, one summary per variant, and per-pair rows (CSV_FIELDS)."""
+
+    settings: dict[str, Any]
+    summaries: dict[str, dict[str, Any]]
+    rows: list[dict[str, Any]] = field(default_factory=list)
+
+    def to_json(self) -> dict:
+        return {"settings": self.settings, "summaries": self.summaries}
+
+
+# -------------------------------------------------------------------------------------------------------- metrics
+def summarize(T_pred: np.ndarray, T_gt: np.ndarray) -> dict[str, float]:
+    """registration_summary (RR, mean/std over successes) plus medians and maxima over all pairs, for (B, 4, 4)."""
+    from calib_app.geometry.metrics import registration_summary, rre_geodesic_deg, rte_m
+
+    out = registration_summary(T_pred, T_gt)
+    rte = rte_m(T_pred, T_gt)
+    geo = rre_geodesic_deg(T_pred, T_gt)
+    nan = float("nan")
+    out.update(rte_cm_median=float(np.median(rte)) * 100 if rte.size else nan,
+               rte_cm_max=float(rte.max()) * 100 if rte.size else nan,
+               rre_geodesic_deg_median=float(np.median(geo)) if geo.size else nan,
+               rre_geodesic_deg_max=float(geo.max()) if geo.size else nan)
+    return out
+
+
+def iteration_rows(T_after: np.ndarray, T_gt: np.ndarray, stage_ends: list[int]) -> list[dict]:
+    """Summaries after iterations 1, 3, 5, 7, 9 and at each stage's end. T_after: (B, K, 4, 4)."""
+    K = T_after.shape[1]
+    ks = sorted({k for k in TABLE3_ITERATIONS if k <= K} | {k for k in stage_ends if 1 <= k <= K})
+    return [{"iteration": k, **summarize(T_after[:, k - 1], T_gt)} for k in ks]
+
+
+# ------------------------------------------------------------------------------------------------------- the job
+def check_data(data: str | Path) -> Path:
+    data = Path(data)
+    if not data.exists():
+        raise InputError(data, "no such folder")
+    if not data.is_dir():
+        raise InputError(data, "not a folder (expected a dataset in the KITTI Odometry layout)")
+    seq = data / "sequences"
+    if not seq.is_dir() or not any(p.is_dir() and p.name.isdigit() for p in seq.iterdir()):
+        raise InputError(data, "no sequences found (expected sequences/NN/{velodyne,image_2,calib.txt})")
+    return data
+
+
+def _item_frame(item: dict):
+    """The protocol's item as an engine Frame with its points back in the LiDAR frame."""
+    from calib_app.geometry.camera import PinholeCamera
+    from calib_app.geometry.se3 import apply, invert
+    from calib_app.retrieval.scorers import Frame
+
+    T_cloud_lidar = item["T_cloud_lidar"].numpy()
+    img = (item["image"].permute(1, 2, 0).numpy() * 255.0).round().astype(np.uint8)  # (h, w, 3)
+    cam = PinholeCamera(img.shape[1], img.shape[0], item["K"].numpy())
+    pts = apply(invert(T_cloud_lidar), item["points"].numpy().astype(np.float64)).astype(np.float32)  # (N, 3)
+    return Frame(points=pts, image=img, camera=cam, intensity=item["intensity"].numpy())
+
+
+def _raw_frame(dataset, i: int):
+    from calib_app.geometry.camera import PinholeCamera
+    from calib_app.retrieval.scorers import Frame
+
+    points, intensity, image, K, _ = dataset.index.load(i)
+    return Frame(points=points, image=image, camera=PinholeCamera(image.shape[1], image.shape[0], K),
+                 intensity=intensity)
+
+
+def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | None = None, protocol: str = "paper",
+             split: str = "test", limit: int | None = None, iterations: int | None = None, ablation: bool = False,
+             size: str | None = None, schedule: str | None = None, rotation_deg: float | None = None,
+             translation_m: float | None = None, seed: int = 0, progress: bool = True) -> EvalReport:
+    """Evaluate ``method`` on the pairs of ``data`` under ``protocol``; see the module docstring.
+
+    size: the protocol size (paper/small), default the checkpoint's training size, else paper; rotation_deg /
+    translation_m: the calib protocol's per-axis perturbation bounds (default +-10 deg, +-0.5 m); seed: the
+    protocol's test transforms. Raises InputError for bad inputs (before any pair is run).
+    """
+    from tqdm import tqdm
+
+    from calib_app.calibrate import (FEATURE_SCORERS, METHODS, CalibrationFailed, calibrate_frame,
+                                     load_learned_model, plan_stages, resolve_checkpoint)
+    from calib_app.data.protocol import PROTOCOL_SIZES, PROTOCOLS, PairDataset, protocol_config
+    from calib_app.geometry.metrics import per_axis_errors, rre_euler_sum_deg, rre_geodesic_deg, rte_m
+    from calib_app.geometry.se3 import invert
+    from calib_app.retrieval.cost_volume import CostVolumeConfig
+    from calib_app.retrieval.schedule import load_schedule
+    from calib_app.retrieval.scorers import run_backbone
+    from calib_app.calibrate import PointsInStartFrame
+
+    root = check_data(data)
+    if method not in METHODS:
+        raise InputError(None, f"unknown --method {method!r}; expected one of {', '.join(METHODS)}")
+    if protocol not in PROTOCOLS:
+        raise InputError(None, f"unknown --protocol {protocol!r}; expected one of {', '.join(PROTOCOLS)}")
+    if split not in ("train", "test", "all"):
+        raise InputError(None, f"unknown --split {split!r}; expected train, test or all")
+    if size is not None and size not in PROTOCOL_SIZES:
+        raise InputError(None, f"unknown --size {size!r}; expected one of {', '.join(PROTOCOL_SIZES)}")
+    if limit is not None and limit < 1:
+        raise InputError(None, f"--limit must be >= 1, got {limit}")
+    if iterations is not None and iterations < 1:
+        raise InputError(None, f"--iterations must be >= 1, got {iterations}")
+    for name, v in (("rotation", rotation_deg), ("translation", translation_m)):
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise InputError(None, f"the calib protocol's {name} bound must be > 0, got {v}")
+    has_init = protocol == "calib"
+    sched = None if schedule is None else load_schedule(schedule)
+    ckpt = resolve_checkpoint(method, checkpoint, has_init)
+    if ablation and ckpt is None:
+        raise InputError(None, "--ablation switches the learned scorer's cost volume: it needs a checkpoint")
+    model = None if ckpt is None else load_learned_model(ckpt)
+    stages = plan_stages(method, has_init, model is not None, sched)
+    if ablation and stages[0].scorer != "learned":
+        raise InputError(None, f"--ablation needs the learned scorer as the first stage; --method {method} runs "
+                               f"{'+'.join(s.scorer for s in stages)}")
+    changes: dict[str, Any] = {"seed": seed}
+    if rotation_deg is not None:
+        changes["calib_rotation_deg"] = float(rotation_deg)
+    if translation_m is not None:
+        changes["calib_translation_m"] = float(translation_m)
+    if size is None and model is not None:
+        cfg = model.data.replace(protocol=protocol, **changes)
+    else:
+        cfg = protocol_config(protocol, size or "paper", **changes)
+    dataset = PairDataset(root, cfg, split, limit)  # InputError when the split has no pairs
+    uses_features = any(s.scorer in FEATURE_SCORERS for s in stages)
+    uses_raw = any(s.scorer not in FEATURE_SCORERS for s in stages)
+    variants = ABLATION if ablation else (("result", {}),)
+
+    n = len(dataset)
+    rows: list[dict] = []
+    per_variant: dict[str, dict[str, list]] = {name: {"pred": [], "after": []} for name, _ in variants}
+    gts, inits, stage_ends = [], [], []
+    t_run = time.perf_counter()
+    for i in tqdm(range(n), desc="eval", unit="pair", file=sys.stderr, disable=not progress):
+        item = dataset[i]
+        T_cloud_lidar = item["T_cloud_lidar"].numpy()
+        T_gt_cloud = item["T_cam_cloud"].numpy()
+        T_gt_lidar = item["T_cam_lidar"].numpy()
+        to_cloud = invert(T_cloud_lidar)
+        raw = _raw_frame(dataset, i) if uses_raw else None
+        net = _item_frame(item) if uses_features else None
+        feats = None
+        if ablation:
+            feats = run_backbone(PointsInStartFrame(model.model.features, T_cloud_lidar), net)
+        gts.append(T_gt_cloud)
+        inits.append(np.eye(4))
+        for name, switches in variants:
+            t0 = time.perf_counter()
+            failed = False
+            try:
+                res = calibrate_frame(raw if raw is not None else net, T_cloud_lidar, method, model, sched,
+                                      n_iterations=iterations, T_gt=T_gt_lidar, net_frame=net,
+                                      cost_volume=CostVolumeConfig(**switches) if switches else None,
+                                      features=feats, seed=seed, global_search=not has_init)
+                T_pred = res.T_cam_lidar @ to_cloud
+                after = res.iteration_poses() @ to_cloud
+                info = dict(method=res.method, score=res.score, start_score=res.start_score,
+                            reverted=res.reverted, iterations=res.iterations)
+                if not stage_ends:
+                    stage_ends = [s["iterations"][1] for s in res.stage_summary()]
+            except CalibrationFailed:
+                failed = True
+                T_pred = np.eye(4)
+                K = sum(s.schedule.n_iterations if iterations is None else min(iterations, s.schedule.n_iterations)
+                        for s in stages)
+                after = np.repeat(T_pred[None], K, axis=0)
+                info = dict(method="", score=float("nan"), start_score=float("nan"), reverted=False, iterations=K)
+            per_variant[name]["pred"].append(T_pred)
+            per_variant[name]["after"].append(after)
+            axes = per_axis_errors(T_pred, T_gt_cloud)
+            rte, rre = float(rte_m(T_pred, T_gt_cloud)), float(rre_euler_sum_deg(T_pred, T_gt_cloud))
+            rows.append({"variant": name, "index": i, "sequence": item["sequence"], "frame": item["frame"],
+                         "camera": item["camera"], "success": bool(rte < 5.0 and rre < 10.0), "rte_m": rte,
+                         "rre_deg": rre, "rre_geodesic_deg": float(rre_geodesic_deg(T_pred, T_gt_cloud)),
+                         **{k: float(v) for k, v in axes.items()},
+                         "init_rte_m": float(rte_m(np.eye(4), T_gt_cloud)),
+                         "init_rre_geodesic_deg": float(rre_geodesic_deg(np.eye(4), T_gt_cloud)),
+                         **info, "failed": failed, "seconds": time.perf_counter() - t0})
+    T_gt = np.stack(gts)
+    summaries: dict[str, dict] = {"start": {**summarize(np.stack(inits), T_gt), "per_iteration": []}}
+    for name, _ in variants:
+        pred = np.stack(per_variant[name]["pred"])
+        after = np.stack(per_variant[name]["after"])  # (B, K, 4, 4)
+        summaries[name] = {**summarize(pred, T_gt), "per_iteration": iteration_rows(after, T_gt, stage_ends),
+                           "reverted": int(sum(r["reverted"] for r in rows if r["variant"] == name)),
+                           "failed": int(sum(r["failed"] for r in rows if r["variant"] == name))}
+    settings = {"data": str(root), "protocol": protocol, "split": split, "size": size, "pairs": n,
+                "method": method, "methods": sorted({r["method"] for r in rows if r["method"]}), "stages": [{"scorer": s.scorer, "role": s.role, "schedule": s.schedule.name}
+                                             for s in stages],
+                "checkpoint": None if ckpt is None else str(ckpt), "iterations": iterations, "ablation": ablation,
+                "seed": seed, "num_points": cfg.num_points, "crop": list(cfg.crop), "resize": cfg.resize,
+                "calib_rotation_deg": cfg.calib_rotation_deg if has_init else None,
+                "calib_translation_m": cfg.calib_translation_m if has_init else None,
+                "seconds": time.perf_counter() - t_run}
+    return EvalReport(settings, summaries, rows)
+
+
+# --------------------------------------------------------------------------------------------------------- output
+def _pm(mean: float, std: float, digits: int) -> str:
+    if math.isnan(mean):
+        return "-"
+    return f"{mean:.{digits}f} ± {std:.{digits}f}"
+
+
+def format_report(report: EvalReport) -> str:
+    """The tables that ``calib-app eval`` prints."""
+    s = report.settings
+    stages = " then ".join(f"{st['scorer']} ({st['schedule']})" for st in s["stages"])
+    ran = f" [{', '.join(s['methods'])}]" if s.get("methods") else ""
+    lines = [f"eval: {s['pairs']} pairs of {s['data']} ({s['split']} split), protocol {s['protocol']}, "
+             f"method {s['method']}: {stages}{ran}; {s['seconds']:.1f} s"]
+    if s["protocol"] == "calib":
+        lines[0] += f"; start perturbation ±{s['calib_rotation_deg']:g}° / ±{s['calib_translation_m']:g} m per axis"
+    head = f"{'':<10} {'RR':>7}  {'RTE (m)':>15}  {'RRE (°, Euler sum)':>18}  {'RRE geodesic (°)':>16}  " \
+           f"{'median rot (°)':>14}  {'median trans (cm)':>17}"
+    lines += ["", "success: RTE < 5 m and RRE < 10°; mean ± std over the successful pairs, medians over all", head]
+    for name, sm in report.summaries.items():
+        lines.append(f"{name:<10} {100 * sm['rr']:6.2f}%  {_pm(sm['rte_m_mean'], sm['rte_m_std'], 3):>15}  "
+                     f"{_pm(sm['rre_deg_mean'], sm['rre_deg_std'], 3):>18}  "
+                     f"{_pm(sm['rre_geodesic_deg_mean'], sm['rre_geodesic_deg_std'], 3):>16}  "
+                     f"{sm['rre_geodesic_deg_median']:>14.3f}  {sm['rte_cm_median']:>17.2f}")
+    if s["protocol"] == "calib":
+        for name, sm in report.summaries.items():
+            if name == "start":
+                continue
+            lines.append(f"{name}: median {sm['rre_geodesic_deg_median']:.3f}° / {sm['rte_cm_median']:.2f} cm, "
+                         f"max {sm['rre_geodesic_deg_max']:.3f}° / {sm['rte_cm_max']:.2f} cm over all pairs")
+    for name, sm in report.summaries.items():
+        if name == "start":
+            continue
+        extra = [f"{sm[k]} {k}" for k in ("reverted", "failed") if sm.get(k)]
+        if extra:
+            lines.append(f"{name}: {', '.join(extra)} (kept the start)")
+        if not sm["per_iteration"]:
+            continue
+        note = " (grid iterations only; the result row above also includes the refinement)" \
+            if any("+refine" in m for m in s.get("methods", [])) else ""
+        lines += ["", f"after iteration ({name}){note}",
+                  f"{'iteration':>9} {'RR':>7}  {'RTE (m)':>15}  {'RRE (°)':>15}  "
+                  f"{'RRE geo (°)':>15}  {'median rot (°)':>14}  {'median cm':>9}"]
+        for r in sm["per_iteration"]:
+            lines.append(f"{r['iteration']:>9} {100 * r['rr']:6.2f}%  {_pm(r['rte_m_mean'], r['rte_m_std'], 3):>15}  "
+                         f"{_pm(r['rre_deg_mean'], r['rre_deg_std'], 3):>15}  "
+                         f"{_pm(r['rre_geodesic_deg_mean'], r['rre_geodesic_deg_std'], 3):>15}  "
+                         f"{r['rre_geodesic_deg_median']:>14.3f}  {r['rte_cm_median']:>9.2f}")
+    return "\n".join(lines)
+
+
+def rows_csv(rows: list[dict]) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=CSV_FIELDS, extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: (f"{v:.9g}" if isinstance(v, float) else v) for k, v in r.items()})
+    return buf.getvalue()
+
+
+def write_outputs(report: EvalReport, json_path: str | Path | None, csv_path: str | Path | None) -> list[Path]:
+    """Write the JSON metrics and the per-pair CSV atomically; returns the written paths."""
+    from calib_app.io.atomic import atomic_write_text
+
+    written = []
+    if json_path is not None:
+        written.append(atomic_write_text(json_path, json.dumps(report.to_json(), indent=1, allow_nan=True) + "\n"))
+    if csv_path is not None:
+        written.append(atomic_write_text(csv_path, rows_csv(report.rows)))
+    return [Path(p) for p in written]

@@ -1,0 +1,386 @@
+"""calib_app.calibrate and ``calib-app calibrate``: stage plans, the network's view, end-to-end runs on a synthetic
+frame (files in, calibration YAML / trace / JSON out), the never-worse guard, and bad inputs (exit 2, nothing
+written).
+
+End-to-end runs that must *recover* the truth use a stand-in scorer registered as ``edge`` (minus the mean 3-D
+distance of the scan's points to where the true extrinsic puts them): it isolates the job's wiring (files, frames,
+starting poses, schedules, composition of stages, outputs) from the quality of the training-free scorer, which its
+own tests and the KITTI study measure. The real edge and learned scorers run through the same command below.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from calib_app.calibrate import (T_CAM_LIDAR_AXES, PointsInStartFrame, default_fine_schedule, learned_frame,
+                                 plan_stages, undistorted_image)
+from calib_app.cli import main
+from calib_app.errors import InputError
+from calib_app.geometry.camera import PinholeCamera
+from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
+from calib_app.geometry.se3 import T_from_xyz_rpy, apply, invert, make_T, rot_z
+from calib_app.io.calibration import read_calibration
+from calib_app.io.clouds import Cloud, write_cloud
+from calib_app.io.images import write_image
+from calib_app.retrieval import scorers as scorer_registry
+from calib_app.retrieval.trace import Trace
+
+YAW = np.radians(100.0)  # the synthetic LiDAR is mounted turned by 100 deg about its z axis
+
+
+# --------------------------------------------------------------------------------------------------------- inputs
+def _camera_info(cam: PinholeCamera) -> str:
+    K = cam.K.reshape(-1).tolist()
+    return textwrap.dedent(f"""\
+        image_width: {cam.width}
+        image_height: {cam.height}
+        camera_matrix: {{rows: 3, cols: 3, data: {K}}}
+        distortion_model: plumb_bob
+        distortion_coefficients: {{rows: 1, cols: 5, data: [0, 0, 0, 0, 0]}}
+        """)
+
+
+def _matrix_text(T: np.ndarray) -> str:
+    return "\n".join(" ".join(repr(float(x)) for x in row) for row in T) + "\n"
+
+
+@pytest.fixture(scope="module")
+def synth(tmp_path_factory) -> dict:
+    """One simulated frame (calib_app.synth, half KITTI size, every other LiDAR column) written as files, with the
+    LiDAR turned by YAW about its z axis (so a global search has something to find)."""
+    from calib_app.synth.generate import make_demo_frame
+    from calib_app.synth.sensors import CAMERAS, LIDARS
+
+    d = tmp_path_factory.mktemp("synth")
+    f = make_demo_frame(0, lidar=LIDARS["hdl64"].reduced(1, 2), camera=CAMERAS["kitti"].resized(620, 188))
+    R = make_T(rot_z(YAW), np.zeros(3))  # p_old = R p_new
+    points = apply(invert(R), f.points).astype(np.float32)
+    T_true = f.T_cam_lidar @ R
+    write_cloud(d / "scan.bin", Cloud(points, f.intensity))
+    write_image(d / "image.png", f.image)
+    (d / "camera_info.yaml").write_text(_camera_info(f.camera))
+    rng = np.random.default_rng(7)
+    T_init = T_from_xyz_rpy(rng.uniform(-0.05, 0.05, 3), np.radians(rng.uniform(-2, 2, 3))) @ T_true
+    (d / "init.txt").write_text(_matrix_text(T_init))
+    return {"dir": d, "cloud": d / "scan.bin", "image": d / "image.png", "intrinsics": d / "camera_info.yaml",
+            "init": d / "init.txt", "T_true": T_true, "T_init": T_init, "points": points, "camera": f.camera}
+
+
+def _argv(s: dict, out: Path, *extra: str, init: bool = True) -> list[str]:
+    argv = ["calibrate", "--cloud", str(s["cloud"]), "--image", str(s["image"]), "--intrinsics", str(s["intrinsics"]),
+            "--out", str(out)]
+    if init:
+        argv += ["--init", str(s["init"])]
+    return argv + list(extra)
+
+
+class TruthDistance:
+    """Stand-in scorer: minus the mean distance (m) between T_cand p and T_true p over a subset of the scan."""
+
+    name = "edge"
+
+    def __init__(self, T_true: np.ndarray):
+        self.T_true = T_true
+
+    def prepare(self, frame):
+        p = np.asarray(frame.points[::40], dtype=np.float64)
+        return p, apply(self.T_true, p)
+
+    def score(self, prepared, T_cand, level=None):
+        p, target = prepared
+        return -np.linalg.norm(apply(np.asarray(T_cand), p) - target, axis=-1).mean(axis=-1)
+
+
+@pytest.fixture
+def truth_scorer(synth, monkeypatch):
+    monkeypatch.setitem(scorer_registry._REGISTRY, "edge", lambda **kw: TruthDistance(synth["T_true"]))
+
+
+@pytest.fixture
+def no_shipped_checkpoint(monkeypatch, tmp_path):
+    monkeypatch.setattr("calib_app.calibrate.SHIPPED_CHECKPOINT", tmp_path / "absent" / "mafree_small_synth.pt")
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory) -> Path:
+    """A randomly initialised small MaFreeI2P saved the way ``calib-app train`` saves it."""
+    from calib_app.model.mafree import build_model
+    from calib_app.train import save_checkpoint, train_preset
+
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("ckpt") / "random_small.pt"
+    save_checkpoint(path, build_model("small"), train_preset("small"), None, 3, 0, 0, 0, [])
+    return path
+
+
+# ---------------------------------------------------------------------------------------------------------- plans
+def test_plans_follow_the_method_table():
+    def names(method, has_init, has_model):
+        return [(s.scorer, s.schedule.name, s.role) for s in plan_stages(method, has_init, has_model)]
+
+    edge_fine = default_fine_schedule("edge").name  # the edge scorer's own plan when it has one
+    assert names("auto", False, True) == [("learned", "paper", "global"), ("edge", edge_fine, "fine")]
+    assert names("auto", False, False) == [("edge", "paper", "global"), ("edge", edge_fine, "fine")]
+    assert names("auto", True, True) == [("edge", edge_fine, "fine")]
+    assert names("edge", True, False) == [("edge", edge_fine, "fine")]
+    assert names("edge", False, False) == [("edge", "paper", "global")]
+    assert names("learned", True, True) == [("learned", "fine", "fine")]
+    assert names("distance", False, True) == [("distance", "paper", "global")]
+    assert [s.schedule.name for s in plan_stages("auto", False, True, "fine")] == ["paper", "fine"]
+    assert [s.schedule.name for s in plan_stages("edge", True, False, "paper")] == ["paper"]
+
+
+def test_the_fine_stage_takes_the_scorers_own_schedule_when_it_has_one(monkeypatch):
+    import calib_app.retrieval.edge_scorer as edge_scorer
+
+    monkeypatch.setattr(edge_scorer, "fine_schedule", lambda: "paper", raising=False)
+    assert default_fine_schedule("edge").name == "paper"
+    monkeypatch.delattr(edge_scorer, "fine_schedule")
+    assert default_fine_schedule("edge").name == "fine"
+    assert default_fine_schedule("learned").name == "fine"  # no calib_app.retrieval.learned_scorer module
+    with pytest.raises(InputError, match="unknown --method 'magic'"):
+        plan_stages("magic", True, True)
+    with pytest.raises(InputError, match="needs a model checkpoint"):
+        plan_stages("learned", True, False)
+
+
+def test_global_start_looks_along_lidar_x_with_z_up():
+    p_cam = apply(T_CAM_LIDAR_AXES, np.array([[10.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]))
+    assert np.allclose(p_cam, [[0, 0, 10], [-1, 0, 0], [0, -1, 0]])  # forward, left -> -x, up -> -y
+
+
+# ------------------------------------------------------------------------------------------------- network's view
+def test_learned_frame_matches_the_protocol_sizes_and_undistorts():
+    from calib_app.data.protocol import protocol_config
+    from calib_app.retrieval.scorers import Frame
+
+    rng = np.random.default_rng(0)
+    K = np.array([[500.0, 0, 511.5], [0, 500.0, 159.5], [0, 0, 1]])
+    cam = PinholeCamera(1024, 320, K, "plumb_bob", [-0.2, 0.05, 0, 0, 0])
+    image = rng.integers(0, 255, (320, 1024, 3), dtype=np.uint8)
+    frame = Frame(rng.uniform(-20, 20, (5000, 3)).astype(np.float32), image, cam, rng.uniform(0, 1, 5000))
+    data = protocol_config("paper", "small", num_points=3000)
+    view = learned_frame(frame, data)
+    assert view.image.shape == (80, 256, 3) and (view.camera.width, view.camera.height) == (256, 80)
+    assert not view.camera.is_distorted and np.allclose(view.camera.K[0, 0], 125.0)
+    assert view.points.shape == (3000, 3) and view.intensity.shape == (3000,)
+    und, ucam = undistorted_image(image, cam)
+    assert not ucam.is_distorted and np.array_equal(ucam.K, K) and not np.array_equal(und, image)
+    same, scam = undistorted_image(image, ucam)
+    assert same is image and scam is ucam
+
+
+def test_points_reach_the_network_in_the_start_camera_frame():
+    seen = {}
+
+    def features(image, points):
+        seen["points"] = points
+        return {}
+
+    T = T_from_xyz_rpy(np.array([0.1, -0.2, 0.3]), np.radians([5.0, -3.0, 90.0]))
+    p = torch.tensor([[1.0, 2.0, 3.0], [-4.0, 0.5, 10.0]])
+    PointsInStartFrame(features, T)(torch.zeros(1, 3, 16, 16), p)
+    assert np.allclose(seen["points"].numpy(), apply(T, p.numpy()), atol=1e-5)
+    assert seen["points"].dtype == torch.float32
+
+
+# --------------------------------------------------------------------------------------------------- end to end
+def test_fine_retrieval_recovers_a_small_perturbation(synth, truth_scorer, tmp_path, capsys):
+    out = tmp_path / "new" / "dir" / "calib.yaml"  # parent folders are created
+    trace = tmp_path / "run" / "trace.npz"
+    assert main(_argv(synth, out, "--method", "edge", "--schedule", "fine", "--trace", str(trace), "--json")) == 0
+    res = json.loads(capsys.readouterr().out)
+    T = np.array(res["T_cam_lidar"])
+    T_true, T_init = synth["T_true"], synth["T_init"]
+    assert rre_geodesic_deg(T_init, T_true) > 1.0 and rte_m(T_init, T_true) > 0.03
+    assert rre_geodesic_deg(T, T_true) < 0.1 and rte_m(T, T_true) < 0.005
+    assert res["method"] == "mafreei2p-edge" and res["iterations"] == 9 and not res["reverted"]
+    assert res["score"] >= res["start_score"] and np.allclose(res["T_init"], T_init)
+    assert res["paths"]["out"] == str(out) and res["paths"]["trace"] == str(trace)
+    assert res["stages"] == [{"scorer": "edge", "role": "fine", "schedule": "fine",
+                              "iterations": [0, 9], "seconds": res["stages"][0]["seconds"],
+                              "guard": res["stages"][0]["guard"]}]
+    assert set(res["timings"]) >= {"prepare_s", "retrieve_s", "total_s"}
+    cal = read_calibration(out)
+    assert np.array_equal(cal.T_cam_lidar, T) and cal.method == "mafreei2p-edge" and cal.score == res["score"]
+    assert cal.provenance["inputs"] == {"cloud": str(synth["cloud"]), "image": str(synth["image"]),
+                                        "intrinsics": str(synth["intrinsics"]), "init": str(synth["init"])}
+    assert cal.camera.width == 620 and np.allclose(cal.camera.K, synth["camera"].K)
+    tr = Trace.load(trace)
+    assert tr.n_iterations == 9 and np.array_equal(tr.T_final, T) and np.allclose(tr.T_init, T_init)
+    summary = json.loads(trace.with_suffix(".json").read_text())
+    assert summary["stages"][0]["iterations"] == [0, 9] and summary["n_iterations"] == 9
+    assert sorted(p.name for p in trace.parent.iterdir()) == ["trace.json", "trace.npz"]  # no temp files left
+
+
+@pytest.mark.slow
+def test_auto_without_init_runs_global_then_fine_into_one_trace(synth, truth_scorer, no_shipped_checkpoint,
+                                                                  tmp_path, capsys):
+    out, trace = tmp_path / "calib.yaml", tmp_path / "trace.npz"
+    assert main(_argv(synth, out, "--trace", str(trace), "--schedule", "fine", init=False)) == 0
+    text = capsys.readouterr().out
+    assert "edge paper (9 it), edge fine (9 it)" in text and f"wrote {trace}" in text
+    cal = read_calibration(out)
+    T_true = synth["T_true"]
+    assert rre_geodesic_deg(T_CAM_LIDAR_AXES, T_true) > 90  # the start is far off
+    assert rre_geodesic_deg(cal.T_cam_lidar, T_true) < 0.1 and rte_m(cal.T_cam_lidar, T_true) < 0.005
+    assert cal.method == "mafreei2p-edge+edge" and "init" not in cal.provenance["inputs"]
+    assert [s["schedule"] for s in cal.provenance["stages"]] == ["paper", "fine"]
+    tr = Trace.load(trace)
+    assert tr.n_iterations == 18 and tr.schedule.name == "paper+fine" and tr.method == "edge+edge"
+    assert np.array_equal(tr.T_init, T_CAM_LIDAR_AXES) and np.array_equal(tr.T_final, cal.T_cam_lidar)
+    assert tr.iterations[9].level.rot_counts == (3, 3, 3)  # the fine stage starts at iteration 9
+    assert np.array_equal(tr.iterations[9].T_center, tr.iterations[8].T_chosen)
+
+
+class PrefersStartAtTheEnd:
+    """Pulls towards a far pose during the search, but prefers the start at the last level: must be reverted."""
+
+    name = "edge"
+
+    def __init__(self, T_far, T_start):
+        self.T_far, self.T_start = T_far, T_start
+
+    def prepare(self, frame):
+        return np.asarray(frame.points[::200], dtype=np.float64)
+
+    def score(self, p, T_cand, level=None):
+        last = level is not None and level.iteration == level.n_iterations - 1
+        target = apply(self.T_start if last else self.T_far, p)
+        return -np.linalg.norm(apply(np.asarray(T_cand), p) - target, axis=-1).mean(axis=-1)
+
+
+def test_a_result_scoring_below_the_start_returns_the_start_and_says_so(synth, monkeypatch, tmp_path, capsys):
+    T_far = T_from_xyz_rpy(np.array([0.2, 0.0, 0.0]), np.radians([0.0, 3.0, 0.0])) @ synth["T_init"]
+    monkeypatch.setitem(scorer_registry._REGISTRY, "edge", lambda **kw: PrefersStartAtTheEnd(T_far, synth["T_init"]))
+    out = tmp_path / "calib.yaml"
+    assert main(_argv(synth, out, "--method", "edge", "--json")) == 0
+    cap = capsys.readouterr()
+    res = json.loads(cap.out)
+    assert res["reverted"] and np.allclose(res["T_cam_lidar"], synth["T_init"], rtol=0, atol=1e-12)
+    assert res["score"] == res["start_score"] and res["found_score"] < res["start_score"]
+    assert "kept the starting T_cam_lidar" in cap.err
+    cal = read_calibration(out)
+    assert np.allclose(cal.T_cam_lidar, synth["T_init"]) and cal.provenance["reverted"] is True
+
+
+def test_flat_scores_fail_with_exit_1_and_write_nothing(synth, tmp_path, capsys):
+    """The real edge scorer with the camera turned to face a side of the scan where no point lies: no signal."""
+    d = tmp_path / "inputs"
+    d.mkdir()
+    front = synth["points"][apply(synth["T_true"], synth["points"])[:, 2] > 0]  # only points in front of the camera
+    write_cloud(d / "front.bin", Cloud(front))
+    backwards = make_T(np.diag([-1.0, 1.0, -1.0]), np.zeros(3)) @ synth["T_true"]  # 180 deg about camera y
+    (d / "init.txt").write_text(_matrix_text(backwards))
+    s = {**synth, "cloud": d / "front.bin", "init": d / "init.txt"}
+    out = tmp_path / "out" / "calib.yaml"
+    assert main(_argv(s, out, "--method", "edge", "--trace", str(tmp_path / "out" / "t.npz"))) == 1
+    err = capsys.readouterr().err
+    assert "failed: every candidate scored the same" in err and "nothing was written" in err
+    assert not out.parent.exists()
+
+
+def test_auto_with_init_runs_the_real_edge_scorer_and_refinement(synth, tmp_path, capsys):
+    """The real training-free path (no accuracy asserted here: the KITTI study in README measures it)."""
+    import importlib.util
+
+    out = tmp_path / "calib.yaml"
+    assert main(_argv(synth, out, "--json")) == 0
+    res = json.loads(capsys.readouterr().out)
+    has_refine = importlib.util.find_spec("calib_app.retrieval.refine") is not None
+    assert res["method"] == ("mafreei2p-edge+refine" if has_refine else "mafreei2p-edge")
+    assert (res["refine"] is not None) == has_refine
+    assert res["score"] >= res["start_score"] and res["stages"][0]["scorer"] == "edge"
+    assert read_calibration(out).method == res["method"]
+
+
+@pytest.mark.slow
+def test_learned_method_runs_from_a_checkpoint(synth, checkpoint, tmp_path, capsys):
+    """A random small network: no accuracy expected, but the whole learned path runs and the guard holds."""
+    sched = tmp_path / "two_levels.yaml"
+    level = "- {{rot_range_deg: [{r}, {r}, {r}], rot_counts: [3, 3, 3], trans_range_m: [{t}, {t}, {t}], " \
+            "trans_counts: [3, 3, 3]}}\n"
+    sched.write_text("name: two\nlevels:\n" + level.format(r=2.0, t=0.1) + level.format(r=1.0, t=0.05))
+    out = tmp_path / "calib.yaml"
+    assert main(_argv(synth, out, "--method", "learned", "--checkpoint", str(checkpoint), "--schedule", str(sched),
+                      "--json")) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["method"] == "mafreei2p-learned" and res["iterations"] == 2 and res["stages"][0]["schedule"] == "two"
+    assert res["score"] >= res["start_score"]
+    assert res["paths"]["checkpoint"] == str(checkpoint)
+    assert read_calibration(out).provenance["inputs"]["checkpoint"] == str(checkpoint)
+
+
+# ----------------------------------------------------------------------------------------------------- bad inputs
+def _garbage(p: Path) -> None:
+    p.write_bytes(b"not a torch file at all")
+
+
+def _pickled_object(p: Path) -> None:
+    torch.save({"format": "calib_app.mafree/1", "model": argparse.Namespace(a=1)}, p)  # weights_only refuses it
+
+
+def _foreign_dict(p: Path) -> None:
+    torch.save({"format": "someone-else/3", "weights": torch.zeros(2)}, p)
+
+
+BAD = {  # name: (extra argv builder, file that must be named, problem text)
+    "missing cloud": (lambda s, t: ["--cloud", str(t / "nope.bin")], "nope.bin", "no such file"),
+    "unknown method": (lambda s, t: ["--method", "magic"], None, "unknown --method 'magic'"),
+    "learned without checkpoint": (lambda s, t: ["--method", "learned"], None, "needs a model checkpoint"),
+    "checkpoint missing": (lambda s, t: ["--method", "learned", "--checkpoint", str(t / "x.pt")], "x.pt",
+                           "no such checkpoint file"),
+    "checkpoint garbage": ("garbage", "bad.pt", "not a loadable torch checkpoint"),
+    "checkpoint with objects": ("pickled", "bad.pt", "not a loadable torch checkpoint"),
+    "checkpoint of another tool": ("foreign", "bad.pt", "not a MaFreeI2P checkpoint"),
+    "schedule missing": (lambda s, t: ["--schedule", str(t / "s.yaml")], "s.yaml", "no such schedule file"),
+    "schedule malformed": ("sched_yaml", "sched.yaml", "malformed YAML"),
+    "schedule even counts": ("sched_even", "sched.yaml", "must be an odd integer"),
+    "init not rigid": ("init_scaled", "init.txt", "T_cam_lidar is not a rigid transform"),
+    "out not yaml": (lambda s, t: ["--out", str(t / "out" / "calib.txt")], "calib.txt", "--out must end in .yaml"),
+    "out under a file": ("out_under_file", "calib.yaml", "is not a folder"),
+    "trace not npz": (lambda s, t: ["--trace", str(t / "out" / "trace.json")], "trace.json",
+                      "--trace must end in .npz"),
+}
+
+
+def _bad_args(kind, s: dict, t: Path) -> list[str]:
+    if callable(kind):
+        return kind(s, t)
+    if kind in ("garbage", "pickled", "foreign"):
+        {"garbage": _garbage, "pickled": _pickled_object, "foreign": _foreign_dict}[kind](t / "bad.pt")
+        return ["--method", "learned", "--checkpoint", str(t / "bad.pt")]
+    if kind == "sched_yaml":
+        (t / "sched.yaml").write_text("levels: [{rot_range_deg: [1, 2\n")
+        return ["--schedule", str(t / "sched.yaml")]
+    if kind == "sched_even":
+        (t / "sched.yaml").write_text("levels:\n- {rot_range_deg: [1, 1, 1], rot_counts: [2, 3, 3]}\n")
+        return ["--schedule", str(t / "sched.yaml")]
+    if kind == "init_scaled":
+        (t / "init.txt").write_text(_matrix_text(np.diag([2.0, 1.0, 1.0, 1.0])))
+        return ["--init", str(t / "init.txt")]
+    if kind == "out_under_file":
+        (t / "file").write_text("x")
+        return ["--out", str(t / "file" / "calib.yaml")]
+    raise AssertionError(kind)
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_bad_input_exits_2_with_one_line_and_writes_nothing(synth, no_shipped_checkpoint, tmp_path, capsys, case):
+    kind, named, problem = BAD[case]
+    out = tmp_path / "out" / "calib.yaml"
+    argv = _argv(synth, out, "--trace", str(tmp_path / "out" / "trace.npz")) + _bad_args(kind, synth, tmp_path)
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and err.startswith("calib-app calibrate: error: "), err
+    assert problem in err
+    if named is not None:
+        assert named in err.split(": error: ", 1)[1].split(": ")[0]  # the message starts with the file's path
+    assert not (tmp_path / "out").exists()

@@ -1,0 +1,140 @@
+"""calib_app.evaluate and ``calib-app eval``: metrics over a tiny synthetic KITTI-layout set, per-iteration rows,
+the ablation switches, the JSON/CSV outputs, and bad inputs (exit 2, nothing written)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from calib_app.calibrate import default_fine_schedule
+from calib_app.cli import main
+from calib_app.evaluate import ABLATION, iteration_rows, summarize
+from calib_app.geometry.se3 import T_from_xyz_rpy
+
+
+@pytest.fixture(scope="module")
+def toy(tmp_path_factory) -> Path:
+    """One sequence (00) of two frames, both colour cameras: four pairs."""
+    from calib_app.data.kitti import write_toy_dataset
+
+    return write_toy_dataset(tmp_path_factory.mktemp("toy"), sequences=1, frames=2, n_points=4000)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory) -> Path:
+    from calib_app.model.mafree import build_model
+    from calib_app.train import save_checkpoint, train_preset
+
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("ckpt") / "random_small.pt"
+    save_checkpoint(path, build_model("small"), train_preset("small"), None, 3, 0, 0, 0, [])
+    return path
+
+
+def _csv(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+# ------------------------------------------------------------------------------------------------------ metrics
+def test_summaries_count_successes_and_take_medians_over_all_pairs():
+    T_gt = np.repeat(np.eye(4)[None], 3, axis=0)
+    T_pred = np.stack([T_from_xyz_rpy(np.array([0.01, 0, 0]), np.zeros(3)),
+                       T_from_xyz_rpy(np.array([0.03, 0, 0]), np.radians([0, 2.0, 0])),
+                       T_from_xyz_rpy(np.array([6.0, 0, 0]), np.zeros(3))])  # fails the 5 m threshold
+    s = summarize(T_pred, T_gt)
+    assert s["n"] == 3 and np.isclose(s["rr"], 2 / 3)
+    assert np.isclose(s["rte_m_mean"], 0.02) and np.isclose(s["rte_m_std"], 0.01)
+    assert np.isclose(s["rte_cm_median"], 3.0) and np.isclose(s["rte_cm_max"], 600.0)
+    assert np.isclose(s["rre_geodesic_deg_median"], 0.0) and np.isclose(s["rre_geodesic_deg_max"], 2.0)
+    after = np.repeat(T_pred[:, None], 12, axis=1)  # (B, K, 4, 4)
+    assert [r["iteration"] for r in iteration_rows(after, T_gt, [12])] == [1, 3, 5, 7, 9, 12]
+    assert [r["iteration"] for r in iteration_rows(after[:, :4], T_gt, [4])] == [1, 3, 4]
+
+
+# -------------------------------------------------------------------------------------------------- end to end
+def test_eval_calib_protocol_prints_metrics_and_writes_json_and_csv(toy, tmp_path, capsys):
+    out = tmp_path / "res" / "eval.json"
+    argv = ["eval", "--data", str(toy), "--split", "all", "--protocol", "calib", "--method", "edge", "--limit", "3",
+            "--iterations", "2", "--rotation-deg", "2", "--translation-m", "0.1", "--json", str(out), "--no-progress"]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    for needle in ("protocol calib", "RR", "RTE (m)", "RRE (°, Euler sum)", "RRE geodesic (°)", "median rot (°)",
+                   "after iteration (result)", "start perturbation ±2° / ±0.1 m", "over all pairs"):
+        assert needle in text, needle
+    res = json.loads(out.read_text())
+    assert res["settings"]["pairs"] == 3 and res["settings"]["stages"] == [
+        {"scorer": "edge", "role": "fine", "schedule": default_fine_schedule("edge").name}]
+    start, result = res["summaries"]["start"], res["summaries"]["result"]
+    assert start["n"] == result["n"] == 3 and 0.0 <= result["rr"] <= 1.0
+    assert [r["iteration"] for r in result["per_iteration"]] == [1, 2]
+    assert 0 < start["rre_geodesic_deg_median"] <= np.degrees(np.sqrt(3) * np.radians(2)) + 1e-9
+    rows = _csv(out.with_suffix(".csv"))
+    assert len(rows) == 3 and [r["variant"] for r in rows] == ["result"] * 3
+    assert [r["camera"] for r in rows] == ["2", "3", "2"] and all(r["iterations"] == "2" for r in rows)
+    # the CSV's errors are the ones the summary was computed from
+    assert np.isclose(np.median([float(r["rre_geodesic_deg"]) for r in rows]), result["rre_geodesic_deg_median"])
+    assert np.isclose(np.median([float(r["init_rte_m"]) for r in rows]) * 100, start["rte_cm_median"])
+    assert sorted(p.name for p in out.parent.iterdir()) == ["eval.csv", "eval.json"]
+
+
+@pytest.mark.slow
+def test_eval_ablation_rows_switch_the_cost_volume(toy, checkpoint, tmp_path, capsys):
+    sched = tmp_path / "tiny.yaml"  # 27 candidates (yaw x ground plane) keep the five runs quick
+    sched.write_text("name: tiny\nlevels:\n- {rot_range_deg: [0, 40, 0], rot_counts: [1, 3, 1], "
+                     "trans_range_m: [2.0, 0, 2.0], trans_counts: [3, 1, 3]}\n")
+    common = ["eval", "--data", str(toy), "--split", "all", "--method", "learned", "--checkpoint", str(checkpoint),
+              "--limit", "1", "--schedule", str(sched), "--no-progress"]
+    abl = tmp_path / "ablation.json"
+    assert main(common + ["--ablation", "--json", str(abl), "--csv", str(tmp_path / "rows.csv")]) == 0
+    text = capsys.readouterr().out
+    for name, _ in ABLATION:
+        assert f"\n{name} " in text and f"after iteration ({name})" in text
+    summaries = json.loads(abl.read_text())["summaries"]
+    assert list(summaries) == ["start"] + [name for name, _ in ABLATION]
+    rows = {r["variant"]: r for r in _csv(tmp_path / "rows.csv")}
+    assert list(rows) == [name for name, _ in ABLATION]
+    assert rows["baseline"]["score"] != rows["+W3d"]["score"]  # the switches change what F_s sees
+    plain = tmp_path / "plain.json"
+    assert main(common + ["--json", str(plain)]) == 0
+    capsys.readouterr()
+    full = _csv(plain.with_suffix(".csv"))[0]
+    assert full["score"] == rows["+W3d"]["score"] and full["rte_m"] == rows["+W3d"]["rte_m"]  # +W3d = the full model
+
+
+# --------------------------------------------------------------------------------------------------- bad inputs
+def _no_sequences(t: Path) -> Path:
+    (t / "empty" / "sequences").mkdir(parents=True)
+    return t / "empty"
+
+
+BAD = {  # name: (argv after "eval" given (toy, tmp), problem text)
+    "missing folder": (lambda toy, t: ["--data", str(t / "nope")], "nope: no such folder"),
+    "a file": (lambda toy, t: ["--data", str(toy / "sequences" / "00" / "calib.txt")], "not a folder"),
+    "no sequences": (lambda toy, t: ["--data", str(_no_sequences(t))], "no sequences found"),
+    "test split absent": (lambda toy, t: ["--data", str(toy), "--method", "edge"], "no (velodyne, image_2/3"),
+    "unknown method": (lambda toy, t: ["--data", str(toy), "--method", "magic"], "unknown --method 'magic'"),
+    "unknown protocol": (lambda toy, t: ["--data", str(toy), "--protocol", "kitti"], "unknown --protocol 'kitti'"),
+    "ablation without network": (lambda toy, t: ["--data", str(toy), "--method", "edge", "--ablation"],
+                                 "needs a checkpoint"),
+    "bad limit": (lambda toy, t: ["--data", str(toy), "--method", "edge", "--limit", "0"], "--limit must be >= 1"),
+    "json not json": (lambda toy, t: ["--data", str(toy), "--method", "edge", "--json", str(t / "out" / "m.txt")],
+                      "--json must end in .json"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_bad_input_exits_2_with_one_line_and_writes_nothing(toy, tmp_path, capsys, monkeypatch, case):
+    monkeypatch.setattr("calib_app.calibrate.SHIPPED_CHECKPOINT", tmp_path / "absent.pt")
+    build, problem = BAD[case]
+    argv = ["eval", "--json", str(tmp_path / "out" / "metrics.json"), "--no-progress"] + build(toy, tmp_path)
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and err.startswith("calib-app eval: error: "), err
+    assert problem in err
+    assert not (tmp_path / "out").exists()
