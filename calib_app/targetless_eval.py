@@ -1,0 +1,237 @@
+"""Measure the training-free edge method on real or synthetic frames from seeded random perturbations of the truth.
+
+    python -m calib_app.targetless_eval --frames ../shared/data/kitti_object --perturbations 10 --seed 0 \\
+        [--rot-deg 2] [--trans-m 0.10] [--schedule edge-fine|fine|FILE] [--no-refine] [--json out.json]
+    python -m calib_app.targetless_eval --synth 4 --perturbations 5 --seed 0
+
+For every frame and perturbation: T_init = T_delta @ T_gt with T_delta's six offsets (rotation about the camera's
+x, y, z, translation along them; the engine's candidate convention) drawn uniformly from +-rot_deg and +-trans_m;
+then ``retrieve_and_refine`` (the engine's ``retrieve`` with the edge scorer, then point-to-line LM). Errors are the
+geodesic rotation angle (deg) and the translation error (cm) of inv(T) @ T_gt (calib_app.geometry.metrics), before
+and after; "worse" counts runs that end with a larger rotation OR translation error than they started with. The
+per-axis columns are the median |error| after, in the camera frame (rotation about x right, y down, z forward; the
+translation of T @ inv(T_gt)), which shows what a single frame cannot pin down (z: the optical axis).
+
+Frames: ``--frames DIR`` takes KITTI object-layout folders: DIR itself or each sub-folder of DIR with calib/,
+image_2/ and velodyne/ (every calib/<id>.txt with its image_2/<id>.png and velodyne/<id>.bin is one frame; camera
+2). ``--synth N`` renders the simulator's demo frames with seeds 0..N-1 (calib_app.synth.generate.make_demo_frame).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from calib_app.errors import InputError
+
+
+@dataclass(frozen=True, eq=False)
+class EvalFrame:
+    """One frame with its truth: name, points (N, 3) float32, intensity (N,) or None, image (H, W, 3) uint8 RGB,
+    camera (PinholeCamera), T_cam_lidar (4, 4) the ground truth."""
+
+    name: str
+    points: np.ndarray
+    intensity: np.ndarray | None
+    image: np.ndarray
+    camera: object
+    T_cam_lidar: np.ndarray
+
+
+# ------------------------------------------------------------------------------------------------------ frames
+def kitti_object_frames(root: str | Path) -> list[EvalFrame]:
+    """Every frame of the KITTI object-layout folder(s) under ``root`` (see module docstring), sorted by path."""
+    from calib_app.io.clouds import read_cloud
+    from calib_app.io.images import read_image
+    from calib_app.io.kitti import read_kitti_calib
+
+    root = Path(root)
+    if not root.is_dir():
+        raise InputError(root, "no such folder")
+    folders = [root] if (root / "calib").is_dir() else sorted(p for p in root.iterdir() if (p / "calib").is_dir())
+    frames = []
+    for folder in folders:
+        for calib_path in sorted((folder / "calib").glob("*.txt")):
+            stem = calib_path.stem
+            image_path = folder / "image_2" / f"{stem}.png"
+            cloud_path = folder / "velodyne" / f"{stem}.bin"
+            for p in (image_path, cloud_path):
+                if not p.is_file():
+                    raise InputError(p, f"missing (frame {stem} has {calib_path})")
+            calib = read_kitti_calib(calib_path, camera=2)
+            image = read_image(image_path)
+            cloud = read_cloud(cloud_path)
+            camera = calib.pinhole(image.shape[1], image.shape[0])
+            name = stem if folder == root else f"{folder.name}/{stem}" if folder.name != stem else stem
+            frames.append(EvalFrame(name, cloud.points, cloud.intensity, image, camera, calib.T_cam_lidar))
+    if not frames:
+        raise InputError(root, "no KITTI object frames (expected calib/, image_2/ and velodyne/ folders)")
+    return frames
+
+
+def synthetic_frames(n: int) -> list[EvalFrame]:
+    """The simulator's demo frames with seeds 0..n-1."""
+    from calib_app.synth.generate import make_demo_frame
+
+    out = []
+    for seed in range(int(n)):
+        f = make_demo_frame(seed=seed)
+        out.append(EvalFrame(f"synth{seed}", f.points, f.intensity, f.image, f.camera, f.T_cam_lidar))
+    return out
+
+
+# ------------------------------------------------------------------------------------------------- measurement
+def perturbations(n: int, seed: int, frame_index: int, rot_deg: float, trans_m: float) -> np.ndarray:
+    """(n, 6) offsets (rx, ry, rz rad, tx, ty, tz m), uniform in +-rot_deg / +-trans_m, seeded by (seed, frame)."""
+    rng = np.random.default_rng([int(seed), int(frame_index)])
+    return rng.uniform(-1.0, 1.0, (int(n), 6)) * np.array([np.radians(rot_deg)] * 3 + [trans_m] * 3)
+
+
+def camera_axis_errors(T: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
+    """(6,) |error| about/along the camera axes: rotation vector of R R_gt^T in degrees, translation of
+    T @ inv(T_gt) in cm."""
+    from calib_app.geometry.se3 import invert, matrix_to_axis_angle
+
+    D = np.asarray(T) @ invert(T_gt)
+    return np.abs(np.concatenate([np.degrees(matrix_to_axis_angle(D[:3, :3])), 100.0 * D[:3, 3]]))
+
+
+def evaluate(frames: list[EvalFrame], n_perturbations: int = 10, seed: int = 0, rot_deg: float = 2.0,
+             trans_m: float = 0.10, schedule=None, refine: bool = True, scorer_config=None,
+             progress=None) -> dict:
+    """Run the edge method on every frame and perturbation; returns the report dict (see ``format_table``).
+
+    schedule: None (the edge scorer's fine_schedule), a Schedule, or a name / YAML path for load_schedule;
+    refine: add the point-to-line LM stage; progress(done, total) after every run.
+    """
+    from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
+    from calib_app.retrieval.edge_scorer import EdgeScorer, EdgeScorerConfig
+    from calib_app.retrieval.refine import RefineConfig, retrieve_and_refine
+    from calib_app.retrieval.sampling import offsets_to_T
+    from calib_app.retrieval.schedule import load_schedule
+    from calib_app.retrieval.scorers import Frame
+
+    if n_perturbations < 1:
+        raise ValueError(f"n_perturbations must be >= 1, got {n_perturbations}")
+    sched = None if schedule is None or schedule == "edge-fine" else load_schedule(schedule)
+    scorer = EdgeScorer(scorer_config or EdgeScorerConfig())
+    refine_cfg = RefineConfig() if refine else RefineConfig(gates_px=())
+    runs, per_frame = [], []
+    total, done = len(frames) * n_perturbations, 0
+    t_all = time.perf_counter()
+    for fi, fr in enumerate(frames):
+        frame = Frame(points=fr.points, image=fr.image, camera=fr.camera, intensity=fr.intensity)
+        t0 = time.perf_counter()
+        prepared = scorer.prepare(frame)
+        t_prepare = time.perf_counter() - t0
+        rows = []
+        for k, d in enumerate(perturbations(n_perturbations, seed, fi, rot_deg, trans_m)):
+            T_gt = np.asarray(fr.T_cam_lidar, dtype=np.float64)
+            T0 = offsets_to_T(d[None])[0] @ T_gt
+            t0 = time.perf_counter()
+            res = retrieve_and_refine(scorer, None, T0, sched, prepared=prepared, refine=refine_cfg)
+            dt = time.perf_counter() - t0
+            T = res.T_cam_lidar
+            row = {"frame": fr.name, "k": k, "offsets": d.tolist(),
+                   "rot_before_deg": float(rre_geodesic_deg(T0, T_gt)), "trans_before_cm": 100 * float(rte_m(T0, T_gt)),
+                   "rot_after_deg": float(rre_geodesic_deg(T, T_gt)), "trans_after_cm": 100 * float(rte_m(T, T_gt)),
+                   "axes_after": camera_axis_errors(T, T_gt).tolist(), "seconds": dt,
+                   "grid_reverted": bool(res.trace.guard.get("reverted", False)),
+                   "refine_kept": None if res.refine is None else bool(res.refine.guard.get("kept"))}
+            row["worse"] = bool(row["rot_after_deg"] > row["rot_before_deg"]
+                                or row["trans_after_cm"] > row["trans_before_cm"])
+            rows.append(row)
+            done += 1
+            if progress is not None:
+                progress(done, total)
+        runs.extend(rows)
+        per_frame.append({"frame": fr.name, "prepare_s": t_prepare, **_summary(rows)})
+    return {"n_perturbations": n_perturbations, "seed": seed, "rot_deg": rot_deg, "trans_m": trans_m,
+            "schedule": "edge-fine" if sched is None else sched.name, "refine": refine,
+            "frames": per_frame, "all": _summary(runs), "runs": runs, "seconds": time.perf_counter() - t_all}
+
+
+def _summary(rows: list[dict]) -> dict:
+    a = np.array([[r["rot_before_deg"], r["trans_before_cm"], r["rot_after_deg"], r["trans_after_cm"]] for r in rows])
+    axes = np.array([r["axes_after"] for r in rows])
+    return {"n": len(rows),
+            "rot_before_med": float(np.median(a[:, 0])), "rot_before_max": float(a[:, 0].max()),
+            "trans_before_med": float(np.median(a[:, 1])), "trans_before_max": float(a[:, 1].max()),
+            "rot_after_med": float(np.median(a[:, 2])), "rot_after_max": float(a[:, 2].max()),
+            "trans_after_med": float(np.median(a[:, 3])), "trans_after_max": float(a[:, 3].max()),
+            "worse_rot": int(np.sum(a[:, 2] > a[:, 0])), "worse_trans": int(np.sum(a[:, 3] > a[:, 1])),
+            "worse": int(sum(r["worse"] for r in rows)),
+            "axes_after_med": np.median(axes, axis=0).tolist(),
+            "seconds_med": float(np.median([r["seconds"] for r in rows]))}
+
+
+def format_table(report: dict) -> str:
+    """The per-frame table (markdown) of an ``evaluate`` report."""
+    head = ("| frame | runs | before: median / max (deg, cm) | after: median / max (deg, cm) | worse (rot, trans, "
+            "either) | after, median per camera axis: rx ry rz (deg) / tx ty tz (cm) | s/run |")
+    lines = [head, "|" + "---|" * 7]
+    for name, s in [(f["frame"], f) for f in report["frames"]] + [("all", report["all"])]:
+        ax = s["axes_after_med"]
+        lines.append(f"| {name} | {s['n']} | {s['rot_before_med']:.2f} / {s['rot_before_max']:.2f}, "
+                     f"{s['trans_before_med']:.1f} / {s['trans_before_max']:.1f} | "
+                     f"{s['rot_after_med']:.2f} / {s['rot_after_max']:.2f}, "
+                     f"{s['trans_after_med']:.1f} / {s['trans_after_max']:.1f} | "
+                     f"{s['worse_rot']}, {s['worse_trans']}, {s['worse']} | "
+                     f"{ax[0]:.2f} {ax[1]:.2f} {ax[2]:.2f} / {ax[3]:.1f} {ax[4]:.1f} {ax[5]:.1f} | "
+                     f"{s['seconds_med']:.2f} |")
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------------------------------- entry
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m calib_app.targetless_eval",
+                                description=__doc__.split("\n\n")[0])
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--frames", help="KITTI object-layout folder (or a folder of them)")
+    src.add_argument("--synth", type=int, help="use N synthetic demo frames (seeds 0..N-1)")
+    p.add_argument("--perturbations", type=int, default=10, help="perturbations per frame (default 10)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the perturbations (default 0)")
+    p.add_argument("--rot-deg", type=float, default=2.0, help="rotation perturbation per axis, +- deg (default 2)")
+    p.add_argument("--trans-m", type=float, default=0.10, help="translation perturbation per axis, +- m (0.10)")
+    p.add_argument("--schedule", default="edge-fine",
+                   help="edge-fine (the edge scorer's rotation-first plan, default), fine (the engine's 6-DoF grid) "
+                        "or a schedule YAML")
+    p.add_argument("--no-refine", action="store_true", help="skip the point-to-line LM stage")
+    p.add_argument("--json", help="write the report (per-frame table and every run) as JSON here")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.perturbations < 1:
+            raise InputError(None, f"--perturbations must be >= 1, got {args.perturbations}")
+        frames = kitti_object_frames(args.frames) if args.frames else synthetic_frames(args.synth)
+
+        def progress(done: int, total: int) -> None:
+            print(f"\r{done}/{total} runs", end="" if done < total else "\n", file=sys.stderr, flush=True)
+
+        report = evaluate(frames, args.perturbations, args.seed, args.rot_deg, args.trans_m, args.schedule,
+                          not args.no_refine, progress=progress)
+    except InputError as e:
+        print(f"targetless_eval: error: {e}", file=sys.stderr)
+        return 2
+    report["command"] = "python -m calib_app.targetless_eval " + " ".join(sys.argv[1:] if argv is None else argv)
+    print(format_table(report))
+    print(f"{report['all']['n']} runs in {report['seconds']:.0f} s; schedule {report['schedule']}, "
+          f"refine {'on' if report['refine'] else 'off'}")
+    if args.json:
+        from calib_app.io.atomic import atomic_write_text
+
+        atomic_write_text(args.json, json.dumps(report, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

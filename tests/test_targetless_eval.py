@@ -1,0 +1,64 @@
+"""The targetless measurement: frames, perturbations, the report and its table, the entry point's errors."""
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent / "retrieval"))
+from edge_toy import toy_frame  # noqa: E402
+
+from calib_app.geometry.se3 import is_rigid  # noqa: E402
+from calib_app.targetless_eval import (EvalFrame, camera_axis_errors, evaluate, format_table,  # noqa: E402
+                                       kitti_object_frames, main, perturbations)
+
+
+def test_perturbations_are_seeded_and_bounded():
+    a = perturbations(10, 0, 1, 2.0, 0.1)
+    np.testing.assert_array_equal(a, perturbations(10, 0, 1, 2.0, 0.1))
+    assert not np.array_equal(a, perturbations(10, 0, 2, 2.0, 0.1))
+    assert np.all(np.abs(a[:, :3]) <= np.radians(2.0)) and np.all(np.abs(a[:, 3:]) <= 0.1)
+
+
+def test_camera_axis_errors():
+    from calib_app.retrieval.sampling import offsets_to_T
+
+    T_gt = np.eye(4)
+    T = offsets_to_T(np.array([[0.0, np.radians(0.5), 0.0, 0.0, 0.0, 0.03]]))[0] @ T_gt
+    np.testing.assert_allclose(camera_axis_errors(T, T_gt), [0, 0.5, 0, 0, 0, 3.0], atol=1e-9)
+
+
+def test_evaluate_on_a_toy_frame_prints_a_table():
+    frame, T = toy_frame()
+    ef = EvalFrame("toy", frame.points, frame.intensity, frame.image, frame.camera, T)
+    report = evaluate([ef], n_perturbations=2, seed=0)
+    assert report["all"]["n"] == 2 and len(report["runs"]) == 2 and report["frames"][0]["frame"] == "toy"
+    s = report["all"]
+    assert s["rot_after_med"] < s["rot_before_med"] and s["trans_after_med"] < s["trans_before_med"]
+    for r in report["runs"]:
+        assert r["worse"] == (r["rot_after_deg"] > r["rot_before_deg"] or r["trans_after_cm"] > r["trans_before_cm"])
+    table = format_table(report)
+    assert table.count("\n") == 3 and "| toy | 2 |" in table and "| all | 2 |" in table
+    json.dumps(report)  # the report is JSON-serialisable as written by --json
+
+
+def test_kitti_frames_are_read_with_their_truth(kitti_object):
+    frames = kitti_object_frames(kitti_object)
+    assert [f.name for f in frames] == ["000000", "000001", "000002"]
+    for f in frames:
+        assert is_rigid(f.T_cam_lidar) and f.image.shape[:2] == (f.camera.height, f.camera.width)
+        assert f.points.shape[1] == 3 and f.intensity.shape == (len(f.points),)
+
+
+def test_bad_inputs_exit_2(tmp_path, capsys):
+    assert main(["--frames", str(tmp_path / "missing")]) == 2
+    assert "no such folder" in capsys.readouterr().err
+    (tmp_path / "calib").mkdir()
+    (tmp_path / "calib" / "000000.txt").write_text("P2: 1 0 0 0 0 1 0 0 0 0 1 0\n")
+    assert main(["--frames", str(tmp_path)]) == 2
+    assert "missing" in capsys.readouterr().err
+    assert main(["--frames", str(tmp_path), "--perturbations", "0"]) == 2
+    with pytest.raises(SystemExit):
+        main([])  # --frames or --synth is required
