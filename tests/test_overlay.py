@@ -15,7 +15,7 @@ from calib_app.io.images import read_image
 from calib_app.io.intrinsics import read_intrinsics
 from calib_app.io.kitti import read_kitti_calib
 from calib_app.overlay import draw_overlay, point_colors, project_cloud
-from conftest import KITTI_FRAME_IDS, kitti_frame_paths
+from kitti_data import KITTI_FRAME_IDS, kitti_frame_paths
 
 K = np.array([[500.0, 0.0, 319.5], [0.0, 500.0, 239.5], [0.0, 0.0, 1.0]])
 CAM = PinholeCamera(640, 480, K)
