@@ -1,0 +1,133 @@
+"""Training: one step lowers each stage's loss, checkpoints load with weights_only and resume exactly, the CLI."""
+
+import numpy as np
+import pytest
+import torch
+
+from calib_app.cli import main
+from calib_app.data import make_dataset, protocol_config
+from calib_app.data.kitti import write_toy_dataset
+from calib_app.model import MaFreeI2P, ModelConfig, load_model
+from calib_app.train import (TrainConfig, collate, export_checkpoint, stage1_losses, stage2_candidates,
+                             stage2_losses, train)
+
+TINY = ModelConfig(feat_dim=8, image_channels=(8, 8, 16, 16), point_channels=(8, 16, 16), knn=8, attn_dim=16,
+                   attn_heads=2, attn_layers=1)
+
+
+@pytest.fixture(scope="module")
+def toy(tmp_path_factory):
+    return write_toy_dataset(tmp_path_factory.mktemp("toy"), sequences=2, frames=2, seed=1, n_points=3000)
+
+
+def tiny_cfg(**kw):
+    data = protocol_config("paper", "small", num_points=1024, train_sequences=(0, 1), test_sequences=(1,))
+    base = dict(model=TINY, data=data, stage1_epochs=1, stage2_epochs=1, batch_size=2, steps_per_epoch=2,
+                circle_samples=64, fs_max_candidates=27, num_workers=0, checkpoint_every=1, device="cpu")
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_one_stage1_step_lowers_the_loss_on_a_fixed_batch(toy):
+    cfg = tiny_cfg()
+    ds = make_dataset(toy, "paper", "small", split="test", num_points=1024, test_sequences=(1,))
+    batch = collate([ds[0], ds[1]])
+    torch.manual_seed(0)
+    model = MaFreeI2P(TINY).train()
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    before = stage1_losses(model, batch, cfg, torch.Generator().manual_seed(0))
+    assert {"circle_2d", "circle_3d", "circle", "focal_2d", "focal_3d", "focal", "loss"} <= set(before)
+    opt.zero_grad()
+    before["loss"].backward()
+    opt.step()
+    after = stage1_losses(model, batch, cfg, torch.Generator().manual_seed(0))
+    assert float(after["loss"]) < float(before["loss"])
+
+
+def test_stage2_candidates_contain_the_truth_and_a_step_lowers_ce(toy):
+    cfg = tiny_cfg()
+    rng = np.random.default_rng(0)
+    T_true = np.eye(4)
+    T_true[:3, 3] = (1.0, 0.0, -2.0)
+    for _ in range(20):
+        T, target = stage2_candidates(T_true, rng, cfg)
+        assert T.shape == (27, 4, 4) and 0 <= target < 27
+        d = np.linalg.norm(T[:, :3, 3] - T_true[:3, 3], axis=1)
+        assert d[target] <= np.sort(d)[min(3, len(d) - 1)] + 1e-9  # the target is among the nearest
+    ds = make_dataset(toy, "paper", "small", split="test", num_points=1024, test_sequences=(1,))
+    batch = collate([ds[0]])
+    torch.manual_seed(0)
+    model = MaFreeI2P(TINY)
+    fs = model.similarity
+    opt = torch.optim.Adam(fs.parameters(), lr=1e-3)
+    before = stage2_losses(model, fs, batch, cfg, np.random.default_rng(1))
+    opt.zero_grad()
+    before["loss"].backward()
+    opt.step()
+    after = stage2_losses(model, fs, batch, cfg, np.random.default_rng(1))
+    assert float(after["similarity_ce"]) < float(before["similarity_ce"])
+
+
+def test_checkpoint_weights_only_and_exact_resume(toy, tmp_path):
+    cfg = tiny_cfg(stage1_epochs=2, steps_per_epoch=2)
+    full = train(cfg, toy, tmp_path / "full", progress=False, log=lambda s: None)
+    assert full["final"] and not full["stopped"]
+    # a run killed after 3 steps (stage 1, epoch 2, step 1) then resumed
+    part = train(cfg, toy, tmp_path / "part", progress=False, log=lambda s: None, max_steps=3)
+    assert part["stopped"]
+    ck = torch.load(tmp_path / "part" / "last.pt", weights_only=True)
+    assert (ck["stage"], ck["epoch"], ck["step_in_epoch"], ck["global_step"]) == (1, 1, 1, 3)
+    assert ck["optimizer"]["state"] and ck["model_config"]["feat_dim"] == 8
+    assert int(next(iter(ck["optimizer"]["state"].values()))["step"]) == 3
+    done = train(cfg, toy, tmp_path / "part", resume=True, progress=False, log=lambda s: None)
+    a = torch.load(full["final"], weights_only=True)
+    b = torch.load(done["final"], weights_only=True)
+    assert a["global_step"] == b["global_step"] == 2 * 2 + 2
+    for k in a["model"]:
+        assert torch.allclose(a["model"][k].float(), b["model"][k].float(), atol=1e-5), k
+    assert [h["epoch"] for h in b["history"]] == [1, 2, 1]
+    shipped = export_checkpoint(done["final"], tmp_path / "ship.pt")
+    assert torch.load(shipped, weights_only=True)["optimizer"] == {}
+    assert isinstance(load_model(shipped), MaFreeI2P)
+    # fine-tuning: a new run that starts from the shipped weights
+    ft = train(cfg, toy, tmp_path / "ft", progress=False, log=lambda s: None, max_steps=1, init=shipped)
+    assert ft["stopped"]
+    assert torch.load(tmp_path / "ft" / "last.pt", weights_only=True)["history"][0]["init"] == str(shipped)
+
+
+def test_cli_train_bad_inputs_exit_2(toy, tmp_path, capsys):
+    assert main(["train", "--data", str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 2
+    assert "no such dataset folder" in capsys.readouterr().err
+    assert main(["train", "--data", str(toy), "--out", str(tmp_path / "o"), "--resume"]) == 2
+    assert "nothing to resume" in capsys.readouterr().err
+    assert main(["train", "--config", str(tmp_path / "missing.yaml"), "--data", str(toy), "--out", "x"]) == 2
+    (tmp_path / "bad.yaml").write_text("stage1_epochz: 3\n")
+    assert main(["train", "--config", str(tmp_path / "bad.yaml"), "--data", str(toy), "--out", "x"]) == 2
+    assert "unknown key" in capsys.readouterr().err
+    assert main(["train", "--print-config"]) == 0
+    assert "stage1_epochs" in capsys.readouterr().out
+
+
+def _ddp_worker(rank, world, port, cfg_dict, data, out):
+    import os
+
+    os.environ.update(WORLD_SIZE=str(world), RANK=str(rank), LOCAL_RANK=str(rank), MASTER_ADDR="127.0.0.1",
+                      MASTER_PORT=str(port))
+    torch.set_num_threads(1)
+    train(TrainConfig.from_dict(cfg_dict), data, out, progress=False, log=lambda s: None)
+    torch.distributed.destroy_process_group()
+
+
+@pytest.mark.slow
+def test_ddp_two_processes_on_cpu(toy, tmp_path):
+    import socket
+
+    import torch.multiprocessing as mp
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cfg = tiny_cfg(steps_per_epoch=1)
+    mp.spawn(_ddp_worker, args=(2, port, cfg.to_dict(), str(toy), str(tmp_path / "ddp")), nprocs=2, join=True)
+    ck = torch.load(tmp_path / "ddp" / "final.pt", weights_only=True)
+    assert ck["global_step"] == 2
