@@ -86,7 +86,7 @@ class SessionController:
                                  [np.asarray(T) for T in st.get("redo", [])])
         self.rotation_step_deg = float(st["extra"].get("rotation_step_deg", 0.1))
         self.translation_step_m = float(st["extra"].get("translation_step_m", 0.01))
-        self.method = st.get("method") or engine.default_method()
+        self.method = st.get("method") or engine.default_method(scene.T_init is not None)
         self.schedule = st.get("schedule") or "fine"
         self.run_id: str | None = st["view"].get("run")
         self.trace: Any = None

@@ -36,7 +36,7 @@ def create_demo_session(name: str = "demo", root: str | Path | None = None, *, s
 
     small: a 32-beam LiDAR and a half-size KITTI camera (620x188), ~38k points: quick everywhere, including
     headless browsers without a GPU. max_points: keep a random subset of at most this many points.
-    method: defaults to ``learned`` when the shipped checkpoint exists, else ``edge``.
+    method: defaults to ``engine.default_method(has_init=True)`` (``edge``: the demo always has an initial guess).
     """
     from calib_app.app import engine
     from calib_app.io.calibration import Calibration, calibration_to_dict, make_provenance, write_calibration
@@ -83,7 +83,7 @@ def create_demo_session(name: str = "demo", root: str | Path | None = None, *, s
             T_init, frame.camera, method="demo-perturbation", provenance={**prov, "perturbation": [
                 f"{a} {v:+g}" for a, v in DEMO_PERTURBATION]}))
         session = Session.create(name, **files, camera=frame.camera, T_init=T_init, T_gt=T_gt,
-                                 method=method or engine.default_method(), schedule="fine", copy_inputs=True,
+                                 method=method or engine.default_method(True), schedule="fine", copy_inputs=True,
                                  root=root, extra={"demo": True, "seed": seed, "small": small,
                                                    "n_points": int(len(points))})
     finally:

@@ -53,9 +53,25 @@ def available_methods() -> list[str]:
     return [*out, "auto"] if "edge" in out else out
 
 
-def default_method() -> str:
-    """``learned`` when the shipped checkpoint is there, else the training-free ``edge`` scorer."""
-    return "learned" if checkpoint_path() is not None else "edge"
+def default_method(has_init: bool) -> str:
+    """The method a new session starts with: ``edge`` with an initial guess (its own rotation-first fine schedule
+    and point-to-line refinement refine a guess best), and without one ``learned`` (global search) when the shipped
+    checkpoint is there, else ``edge``."""
+    return "learned" if not has_init and checkpoint_path() is not None else "edge"
+
+
+def default_method_reason(method: str, has_init: bool) -> str:
+    """Why ``default_method(has_init)`` picks ``method`` (one clause, for the CLI's message)."""
+    ckpt = checkpoint_path()
+    if method != default_method(has_init):
+        return f"stored in this session when it was made; the default for it is {default_method(has_init)}"
+    if has_init:
+        return ("training-free; refines the initial guess with the edge scorer's own rotation-first schedule and "
+                "point-to-line refinement" + ("" if ckpt is None else
+                                              f"; learned ({ckpt.name}) and auto stay in the Method menu"))
+    if method == "learned":
+        return f"global search with the shipped checkpoint {ckpt}"
+    return "training-free; the shipped checkpoint static/checkpoints/mafree_small_synth.pt is missing"
 
 
 def available_schedules() -> list[str]:
@@ -95,8 +111,11 @@ def run(method: str, schedule: str, scene: Any, T_init: np.ndarray,
         progress: Callable[[int, int], None] | None = None) -> Any:
     """One retrieval run on a SceneData from T_init (4, 4), as ``calib-app calibrate`` does it; returns the Trace.
 
-    schedule ``fine`` refines around T_init (6-DoF); ``paper`` is the global search (yaw circle, +-10 m), started at
-    T_init. ``auto`` plans its own stages (learned/edge global then edge fine for ``paper``; edge fine for ``fine``).
+    schedule ``fine`` refines around T_init with the method's own fine plan (``calibrate.default_fine_schedule``:
+    for ``edge`` the rotation-first ``edge_scorer.fine_schedule()`` then point-to-line refinement; else the engine's
+    6-DoF ``fine``), exactly as ``calib-app calibrate --init`` without --schedule; ``paper`` is the global search (yaw
+    circle, +-10 m), started at T_init; a schedule file replaces the (fine) stage's schedule. ``auto`` plans its
+    own stages (learned/edge global then edge fine for ``paper``; edge fine for ``fine``).
     A method that calibrate does not plan (any scorer registered with ``register_scorer``) runs one stage.
     """
     from calib_app.calibrate import METHODS, calibrate_frame
@@ -109,14 +128,18 @@ def run(method: str, schedule: str, scene: Any, T_init: np.ndarray,
                         T_gt=scene.T_gt, method=method)
     model = learned_model() if method in FEATURE_METHODS or (method == "auto" and schedule == "paper"
                                                              and checkpoint_path() is not None) else None
+    # "fine" and "paper" are calibrate's own plans (as `calib-app calibrate` without --schedule): edge's fine stage
+    # is edge_scorer.fine_schedule() + refinement, not the engine's 6-DoF "fine" grid; a schedule file replaces it.
+    custom = None if method == "auto" or schedule in SCHEDULES else schedule
     result = calibrate_frame(make_frame(scene), T_init=np.asarray(T_init, dtype=np.float64), method=method,
-                             model=model, schedule=None if method == "auto" else schedule, T_gt=scene.T_gt,
+                             model=model, schedule=custom, T_gt=scene.T_gt,
                              progress=progress, global_search=schedule == "paper")
     return result.merged_trace()
 
 
 class _LiveScorer:
-    """Scores single poses for the live score, at the fine schedule's last level.
+    """Scores single poses for the live score, at the last level of the method's fine schedule (the scale of the
+    run's final guard).
 
     One prepared frame per (scene, method, reference pose). Scorers with a per-pose reference set (``edge``:
     anchored edge points, ``at_scale``) are anchored once at ``T_ref`` (the estimate), so every nudge is rated
@@ -132,8 +155,7 @@ class _LiveScorer:
         self._level: Any = None
 
     def __call__(self, method: str, scene: Any, T_cam_lidar: np.ndarray, T_ref: np.ndarray | None = None) -> float:
-        from calib_app.calibrate import learned_frame, make_scorer, search_level
-        from calib_app.retrieval.schedule import load_schedule
+        from calib_app.calibrate import default_fine_schedule, learned_frame, make_scorer, search_level
 
         method = "edge" if method == "auto" else method
         T = np.asarray(T_cam_lidar, dtype=np.float64)
@@ -141,7 +163,7 @@ class _LiveScorer:
         with self._lock:
             key = (id(scene), method, T_ref.tobytes())
             if key != self._key:
-                fine = load_schedule("fine")
+                fine = default_fine_schedule(method)
                 level = search_level(fine, fine.n_iterations - 1)
                 if method in FEATURE_METHODS:
                     model = learned_model()
@@ -196,6 +218,15 @@ def final_pose(trace: Any) -> np.ndarray:
     return np.array(trace.T_final, dtype=np.float64)
 
 
+def refined_result(trace: Any) -> np.ndarray | None:
+    """The run's result when it differs from the last iteration's choice (a continuous refinement after the grid,
+    as the edge method's point-to-line stage), else None (also when the final guard went back to the start)."""
+    if trace.n_iterations == 0 or (trace.guard or {}).get("reverted"):
+        return None
+    T = final_pose(trace)
+    return None if np.array_equal(T, trace.iterations[-1].T_chosen) else T
+
+
 def final_score(trace: Any) -> float | None:
     s = trace.guard.get("final_score") if trace.guard else None
     return None if s is None or not np.isfinite(s) else float(s)
@@ -235,7 +266,15 @@ def heatmap_images(trace: Any, i: int, pair: str = AXIS_PAIRS[0]) -> dict[str, n
     rotation), "rotation" (score over the angles at the chosen translation) and "pair" (two axes, maximised over
     the others)."""
     a, b = pair.split("-")
-    return {"translation": _heatmap_image(trace.heatmap_translation(i), f"translation, iteration {i + 1}"),
+    trans = trace.heatmap_translation(i)
+    title = f"translation, iteration {i + 1}"
+    if all(len(v) <= 1 for v in trans.values):  # a rotation-only level (edge's fine plan): show its angles instead
+        shape = tuple(trace.iterations[i].shape)  # (6,) values per axis: rx, ry, rz, tx, ty, tz
+        rot = sorted((a for a in (1, 0, 2) if shape[a] > 1), key=lambda a: -shape[a])
+        if len(rot) >= 2:
+            trans = trace.heatmap_slice(i, tuple(sorted(rot[:2])))
+            title = f"no translation sampled: {' x '.join(trans.axes)}, it. {i + 1}"
+    return {"translation": _heatmap_image(trans, title),
             "rotation": _heatmap_image(trace.heatmap_rotation(i), f"score over angle, iteration {i + 1}"),
             "pair": _heatmap_image(trace.heatmap_pair(i, a, b), f"{a} x {b} (max over rest), it. {i + 1}")}
 

@@ -49,8 +49,8 @@ def create_session_from_files(name: str | None, *, cloud: str | Path, image: str
     """Read and check every input (InputError naming the bad file), then create the session.
 
     name defaults to ``session_YYYYmmdd_HHMMSS``; schedule defaults to ``fine`` with an initial guess and to the
-    global ``paper`` schedule without one; method defaults to ``learned`` when the shipped checkpoint is there,
-    else ``edge``.
+    global ``paper`` schedule without one; method defaults to ``engine.default_method``: ``edge`` with an initial
+    guess, else ``learned`` when the shipped checkpoint is there, else ``edge``.
     """
     from calib_app.app import engine
     from calib_app.io.clouds import read_cloud
@@ -71,7 +71,7 @@ def create_session_from_files(name: str | None, *, cloud: str | Path, image: str
     schedule = schedule or ("fine" if T_init is not None else "paper")
     if schedule not in engine.available_schedules() and not Path(schedule).is_file():
         raise InputError(schedule, f"unknown schedule; use one of {', '.join(engine.available_schedules())}")
-    method = method or engine.default_method()
+    method = method or engine.default_method(T_init is not None)
     if method not in engine.available_methods():
         raise InputError(None, f"--method {method!r} is not available here; use one of "
                                f"{', '.join(engine.available_methods())}")

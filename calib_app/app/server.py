@@ -25,7 +25,7 @@ import viser
 
 from calib_app.app import engine, render
 from calib_app.app.controller import SessionController
-from calib_app.app.state import NUDGE_AXES, ROTATION_STEPS_DEG, TRANSLATION_STEPS_M
+from calib_app.app.state import NUDGE_AXES, ROTATION_STEPS_DEG, TRANSLATION_STEPS_M, delta_between
 from calib_app.geometry.se3 import invert, make_T, quat_to_matrix
 from calib_app.sessions import Session, list_sessions
 
@@ -647,6 +647,11 @@ class CalibApp:
                  f"pose change: {delta['angle_deg']:.3f}°, {100 * delta['dist_m']:.2f} cm"]
         if "error" in info:
             lines.append(f"error vs GT: {_fmt_err(info['error'])}")
+        T_refined = engine.refined_result(ctl.trace) if k == n else None
+        if T_refined is not None:  # the edge method's point-to-line refinement follows the last grid iteration
+            move = delta_between(T_k, T_refined)
+            lines.append(f"then refinement → the run's result: {move['angle_deg']:.3f}°, {100 * move['dist_m']:.2f} cm"
+                         + (f"; error vs GT: {_fmt_err(ctl.error(T_refined))}" if ctl.scene.T_gt is not None else ""))
         self.md_iter.content = "  \n".join(lines)
 
     def _hide(self, *names: str) -> None:

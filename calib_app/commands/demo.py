@@ -6,11 +6,12 @@ import argparse
 
 from calib_app.errors import InputError
 
-HELP = 'Open the demo calibration session in the browser (synthetic scene, shipped checkpoint).'
+HELP = 'Open the demo calibration session in the browser (synthetic scene with ground truth).'
 DESCRIPTION = '''Starts the viser web app on a simulator scene with known ground truth and a perturbed initial guess;
-needs no input file. Uses the learned method when static/checkpoints/mafree_small_synth.pt exists, else the
-training-free edge scorer (it says which). The scene is kept as the session sessions/demo (reopened next time;
---fresh makes a new one). Prints the URL to open.'''
+needs no input file. Runs default to the training-free edge method (its own rotation-first fine schedule, then
+point-to-line refinement), which refines an initial guess best; learned (with static/checkpoints/mafree_small_synth.pt)
+and auto stay in the Method menu. It prints the method and why. The scene is kept as the session sessions/demo
+(reopened next time; --fresh makes a new one). Prints the URL to open.'''
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -37,12 +38,6 @@ def run(args: argparse.Namespace) -> int:
     session = create_demo_session(args.session, args.sessions_root, seed=args.seed, small=args.small,
                                   max_points=args.max_points, fresh=args.fresh)
     method = session.state["method"]
-    ckpt = engine.checkpoint_path()
-    if method == "learned":
-        print(f"calib-app demo: method learned (checkpoint {ckpt})", flush=True)
-    else:
-        why = "the shipped checkpoint static/checkpoints/mafree_small_synth.pt is missing" if ckpt is None else \
-            "chosen when this session was made"
-        print(f"calib-app demo: method {method} (training-free; {why})", flush=True)
+    print(f"calib-app demo: method {method} ({engine.default_method_reason(method, True)})", flush=True)
     app = start_app(session, host=args.host, port=args.port, root=args.sessions_root)
     return serve_forever(app, "demo session")

@@ -22,7 +22,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--intrinsics', help='camera_info YAML, OpenCV YAML or KITTI calib file')
     p.add_argument('--init', help='initial T_cam_lidar: calibration YAML, 3x4/4x4 text matrix or KITTI calib')
     p.add_argument('--gt', help='ground-truth T_cam_lidar, same formats as --init (the app then shows errors)')
-    p.add_argument('--method', help='scorer for Run (default: learned when the shipped checkpoint exists, else edge)')
+    p.add_argument('--method', help='scorer for Run (default: edge with --init; without it learned when the shipped checkpoint '
+                        'exists, else edge)')
     p.add_argument('--schedule', help='fine (default with --init) or paper (default without)')
     p.add_argument('--copy-inputs', action='store_true', help='copy the input files into the session folder')
     p.add_argument('--sessions-root', help='folder holding the sessions (default $CALIB_APP_SESSIONS or ./sessions)')

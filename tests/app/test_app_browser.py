@@ -67,14 +67,17 @@ def test_demo_session_end_to_end(browser, demo, root):
     wait_for(lambda: ab.coloured_fraction(ab.screenshot_array(canvas)) > 0.02, 60, "coloured pixels in the 3D view")
     overlay = ab.screenshot_array(ab.image(page, "Overlay image"))
     assert ab.coloured_fraction(overlay) > 0.05
-    assert "method edge" in demo.log() or "method learned" in demo.log()  # the demo says which method it uses
+    assert "method edge (" in demo.log()  # the demo says which method it uses (edge: it has an initial guess)
 
     # --- Run (pressed twice: the second press is ignored), then wait for completion
     ab.button(page, "Run").click()
     ab.button(page, "Run").click()
     ab.wait_text(page, r"^done", 120)
     st = state(root)
-    assert [r["id"] for r in st["runs"]] == ["run_001"] and st["runs"][0]["n_iterations"] == 9
+    from calib_app.retrieval.edge_scorer import fine_schedule
+
+    assert [r["id"] for r in st["runs"]] == ["run_001"]
+    assert st["runs"][0]["n_iterations"] == fine_schedule().n_iterations  # edge's own plan, as `calibrate --init`
     assert (root / "demo" / "traces" / "run_001.npz").is_file()
     n = st["runs"][0]["n_iterations"]
 
@@ -139,20 +142,21 @@ def test_demo_session_end_to_end(browser, demo, root):
     assert T_x[0, 3] == pytest.approx(T_before[0, 3] + 0.01, abs=2e-6)
     np.testing.assert_array_equal(ab.result_T(page2), T_x)
     page2.close()
-    ab.set_slider(page, "Iteration", 4)
-    ab.wait_text(page, rf"^iteration 4 / {n}")
+    k_mid = n - 1  # neither the start nor the last iteration
+    ab.set_slider(page, "Iteration", k_mid)
+    ab.wait_text(page, rf"^iteration {k_mid} / {n}")
     shown = {"T": ab.result_T(page), "iteration": ab.row_input(page, "Iteration").input_value()}
     page.close()
 
     # --- restart with --session: the same extrinsic, iteration and run come back
-    exact = np.array(wait_for(lambda: state(root)["view"]["iteration"] == 4 and state(root)["T_current"], 10))
+    exact = np.array(wait_for(lambda: state(root)["view"]["iteration"] == k_mid and state(root)["T_current"], 10))
     assert demo.stop() == 0
     again = ab.AppProcess(["serve", "--session", "demo"], root)
     try:
         page = ab.open_app(browser, again.url)
-        ab.wait_text(page, rf"^iteration 4 / {n}")
+        ab.wait_text(page, rf"^iteration {k_mid} / {n}")
         np.testing.assert_array_equal(ab.result_T(page), shown["T"])
-        assert ab.row_input(page, "Iteration").input_value() == shown["iteration"] == "4"
+        assert ab.row_input(page, "Iteration").input_value() == shown["iteration"] == str(k_mid)
         np.testing.assert_array_equal(np.array(state(root)["T_current"]), exact)
         ab.wait_text(page, r"^accepted \d{4}-")
         wait_for(lambda: ab.coloured_fraction(ab.screenshot_array(page.locator("canvas").first)) > 0.02, 60,

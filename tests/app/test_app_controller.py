@@ -171,10 +171,33 @@ def test_learned_method_runs_with_a_checkpoint(new_session, tmp_path, monkeypatc
     ckpt = tmp_path / "ckpt.pt"
     torch.save({"format": CHECKPOINT_FORMAT, "model_config": model.cfg.to_dict(), "model": model.state_dict()}, ckpt)
     monkeypatch.setattr(calibrate, "SHIPPED_CHECKPOINT", ckpt)
-    assert engine.default_method() == "learned" and "learned" in engine.available_methods()
+    # learned is offered, but a session with an initial guess still defaults to edge (it refines a guess best)
+    assert "learned" in engine.available_methods() and "auto" in engine.available_methods()
+    assert engine.default_method(True) == "edge" and engine.default_method(False) == "learned"
     ctl = SessionController.open(new_session())
     trace, seconds = ctl.run_retrieval("learned", "fine")
     assert trace.method == "learned" and trace.n_iterations == 9
     assert ctl.finish_run(trace, "learned", "fine", seconds) == "run_001"
     s = engine.score_pose("learned", ctl.scene, ctl.T_current, ctl.T_estimate)
     assert np.isfinite(s)
+
+
+def test_edge_fine_is_the_calibrate_plan(new_session) -> None:
+    """Schedule ``fine`` with ``edge`` runs what `calib-app calibrate --method edge --init` runs: the edge scorer's
+    own rotation-first schedule, then point-to-line refinement (the result is not the last grid choice)."""
+    from calib_app.calibrate import calibrate_frame
+    from calib_app.retrieval.edge_scorer import fine_schedule
+
+    ctl = SessionController.open(new_session(method=None))
+    assert ctl.method == "edge"  # a session with an initial guess defaults to edge
+    trace, _ = ctl.run_retrieval("edge", "fine")
+    assert trace.schedule.name == fine_schedule().name and trace.n_iterations == fine_schedule().n_iterations
+    cli = calibrate_frame(engine.make_frame(ctl.scene), T_init=ctl.scene.T_init, method="edge")
+    assert cli.refine is not None
+    np.testing.assert_allclose(engine.final_pose(trace), cli.T_cam_lidar, atol=1e-9)
+    refined = engine.refined_result(trace)
+    assert refined is not None and not np.array_equal(refined, trace.iterations[-1].T_chosen)
+    # a rotation-only level has a 1x1 translation grid; the app's picture shows its angle grid instead (9x9, 5x5)
+    assert trace.heatmap_translation(0).scores.shape == (1, 1) and trace.heatmap_translation(0).values[0].size == 1
+    first, last = (engine.heatmap_images(trace, i)["translation"] for i in (0, trace.n_iterations - 1))
+    assert first.shape != last.shape or not np.array_equal(first, last)
