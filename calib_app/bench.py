@@ -38,6 +38,21 @@ R_CAM_LIDAR = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
 T_CAM_LIDAR_BENCH = make_T(R_CAM_LIDAR, [0.0, -0.08, -0.27])
 
 
+def shipped_similarity(in_channels: int) -> nn.Module:
+    """F_s of the shipped checkpoint, for ``calib-app bench --model calib_app.bench:shipped_similarity``."""
+    from calib_app.calibrate import SHIPPED_CHECKPOINT
+    from calib_app.errors import InputError
+    from calib_app.model import load_model
+
+    if not SHIPPED_CHECKPOINT.is_file():
+        raise InputError(SHIPPED_CHECKPOINT, "no shipped checkpoint")
+    similarity = load_model(SHIPPED_CHECKPOINT).similarity
+    expected = 2 * load_model(SHIPPED_CHECKPOINT).feat_dim + 2
+    if in_channels != expected:
+        raise InputError(SHIPPED_CHECKPOINT, f"its F_s takes {expected} channels; run the bench with --f {(expected - 2) // 2}")
+    return similarity.eval()
+
+
 def bench_camera(width: int = 512, height: int = 160) -> PinholeCamera:
     """The seed's input camera: KITTI P2 x 0.5, centre-cropped to 512 x 160 (fx = fy = 359.4)."""
     fx = 718.856 / 2

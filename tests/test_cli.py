@@ -102,30 +102,9 @@ def _reserved() -> list[str]:
     return [n for n in COMMANDS if "not_built(" in inspect.getsource(sub.choices[n].get_default("_run"))]
 
 
-def _dummy_argv(name: str) -> list[str]:
-    """The subcommand with every required option given a placeholder value."""
-    parser = build_parser()
-    sub = next(a for a in parser._actions if a.dest == "command").choices[name]
-    argv = [name]
-    for a in sub._actions:
-        if a.required:
-            argv += [a.option_strings[0], "1" if a.type is int else "placeholder"]
-    return argv
-
-
-@pytest.mark.parametrize("name", COMMANDS)
-def test_reserved_subcommands_say_so_and_exit_2(name, capsys, tmp_path, monkeypatch):
-    if name not in _reserved():
-        pytest.skip(f"{name} is built (its own tests cover it)")
-    monkeypatch.chdir(tmp_path)
-    assert main(_dummy_argv(name)) == 2
-    err = capsys.readouterr().err
-    assert f"calib-app {name}: not built yet" in err and len(err.strip().splitlines()) == 1
-    assert list(tmp_path.iterdir()) == []  # did nothing
-
-
-def test_overlay_is_not_reserved():
-    assert "overlay" not in _reserved()
+def test_every_subcommand_is_built():
+    """All eight reserved subcommands have landed: none still answers "not built yet"."""
+    assert _reserved() == []
 
 
 # ------------------------------------------------------------------------------------------------------ overlay
