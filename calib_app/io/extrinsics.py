@@ -18,6 +18,7 @@ import numpy as np
 import yaml
 
 from calib_app.errors import InputError
+from calib_app.io.text import read_text_file
 from calib_app.geometry.se3 import invert, orthonormalize
 from calib_app.io.kitti import is_kitti_calib_text, read_kitti_calib
 
@@ -49,13 +50,7 @@ def rigid_or_error(path: str | Path, T: Any, what: str = "T_cam_lidar", tol: flo
 def read_extrinsic(path: str | Path) -> np.ndarray:
     """Read T_cam_lidar (4, 4) float64 from a calibration YAML, a 3x4/4x4 text matrix or a KITTI calib file."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "no such file")
-    try:
-        text = path.read_text()
-    except UnicodeDecodeError:
-        raise InputError(path, "not a text file (expected a calibration YAML, a 3x4/4x4 matrix or KITTI calib)") \
-            from None
+    text = read_text_file(path, "a calibration YAML, a 3x4/4x4 matrix or KITTI calib")
     if is_kitti_calib_text(text):
         T = read_kitti_calib(path, camera=2).T_cam_lidar
     else:

@@ -21,6 +21,7 @@ import numpy as np
 import yaml
 
 from calib_app.errors import InputError
+from calib_app.io.text import read_text_file
 from calib_app.geometry.camera import PinholeCamera
 from calib_app.io.kitti import is_kitti_calib_text, read_kitti_calib
 
@@ -36,12 +37,7 @@ def read_intrinsics(path: str | Path, image_size: tuple[int, int] | None = None,
     camera: which KITTI camera (0..3) a KITTI calib file describes.
     """
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "no such file")
-    try:
-        text = path.read_text()
-    except UnicodeDecodeError:
-        raise InputError(path, "not a text file (expected a camera_info YAML, OpenCV YAML or KITTI calib)") from None
+    text = read_text_file(path, "a camera_info YAML, OpenCV YAML or KITTI calib")
     if text.lstrip().startswith("%YAML") or "!!opencv-matrix" in text:
         return _read_opencv(path, image_size)
     if is_kitti_calib_text(text):

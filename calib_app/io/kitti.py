@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from calib_app.errors import InputError
+from calib_app.io.text import read_text_file
 from calib_app.geometry.camera import PinholeCamera
 from calib_app.geometry.se3 import rigidity_error
 from calib_app.io.atomic import atomic_write_text
@@ -96,12 +97,7 @@ def read_kitti_calib(path: str | Path, camera: int = 2) -> KittiCalib:
     path = Path(path)
     if camera not in (0, 1, 2, 3):
         raise ValueError(f"camera must be 0..3, got {camera!r}")
-    if not path.is_file():
-        raise InputError(path, "no such file")
-    try:
-        text = path.read_text()
-    except UnicodeDecodeError:
-        raise InputError(path, "not a text file (expected a KITTI calib file)") from None
+    text = read_text_file(path, "a KITTI calib file")
     values = parse_kitti_calib_text(text, path)
     if "Tr_velo_to_cam" in values or "Tr_velo_cam" in values:
         layout = "object"

@@ -1,0 +1,18 @@
+"""Reading a user's text file with the one-line errors the CLI turns into exit code 2."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from calib_app.errors import InputError
+
+
+def read_text_file(path: str | Path, expected: str) -> str:
+    """The file's text; InputError when it is missing or not text. ``expected`` names what it should be."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "no such file")
+    try:
+        return path.read_text()
+    except UnicodeDecodeError:
+        raise InputError(path, f"not a text file (expected {expected})") from None
