@@ -340,13 +340,14 @@ class CalibrationResult:
 
 
 # --------------------------------------------------------------------------------------------------------- running
-def search_level(schedule: Any, k: int):
-    """The engine's SearchLevel of level k of ``schedule`` (what scale-aware scorers are told)."""
+def search_level(schedule: Any, k: int, T_center: np.ndarray | None = None):
+    """The engine's SearchLevel of level k of ``schedule`` around T_center (what scale-aware scorers are told)."""
     from calib_app.retrieval.scorers import SearchLevel
 
     lv = schedule.levels[k]
     return SearchLevel(iteration=k, n_iterations=schedule.n_iterations, rot_range_deg=lv.rot_range_deg,
-                       rot_step_deg=lv.rot_step_deg, trans_range_m=lv.trans_range_m, trans_step_m=lv.trans_step_m)
+                       rot_step_deg=lv.rot_step_deg, trans_range_m=lv.trans_range_m, trans_step_m=lv.trans_step_m,
+                       T_center=None if T_center is None else np.asarray(T_center, dtype=np.float64))
 
 
 def _flat(trace) -> bool:
@@ -454,7 +455,8 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
         T = T_refined
     scorer, prepared, sched = last
     final_s, start_s = np.asarray(scorer.score(prepared, np.stack([T, T_start]),
-                                               level=search_level(sched, sched.n_iterations - 1)), dtype=np.float64)
+                                               level=search_level(sched, sched.n_iterations - 1, T_start)),
+                                   dtype=np.float64)
     final_s = -np.inf if np.isnan(final_s) else float(final_s)
     start_s = -np.inf if np.isnan(start_s) else float(start_s)
     found_s = final_s

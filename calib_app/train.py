@@ -289,6 +289,24 @@ def _reduce_mean(x: float, rt: Runtime) -> float:
 
 
 # ------------------------------------------------------------------------------------------------------------ train
+def load_init(model: MaFreeI2P, path: str | Path, say: Callable[[str], None] = lambda s: None) -> tuple[dict, bool]:
+    """Load ``--init`` weights into ``model``; returns (the checkpoint, whether F_s was loaded too).
+
+    The model configs must match, except that F_s may have a new shape: then the backbone and heads are loaded and
+    F_s keeps its fresh initialisation (stage 2 trains it anyway)."""
+    src = read_checkpoint(path)
+    src_cfg = ModelConfig.from_dict(src["model_config"], f"{path}:model_config")
+    if src_cfg == model.cfg:
+        model.load_state_dict(src["model"])
+        return src, True
+    if dataclasses.replace(src_cfg, fs_channels=model.cfg.fs_channels, fs_strides=model.cfg.fs_strides) != model.cfg:
+        raise InputError(path, "--init checkpoint's model config differs from --config's (beyond F_s)")
+    state = {k: v for k, v in src["model"].items() if not k.startswith("similarity.")}
+    model.load_state_dict({**model.state_dict(), **state})
+    say(f"--init {path}: backbone and heads loaded; F_s has a new shape and starts fresh")
+    return src, False
+
+
 def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, resume: bool = False,
           progress: bool = True, log: Callable[[str], None] | None = None,
           max_steps: int | None = None, init: str | Path | None = None) -> dict:
@@ -321,11 +339,8 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, resume: 
         say(f"resuming stage {stage} epoch {epoch} step {step_in_epoch} (global step {global_step})")
     else:
         if init is not None:
-            src = read_checkpoint(init)
-            if ModelConfig.from_dict(src["model_config"], f"{init}:model_config") != cfg.model:
-                raise InputError(init, "--init checkpoint's model config differs from --config's")
-            model.load_state_dict(src["model"])
-            history = [{"init": str(init), "init_global_step": int(src.get("global_step", 0))}]
+            src, fs_loaded = load_init(model, init, say)
+            history = [{"init": str(init), "init_global_step": int(src.get("global_step", 0)), "init_fs": fs_loaded}]
         if rt.main:
             out_dir.mkdir(parents=True, exist_ok=True)
             cfg.save(out_dir / "config.yaml")

@@ -5,10 +5,11 @@ import pytest
 import torch
 
 from calib_app.cli import main
+from calib_app.errors import InputError
 from calib_app.data import make_dataset, protocol_config
 from calib_app.data.kitti import write_toy_dataset
 from calib_app.model import MaFreeI2P, ModelConfig, load_model
-from calib_app.train import (TrainConfig, collate, export_checkpoint, stage1_losses, stage2_candidates,
+from calib_app.train import (TrainConfig, collate, export_checkpoint, load_init, stage1_losses, stage2_candidates,
                              stage2_losses, train)
 
 TINY = ModelConfig(feat_dim=8, image_channels=(8, 8, 16, 16), point_channels=(8, 16, 16), knn=8, attn_dim=16,
@@ -93,6 +94,20 @@ def test_checkpoint_weights_only_and_exact_resume(toy, tmp_path):
     ft = train(cfg, toy, tmp_path / "ft", progress=False, log=lambda s: None, max_steps=1, init=shipped)
     assert ft["stopped"]
     assert torch.load(tmp_path / "ft" / "last.pt", weights_only=True)["history"][0]["init"] == str(shipped)
+    # a new F_s shape: the backbone and heads come from --init, F_s starts fresh; any other change is refused
+    src = torch.load(shipped, weights_only=True)["model"]
+    wide = MaFreeI2P(cfg.model.replace(fs_channels=(8, 8, 8, 8, 8, 8, 8, 8, 16)))
+    fresh_fs = {k: v.clone() for k, v in wide.state_dict().items() if k.startswith("similarity.")}
+    _, fs_loaded = load_init(wide, shipped)
+    assert fs_loaded is False
+    for k, v in wide.state_dict().items():
+        want = fresh_fs[k] if k.startswith("similarity.") else src[k]
+        assert torch.equal(v, want), k
+    same = MaFreeI2P(cfg.model)
+    assert load_init(same, shipped)[1] is True
+    assert all(torch.equal(v, src[k]) for k, v in same.state_dict().items())
+    with pytest.raises(InputError, match="beyond F_s"):
+        load_init(MaFreeI2P(cfg.model.replace(knn=3)), shipped)
 
 
 def test_cli_train_bad_inputs_exit_2(toy, tmp_path, capsys):

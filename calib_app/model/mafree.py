@@ -24,7 +24,7 @@ from calib_app.config import Config
 from calib_app.errors import InputError
 from calib_app.model.backbone import Backbone
 from calib_app.model.heads import PixelHead, PointHead
-from calib_app.model.similarity import SimilarityNet
+from calib_app.model.similarity import FS_CHANNELS, FS_STRIDES, SimilarityNet
 
 CHECKPOINT_FORMAT = "calib_app.mafree/1"
 FEATURE_STRIDE = 4  # F2d is at 1/4 of the input image
@@ -43,8 +43,8 @@ class ModelConfig(Config):
     attn_heads: int = 4
     attn_layers: int = 2
     height_scale: float = 2.0
-    fs_channels: tuple[int, ...] = (16, 8, 16, 16, 24, 24, 32, 32, 32)
-    fs_strides: tuple[int, ...] = (2, 2, 1, 2, 1, 2, 1, 1)
+    fs_channels: tuple[int, ...] = FS_CHANNELS
+    fs_strides: tuple[int, ...] = FS_STRIDES
 
 
 MODEL_PRESETS = {

@@ -15,11 +15,17 @@ import torch.nn.functional as F
 from torch import nn
 
 
+# Narrow layers (8..16 channels) on the large maps, wide ones (64) only after three stride-2 steps: the engine runs F_s
+# on thousands of candidates, and convs this small are memory-bound below ~32 channels, so widening the late, small maps
+# costs little time and buys capacity (measured: 69% of the GEMM bound vs 25% for a 16-8-16-24-32 net, `calib-app bench`).
+FS_CHANNELS = (8, 16, 16, 32, 32, 64, 64, 64, 64)
+FS_STRIDES = (2, 1, 2, 1, 2, 1, 1, 1)
+
+
 class SimilarityNet(nn.Module):
     """F_s: units (M, 2f + 2, H, W) -> scores (M,). Higher is more similar."""
 
-    def __init__(self, feat_dim: int, channels: tuple[int, ...] = (16, 8, 16, 16, 24, 24, 32, 32, 32),
-                 strides: tuple[int, ...] = (2, 2, 1, 2, 1, 2, 1, 1)):
+    def __init__(self, feat_dim: int, channels: tuple[int, ...] = FS_CHANNELS, strides: tuple[int, ...] = FS_STRIDES):
         super().__init__()
         if len(channels) != 9 or len(strides) != 8:
             raise ValueError(f"F_s needs 9 channel widths and 8 strides (10 conv layers), got {len(channels)} "

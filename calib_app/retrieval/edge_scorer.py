@@ -181,9 +181,9 @@ class EdgeScorer:
     def score(self, prepared: EdgePrepared, T_cand: np.ndarray, level=None) -> np.ndarray:
         """Scores (M,) float64 in [0, 1] of candidates T_cam_lidar (M, 4, 4).
 
-        With ``level`` (the engine's SearchLevel) the state is re-anchored at the grid's centre (the middle
-        candidate T_cand[M // 2], the zero offset of an odd grid; for the solver's final [T_final, T_init] check
-        that is T_init) and sigma follows the level's largest step. Without it an anchored ``prepared`` is used as
+        With ``level`` (the engine's SearchLevel) the state is re-anchored at the grid's centre ``level.T_center``
+        (when a caller leaves it None: the middle candidate T_cand[M // 2], the zero offset of an odd grid) and
+        sigma follows the level's largest step. Without it an anchored ``prepared`` is used as
         is, and an unanchored one is anchored at T_cand[M // 2].
         """
         T = np.asarray(T_cand, dtype=np.float64)
@@ -194,7 +194,9 @@ class EdgeScorer:
         t0 = time.perf_counter()
         state = prepared
         if level is not None:
-            state = self._level_state(prepared, T[T.shape[0] // 2], level)
+            center = getattr(level, "T_center", None)
+            center = T[T.shape[0] // 2] if center is None else _check_T(center)
+            state = self._level_state(prepared, center, level)
         elif prepared.anchor is None:
             state = self.anchored(prepared, T[T.shape[0] // 2])
         t1 = time.perf_counter()

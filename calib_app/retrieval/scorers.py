@@ -91,6 +91,7 @@ class SearchLevel:
     rot_step_deg: tuple[float, float, float]
     trans_range_m: tuple[float, float, float]
     trans_step_m: tuple[float, float, float]
+    T_center: np.ndarray | None = None  # (4, 4) T_cam_lidar the candidates were sampled around (None: unknown)
 
 
 @runtime_checkable

@@ -22,10 +22,11 @@ from calib_app.retrieval.trace import IterationRecord, Trace
 Progress = Callable[[int, int], None]
 
 
-def _search_level(schedule: Schedule, k: int) -> SearchLevel:
+def _search_level(schedule: Schedule, k: int, T_center: np.ndarray) -> SearchLevel:
     lv = schedule.levels[k]
     return SearchLevel(iteration=k, n_iterations=schedule.n_iterations, rot_range_deg=lv.rot_range_deg,
-                       rot_step_deg=lv.rot_step_deg, trans_range_m=lv.trans_range_m, trans_step_m=lv.trans_step_m)
+                       rot_step_deg=lv.rot_step_deg, trans_range_m=lv.trans_range_m, trans_step_m=lv.trans_step_m,
+                       T_center=np.array(T_center, dtype=np.float64, copy=True))
 
 
 def _checked_scores(scores: Any, m: int, scorer: Scorer) -> np.ndarray:
@@ -66,7 +67,8 @@ def retrieve(scorer: Scorer, frame: Frame | None, T_init: np.ndarray, schedule: 
     for k, level in enumerate(schedule.levels):
         grid = sample_candidates(T_center, level)
         t0 = time.perf_counter()
-        scores = _checked_scores(scorer.score(prepared, grid.T, level=_search_level(schedule, k)), grid.n, scorer)
+        level_k = _search_level(schedule, k, grid.T_center)
+        scores = _checked_scores(scorer.score(prepared, grid.T, level=level_k), grid.n, scorer)
         t_total = time.perf_counter() - t0
         best = int(np.argmax(scores))
         if scores[best] <= scores[grid.center_index]:
@@ -84,7 +86,7 @@ def retrieve(scorer: Scorer, frame: Frame | None, T_init: np.ndarray, schedule: 
     T_final = T_center
     if not np.array_equal(T_final, T_init):
         final_s, init_s = _checked_scores(
-            scorer.score(prepared, np.stack([T_final, T_init]), level=_search_level(schedule, n - 1)), 2, scorer)
+            scorer.score(prepared, np.stack([T_final, T_init]), level=_search_level(schedule, n - 1, T_init)), 2, scorer)
         reverted = bool(init_s > final_s)
         trace.guard = {"init_score": float(init_s), "final_score": float(final_s), "reverted": reverted}
         if reverted:

@@ -72,7 +72,7 @@ def test_similarity_net_has_ten_convs_and_factored_path_matches():
     assert torch.allclose(net(units), net.forward_after_first(z), atol=1e-5)
     assert net(units).shape == (5,)
     # cheap enough for the engine's 9 x 729 candidates at 40 x 128 (multiply-adds per candidate)
-    assert SimilarityNet(32).flops(40, 128) < 5e6
+    assert SimilarityNet(32).flops(40, 128) < 25e6
     with pytest.raises(ValueError, match="10 conv layers"):
         SimilarityNet(8, channels=(8, 8))
 

@@ -96,6 +96,19 @@ def test_level_reanchors_at_the_grid_centre_and_ties_sigma_to_the_step(toy):
     assert np.all(s_fine <= s_coarse + 1e-9)  # a sharper potential never scores higher
 
 
+def test_level_t_center_sets_the_anchor_whatever_the_candidate_order(toy):
+    _, T_gt, scorer, prepared = toy
+    T0 = offsets_to_T(np.array([[0.02, -0.01, 0.005, 0.05, 0.0, 0.0]]))[0] @ T_gt
+    cands = np.stack([T0, T_gt])  # the centre first: T_cand[M // 2] would be T_gt
+    step = ((0.0,) * 3, (0.1, 0.1, 0.1), (0.0,) * 3, (0.0,) * 3)
+    at_T0 = scorer.score(prepared, cands, level=SearchLevel(0, 1, *step, T_center=T0))
+    ref = scorer.at_scale(prepared, T0, np.radians(0.1), 0.0)
+    np.testing.assert_allclose(at_T0, scorer.score(ref, cands))
+    unknown = scorer.score(prepared, cands, level=SearchLevel(0, 1, *step))  # falls back to T_cand[M // 2]
+    np.testing.assert_allclose(unknown, scorer.score(scorer.at_scale(prepared, T_gt, np.radians(0.1), 0.0), cands))
+    assert not np.allclose(at_T0, unknown)
+
+
 def test_retrieve_with_the_edge_schedule_recovers_rotation(toy):
     _, T_gt, scorer, prepared = toy
     T0 = offsets_to_T(np.array([[np.radians(1.5), np.radians(-1.2), np.radians(0.8), 0, 0, 0]]))[0] @ T_gt
