@@ -286,6 +286,8 @@ class CalibrationResult:
     T_gt: np.ndarray | None = None
     found_score: float = float("nan")
     refine: dict | None = None
+    ego_speed_mps: float = 0.0  # the forward speed the cloud was de-skewed for (calib_app.retrieval.deskew)
+    ego_speed_scores: dict | None = None  # with several speeds tried: {speed: edge score of its result}
 
     @property
     def method(self) -> str:
@@ -336,6 +338,7 @@ class CalibrationResult:
                 "found_score": self.found_score,
                 "T_start": self.T_start.tolist(), "T_init": None if self.T_init is None else self.T_init.tolist(),
                 "stages": self.stage_summary(), "refine": self.refine, "timings": dict(self.timings),
+                "ego_speed_mps": self.ego_speed_mps, "ego_speed_scores": self.ego_speed_scores,
                 "paths": {k: (None if v is None else str(v)) for k, v in (paths or {}).items()}}
 
 
@@ -475,6 +478,33 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
                              refine=refined)
 
 
+def calibrate_moving(frame, T_init: np.ndarray | None = None, speeds: tuple[float, ...] = (0.0,),
+                     sweep_hz: float = 10.0, clockwise: bool = True, progress: Progress | None = None,
+                     **kwargs) -> CalibrationResult:
+    """``calibrate_frame`` on the cloud de-skewed for a rig moving forward (calib_app.retrieval.deskew).
+
+    speeds: forward speeds in m/s; one speed runs once, several run once each and the result whose outlines the
+    edge scorer rates best (``deskew.pick_by_edge_score``) is kept. kwargs go to ``calibrate_frame``."""
+    from calib_app.retrieval.deskew import deskewed_frame, pick_by_edge_score
+    from calib_app.retrieval.edge_scorer import EdgeScorer
+
+    speeds = tuple(float(v) for v in speeds) or (0.0,)
+    views = [deskewed_frame(frame, v, sweep_hz, clockwise) for v in speeds]
+    results = []
+    for k, view in enumerate(views):
+        step = None if progress is None else (lambda d, n, k=k: progress(k * n + d, len(views) * n))
+        results.append(calibrate_frame(view, T_init, progress=step, **kwargs))
+    best, scores = 0, None
+    if len(results) > 1:
+        scorer = EdgeScorer()
+        best, s = pick_by_edge_score(scorer, [(scorer.prepare(v), r.T_cam_lidar) for v, r in zip(views, results)])
+        scores = {str(v): sc for v, sc in zip(speeds, s)}
+    result = results[best]
+    result.ego_speed_mps, result.ego_speed_scores = speeds[best], scores
+    result.timings["total_s"] = float(sum(r.timings.get("total_s", 0.0) for r in results))
+    return result
+
+
 # ------------------------------------------------------------------------------------------------------------- job
 def check_output(path: str | Path, suffixes: tuple[str, ...], what: str) -> Path:
     """An output path we may write: the right extension, not a folder, and a parent that is (or can be made) a
@@ -508,12 +538,17 @@ def _save_trace(result: CalibrationResult, path: Path) -> Path:
 def run_calibrate(cloud: str | Path, image: str | Path, intrinsics: str | Path, out: str | Path,
                   init: str | Path | None = None, method: str = "auto", checkpoint: str | Path | None = None,
                   schedule: str | None = None, trace: str | Path | None = None,
-                  progress: Progress | None = None) -> tuple[CalibrationResult, dict[str, Any]]:
+                  progress: Progress | None = None, ego_speed: str | float | None = None,
+                  sweep_hz: float = 10.0, clockwise: bool = True) -> tuple[CalibrationResult, dict[str, Any]]:
     """The whole ``calib-app calibrate`` job. Every input is read and checked before anything is written.
+
+    ego_speed: None / 0 (a static rig), a forward speed in m/s, or 'auto' (try deskew.AUTO_SPEEDS_MPS and keep the
+    best-scoring result); sweep_hz / clockwise describe the spinning LiDAR (KITTI's Velodyne: 10 Hz, clockwise).
 
     Returns (result, paths) where paths = {out, trace, trace_json, inputs...}. Raises InputError (bad input,
     nothing written) or CalibrationFailed (nothing written)."""
     from calib_app.io.calibration import Calibration, make_provenance, write_calibration
+    from calib_app.retrieval.deskew import parse_speeds
     from calib_app.retrieval.schedule import load_schedule
 
     out = check_output(out, (".yaml", ".yml"), "--out")
@@ -523,6 +558,12 @@ def run_calibrate(cloud: str | Path, image: str | Path, intrinsics: str | Path, 
         raise InputError(trace_path, "--trace and its .json summary must differ from --out")
     if method not in METHODS:
         raise InputError(None, f"unknown --method {method!r}; expected one of {', '.join(METHODS)}")
+    try:
+        speeds = parse_speeds(ego_speed)
+    except ValueError as e:
+        raise InputError(None, f"--ego-speed: {e}") from None
+    if not (np.isfinite(sweep_hz) and sweep_hz > 0):
+        raise InputError(None, f"--sweep-hz must be > 0, got {sweep_hz}")
     sched = None if schedule is None else load_schedule(schedule)
     inputs = load_inputs(cloud, image, intrinsics, init)
     ckpt = resolve_checkpoint(method, checkpoint, inputs.T_init is not None)
@@ -532,7 +573,8 @@ def run_calibrate(cloud: str | Path, image: str | Path, intrinsics: str | Path, 
         print(f"calib-app calibrate: note: --checkpoint is not used by --method {method}"
               f"{' with --init' if inputs.T_init is not None else ''}", file=sys.stderr)
     t0 = time.perf_counter()
-    result = calibrate_frame(inputs.frame(), inputs.T_init, method, model, sched, progress=progress)
+    result = calibrate_moving(inputs.frame(), inputs.T_init, speeds, sweep_hz, clockwise, progress=progress,
+                              method=method, model=model, schedule=sched)
     paths: dict[str, Any] = {"out": str(out), "trace": None, "trace_json": None, **inputs.paths,
                              "checkpoint": None if ckpt is None else str(ckpt)}
     if trace_path is not None:
@@ -542,6 +584,7 @@ def run_calibrate(cloud: str | Path, image: str | Path, intrinsics: str | Path, 
         {k: v for k, v in {**inputs.paths, "checkpoint": paths["checkpoint"]}.items() if v is not None},
         command="calibrate", method_requested=method, stages=result.stage_summary(), reverted=result.reverted,
         start_score=result.start_score, T_start=result.T_start.tolist(), refine=result.refine,
+        ego_speed_mps=result.ego_speed_mps, ego_speed_scores=result.ego_speed_scores,
         seconds=time.perf_counter() - t0,
         trace=paths["trace"])
     write_calibration(out, Calibration(result.T_cam_lidar, inputs.camera, method=result.method, score=result.score,
@@ -552,8 +595,10 @@ def run_calibrate(cloud: str | Path, image: str | Path, intrinsics: str | Path, 
 # ------------------------------------------------------------------------------------------- perturbation study
 def perturbation_study(frames: list[tuple[str, str, str, str]], n: int = 10, rotation_deg: float = 2.0,
                        translation_m: float = 0.1, seed: int = 0, method: str = "edge",
-                       schedule: str | None = None, workdir: str | Path | None = None) -> dict:
+                       schedule: str | None = None, workdir: str | Path | None = None,
+                       ego_speed: str | None = None) -> dict:
     """Run ``calib-app calibrate --init <perturbed truth>`` (the CLI itself, in this process) ``n`` times per frame.
+    ``ego_speed`` is passed on as ``--ego-speed``.
 
     frames: (name, cloud, image, intrinsics) with the truth read from the intrinsics file as an extrinsic (KITTI
     calib files hold both). Perturbation k of frame f: roll, pitch, yaw each U(+-rotation_deg) and x, y, z each
@@ -570,7 +615,8 @@ def perturbation_study(frames: list[tuple[str, str, str, str]], n: int = 10, rot
     from calib_app.io.extrinsics import read_extrinsic
 
     out: dict[str, Any] = {"settings": {"n": n, "rotation_deg": rotation_deg, "translation_m": translation_m,
-                                        "seed": seed, "method": method, "schedule": schedule}, "frames": {}}
+                                        "seed": seed, "method": method, "schedule": schedule,
+                                        "ego_speed": ego_speed}, "frames": {}}
     with tempfile.TemporaryDirectory(dir=workdir) as tmp:
         for f, (name, cloud, image, intrinsics) in enumerate(frames):
             T_true = read_extrinsic(intrinsics)
@@ -587,6 +633,8 @@ def perturbation_study(frames: list[tuple[str, str, str, str]], n: int = 10, rot
                         "--init", str(init_path), "--method", method, "--out", str(out_path)]
                 if schedule is not None:
                     argv += ["--schedule", schedule]
+                if ego_speed is not None:
+                    argv += ["--ego-speed", str(ego_speed)]
                 t0 = time.perf_counter()
                 rc = main(argv)
                 seconds = time.perf_counter() - t0
@@ -597,6 +645,7 @@ def perturbation_study(frames: list[tuple[str, str, str, str]], n: int = 10, rot
                 T = cal.T_cam_lidar
                 runs.append({"k": k, "rc": rc, "seconds": seconds, "score": cal.score,
                              "reverted": bool(cal.provenance.get("reverted")),
+                             "ego_speed_mps": cal.provenance.get("ego_speed_mps"),
                              "start_rot_deg": float(rre_geodesic_deg(T_init, T_true)),
                              "start_trans_cm": 100 * float(rte_m(T_init, T_true)),
                              "rot_deg": float(rre_geodesic_deg(T, T_true)),
@@ -629,6 +678,7 @@ def _study_main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--method", default="edge")
     p.add_argument("--schedule")
+    p.add_argument("--ego-speed", help="passed on to calibrate (0, a speed in m/s, or auto)")
     p.add_argument("--json")
     a = p.parse_args(argv)
     frames = []
@@ -636,7 +686,8 @@ def _study_main(argv: list[str] | None = None) -> int:
         i = d.name
         frames.append((i, str(d / "velodyne" / f"{i}.bin"), str(d / "image_2" / f"{i}.png"),
                        str(d / "calib" / f"{i}.txt")))
-    res = perturbation_study(frames, a.n, a.rotation_deg, a.translation_m, a.seed, a.method, a.schedule)
+    res = perturbation_study(frames, a.n, a.rotation_deg, a.translation_m, a.seed, a.method, a.schedule,
+                             ego_speed=a.ego_speed)
     print(f"{'frame':<8} {'runs':>4} {'start med':>16} {'median':>16} {'max':>16} {'worse':>5} {'reverted':>8}")
     for name, r in res["frames"].items():
         print(f"{name:<8} {r['ok']:>4} {r['start_median_rot_deg']:7.3f}° {r['start_median_trans_cm']:5.2f} cm "

@@ -104,12 +104,16 @@ def camera_axis_errors(T: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
 
 def evaluate(frames: list[EvalFrame], n_perturbations: int = 10, seed: int = 0, rot_deg: float = 2.0,
              trans_m: float = 0.10, schedule=None, refine: bool = True, scorer_config=None,
-             progress=None) -> dict:
+             progress=None, speeds: tuple[float, ...] = (0.0,), sweep_hz: float = 10.0,
+             clockwise: bool = True) -> dict:
     """Run the edge method on every frame and perturbation; returns the report dict (see ``format_table``).
 
     schedule: None (the edge scorer's fine_schedule), a Schedule, or a name / YAML path for load_schedule;
-    refine: add the point-to-line LM stage; progress(done, total) after every run.
+    refine: add the point-to-line LM stage; progress(done, total) after every run; speeds: forward ego speeds (m/s)
+    to de-skew the cloud for (calib_app.retrieval.deskew); with several, each run keeps the best-scoring one, as
+    ``calibrate --ego-speed auto`` does.
     """
+    from calib_app.retrieval.deskew import deskewed_frame, pick_by_edge_score
     from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
     from calib_app.retrieval.edge_scorer import EdgeScorer, EdgeScorerConfig
     from calib_app.retrieval.refine import RefineConfig, retrieve_and_refine
@@ -128,20 +132,23 @@ def evaluate(frames: list[EvalFrame], n_perturbations: int = 10, seed: int = 0, 
     for fi, fr in enumerate(frames):
         frame = Frame(points=fr.points, image=fr.image, camera=fr.camera, intensity=fr.intensity)
         t0 = time.perf_counter()
-        prepared = scorer.prepare(frame)
+        prepared = [scorer.prepare(deskewed_frame(frame, v, sweep_hz, clockwise)) for v in speeds]
         t_prepare = time.perf_counter() - t0
         rows = []
         for k, d in enumerate(perturbations(n_perturbations, seed, fi, rot_deg, trans_m)):
             T_gt = np.asarray(fr.T_cam_lidar, dtype=np.float64)
             T0 = offsets_to_T(d[None])[0] @ T_gt
             t0 = time.perf_counter()
-            res = retrieve_and_refine(scorer, None, T0, sched, prepared=prepared, refine=refine_cfg)
+            tried = [retrieve_and_refine(scorer, None, T0, sched, prepared=p, refine=refine_cfg) for p in prepared]
+            best = 0 if len(tried) == 1 else pick_by_edge_score(
+                scorer, [(p, r.T_cam_lidar) for p, r in zip(prepared, tried)])[0]
+            res = tried[best]
             dt = time.perf_counter() - t0
             T = res.T_cam_lidar
             row = {"frame": fr.name, "k": k, "offsets": d.tolist(),
                    "rot_before_deg": float(rre_geodesic_deg(T0, T_gt)), "trans_before_cm": 100 * float(rte_m(T0, T_gt)),
                    "rot_after_deg": float(rre_geodesic_deg(T, T_gt)), "trans_after_cm": 100 * float(rte_m(T, T_gt)),
-                   "axes_after": camera_axis_errors(T, T_gt).tolist(), "seconds": dt,
+                   "axes_after": camera_axis_errors(T, T_gt).tolist(), "seconds": dt, "ego_speed_mps": speeds[best],
                    "grid_reverted": bool(res.trace.guard.get("reverted", False)),
                    "refine_kept": None if res.refine is None else bool(res.refine.guard.get("kept"))}
             row["worse"] = bool(row["rot_after_deg"] > row["rot_before_deg"]
@@ -153,7 +160,7 @@ def evaluate(frames: list[EvalFrame], n_perturbations: int = 10, seed: int = 0, 
         runs.extend(rows)
         per_frame.append({"frame": fr.name, "prepare_s": t_prepare, **_summary(rows)})
     return {"n_perturbations": n_perturbations, "seed": seed, "rot_deg": rot_deg, "trans_m": trans_m,
-            "schedule": "edge-fine" if sched is None else sched.name, "refine": refine,
+            "schedule": "edge-fine" if sched is None else sched.name, "refine": refine, "speeds": list(speeds),
             "frames": per_frame, "all": _summary(runs), "runs": runs, "seconds": time.perf_counter() - t_all}
 
 
@@ -203,6 +210,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="edge-fine (the edge scorer's rotation-first plan, default), fine (the engine's 6-DoF grid) "
                         "or a schedule YAML")
     p.add_argument("--no-refine", action="store_true", help="skip the point-to-line LM stage")
+    p.add_argument("--ego-speed", default="0", metavar="auto|M_PER_S",
+                   help="de-skew the cloud for this forward speed (m/s), or auto: try 0, 3, 6, 9, 12 and keep the "
+                        "best-scoring result per run (as calibrate --ego-speed auto; default 0)")
+    p.add_argument("--sweep-hz", type=float, default=10.0, help="LiDAR sweep rate for --ego-speed (default 10)")
+    p.add_argument("--spin", choices=["cw", "ccw"], default="cw", help="LiDAR spin seen from above (default cw)")
     p.add_argument("--json", help="write the report (per-frame table and every run) as JSON here")
     return p
 
@@ -212,20 +224,27 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.perturbations < 1:
             raise InputError(None, f"--perturbations must be >= 1, got {args.perturbations}")
+        from calib_app.retrieval.deskew import parse_speeds
+
+        try:
+            speeds = parse_speeds(args.ego_speed)
+        except ValueError as e:
+            raise InputError(None, f"--ego-speed: {e}") from None
         frames = kitti_object_frames(args.frames) if args.frames else synthetic_frames(args.synth)
 
         def progress(done: int, total: int) -> None:
             print(f"\r{done}/{total} runs", end="" if done < total else "\n", file=sys.stderr, flush=True)
 
         report = evaluate(frames, args.perturbations, args.seed, args.rot_deg, args.trans_m, args.schedule,
-                          not args.no_refine, progress=progress)
+                          not args.no_refine, progress=progress, speeds=speeds, sweep_hz=args.sweep_hz,
+                          clockwise=args.spin == "cw")
     except InputError as e:
         print(f"targetless_eval: error: {e}", file=sys.stderr)
         return 2
     report["command"] = "python -m calib_app.targetless_eval " + " ".join(sys.argv[1:] if argv is None else argv)
     print(format_table(report))
     print(f"{report['all']['n']} runs in {report['seconds']:.0f} s; schedule {report['schedule']}, "
-          f"refine {'on' if report['refine'] else 'off'}")
+          f"refine {'on' if report['refine'] else 'off'}, ego speeds {', '.join(f'{v:g}' for v in speeds)} m/s")
     if args.json:
         from calib_app.io.atomic import atomic_write_text
 

@@ -30,6 +30,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--trace', help='also write the trace (.npz plus a .json summary beside it; with two stages both '
                                    'are in one trace, iterations chained)')
     p.add_argument('--json', action='store_true', help='print the result as JSON on stdout')
+    p.add_argument('--ego-speed', default='0', metavar='auto|M_PER_S',
+                   help='forward speed of the rig while the LiDAR swept, to de-skew the cloud: 0 = static (default), '
+                        'a speed in m/s, or auto (try 0, 3, 6, 9, 12 m/s and keep the best-scoring result; 5x slower)')
+    p.add_argument('--sweep-hz', type=float, default=10.0, help='LiDAR sweep rate for --ego-speed (default 10)')
+    p.add_argument('--spin', choices=['cw', 'ccw'], default='cw',
+                   help='LiDAR spin seen from above for --ego-speed (default cw: Velodyne)')
 
 
 def run(args: argparse.Namespace) -> int:
@@ -56,7 +62,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         result, paths = run_calibrate(args.cloud, args.image, args.intrinsics, args.out, init=args.init,
                                       method=args.method, checkpoint=args.checkpoint, schedule=args.schedule,
-                                      trace=args.trace, progress=progress)
+                                      trace=args.trace, progress=progress, ego_speed=args.ego_speed,
+                                      sweep_hz=args.sweep_hz, clockwise=args.spin == 'cw')
     except CalibrationFailed as e:
         print(f'calib-app calibrate: failed: {e}; nothing was written', file=sys.stderr)
         return 1
@@ -76,7 +83,8 @@ def run(args: argparse.Namespace) -> int:
                        for s in result.stage_summary())
     print(f'wrote {paths["out"]}: {result.method}, score {result.score:.6g} (start {result.start_score:.6g}), '
           f'{stages}, {result.timings["total_s"]:.1f} s; moved {moved_deg:.3f} deg, {moved_m:.4f} m from the start'
-          + (' (reverted to the start)' if result.reverted else ''))
+          + (' (reverted to the start)' if result.reverted else '')
+          + (f'; cloud de-skewed for {result.ego_speed_mps:g} m/s' if result.ego_speed_mps else ''))
     if paths['trace']:
         print(f'wrote {paths["trace"]} and {paths["trace_json"]}')
     return 0

@@ -1,0 +1,86 @@
+"""Sweep de-skew for a spinning LiDAR on a moving rig, and the choice of ego speed by the edge score.
+
+A spinning LiDAR measures its sweep over 1 / sweep_hz seconds while the rig moves; the camera fires once, when the
+sensor faces forward (KITTI triggers it so). A point measured dt seconds after that instant was measured from a
+sensor v * dt further along the direction of travel, so in the LiDAR frame of the camera's instant it lies at
+
+    p' = p + v * dt * x_hat        (x_hat: the LiDAR's forward axis, v: forward speed in m/s)
+
+with dt = -azimuth / (2 pi sweep_hz) for a clockwise spin seen from above (Velodyne), +azimuth / (...) for a
+counter-clockwise one; azimuth = atan2(y, x), 0 straight ahead. At 10 m/s and 10 Hz, points at the image's left and
+right edges (+-45 deg) move by +-12.5 cm in opposite directions: the outlines look as if the extrinsic had a yaw and
+a sideways error, and the single-frame optimum is biased by several cm (measured on KITTI, README section targetless).
+
+Only straight, constant-speed motion is modelled (no turn rate); a static rig has v = 0. When the speed is unknown,
+``calibrate`` runs at several speeds and keeps the result whose outlines the edge scorer rates best
+(``pick_by_edge_score``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+AUTO_SPEEDS_MPS = (0.0, 3.0, 6.0, 9.0, 12.0)  # forward speeds tried by --ego-speed auto (0..43 km/h)
+PICK_SIGMA_PX = 2.0  # a sharp potential: the choice between speeds turns on a few pixels
+
+
+def sweep_time_offsets(points: np.ndarray, sweep_hz: float = 10.0, clockwise: bool = True) -> np.ndarray:
+    """(N,) float64 seconds from the forward-facing instant to each point's measurement, in [-1/(2 hz), 1/(2 hz)].
+
+    points: (N, 3) LiDAR frame (x forward, y left, z up)."""
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"points must be (N, 3), got {p.shape}")
+    if not sweep_hz > 0:
+        raise ValueError(f"sweep_hz must be > 0, got {sweep_hz}")
+    azimuth = np.arctan2(p[:, 1], p[:, 0])  # (N,) in (-pi, pi]
+    return (-azimuth if clockwise else azimuth) / (2.0 * np.pi * sweep_hz)
+
+
+def deskew(points: np.ndarray, speed_mps: float, sweep_hz: float = 10.0, clockwise: bool = True) -> np.ndarray:
+    """The points (N, 3) float32 moved to the LiDAR frame of the camera's instant, for a rig driving forward (LiDAR +x)
+    at speed_mps. speed 0 returns a float32 copy."""
+    p = np.asarray(points, dtype=np.float64)
+    dt = sweep_time_offsets(p, sweep_hz, clockwise)  # (N,)
+    out = p.copy()
+    out[:, 0] += float(speed_mps) * dt
+    return out.astype(np.float32)
+
+
+def parse_speeds(value: str | float | None) -> tuple[float, ...]:
+    """``--ego-speed``: 'auto' -> AUTO_SPEEDS_MPS; a number -> (that speed,); None -> (0.0,). Raises ValueError."""
+    if value is None:
+        return (0.0,)
+    if isinstance(value, str) and value.strip().lower() == "auto":
+        return AUTO_SPEEDS_MPS
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"expected 'auto' or a speed in m/s, got {value!r}") from None
+    if not np.isfinite(v) or abs(v) > 60.0:
+        raise ValueError(f"speed must be finite and within +-60 m/s, got {value!r}")
+    return (v,)
+
+
+def deskewed_frame(frame, speed_mps: float, sweep_hz: float = 10.0, clockwise: bool = True):
+    """The engine's Frame with its points de-skewed (``deskew``); the frame itself when speed_mps is 0."""
+    from calib_app.retrieval.scorers import Frame
+
+    if float(speed_mps) == 0.0:
+        return frame
+    return Frame(points=deskew(frame.points, speed_mps, sweep_hz, clockwise), image=frame.image, camera=frame.camera,
+                 intensity=getattr(frame, "intensity", None))
+
+
+def pick_by_edge_score(scorer, candidates: list[tuple[object, np.ndarray]]) -> tuple[int, list[float]]:
+    """Index of the best (prepared, T_cam_lidar (4, 4)) pair and every pair's score.
+
+    ``prepared``: the edge scorer's state of the frame de-skewed at that pair's speed. Each T is scored anchored at
+    itself (the outlines it sees) with a sharp potential (PICK_SIGMA_PX): the fraction of its outline weight that
+    lands on image edges."""
+    scores = []
+    for prepared, T in candidates:
+        T = np.asarray(T, dtype=np.float64)
+        state = scorer.with_sigma(scorer.anchored(prepared, T), PICK_SIGMA_PX)
+        scores.append(float(scorer.score(state, T[None])[0]))
+    return int(np.argmax(scores)), scores
