@@ -45,6 +45,7 @@ from calib_app.errors import InputError
 from calib_app.geometry.camera import PinholeCamera
 
 METHODS = ("learned", "edge", "distance", "auto")
+SEARCHES = ("fine", "wide")  # around --init: the stages alone, or the wide-basin edge search first
 FEATURE_SCORERS = ("learned", "distance")  # scorers that need the network's features (a checkpoint)
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[1] / "static" / "checkpoints" / "mafree_small_synth.pt"
 
@@ -286,13 +287,15 @@ class CalibrationResult:
     T_gt: np.ndarray | None = None
     found_score: float = float("nan")
     refine: dict | None = None
+    wide: dict | None = None  # the wide-basin search's summary (search="wide"), see calib_app.retrieval.wide
     ego_speed_mps: float = 0.0  # the forward speed the cloud was de-skewed for (calib_app.retrieval.deskew)
     ego_speed_scores: dict | None = None  # with several speeds tried: {speed: edge score of its result}
 
     @property
     def method(self) -> str:
         """e.g. ``mafreei2p-edge`` or ``mafreei2p-learned+edge`` (the calibration YAML's method)."""
-        return "mafreei2p-" + "+".join([s.stage.scorer for s in self.stages] + (["refine"] if self.refine else []))
+        return "mafreei2p-" + "+".join((["wide"] if self.wide else []) + [s.stage.scorer for s in self.stages]
+                                       + (["refine"] if self.refine else []))
 
     @property
     def iterations(self) -> int:
@@ -338,7 +341,7 @@ class CalibrationResult:
                 "found_score": self.found_score,
                 "T_start": self.T_start.tolist(), "T_init": None if self.T_init is None else self.T_init.tolist(),
                 "stages": self.stage_summary(), "refine": self.refine, "timings": dict(self.timings),
-                "ego_speed_mps": self.ego_speed_mps, "ego_speed_scores": self.ego_speed_scores,
+                "wide": self.wide, "ego_speed_mps": self.ego_speed_mps, "ego_speed_scores": self.ego_speed_scores,
                 "paths": {k: (None if v is None else str(v)) for k, v in (paths or {}).items()}}
 
 
@@ -385,13 +388,15 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
                     schedule: Any = None, *, n_iterations: int | None = None, T_gt: np.ndarray | None = None,
                     net_frame=None, cost_volume: Any = None, features: dict | None = None, seed: int = 0,
                     progress: Progress | None = None, refine: bool = True,
-                    global_search: bool | None = None) -> CalibrationResult:
+                    global_search: bool | None = None, search: str = "fine") -> CalibrationResult:
     """Run the stages of ``method`` on one Frame (LiDAR-frame points, full image) and apply the guard.
 
     T_init: (4, 4) initial T_cam_lidar or None (global search from T_CAM_LIDAR_AXES); model: the network for the
     learned / distance scorers; schedule: see ``plan_stages``; n_iterations: run only the first levels of every
     stage's schedule; net_frame: the network's view (default ``learned_frame(frame, model.data, seed)``; eval passes
-    the protocol's item); cost_volume: CostVolumeConfig for the feature scorers (the ablation switches);
+    the protocol's item); search: ``fine`` (the stages from T_init) or ``wide`` (first the edge scorer's wide-basin
+    search around T_init, calib_app.retrieval.wide, for a rough guess; needs an edge fine stage);
+    cost_volume: CostVolumeConfig for the feature scorers (the ablation switches);
     features: precomputed network outputs for ``net_frame`` (skips the network); progress(done, total) per iteration;
     refine: use calib_app.retrieval.refine after an edge fine stage when it exists; global_search: plan as
     without an initial guess but start at T_init (eval's ``paper`` protocol), default ``T_init is None``.
@@ -408,11 +413,34 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     if n_iterations is not None:
         stages = [dataclasses.replace(s, schedule=s.schedule.replace(
             levels=s.schedule.levels[:max(1, min(n_iterations, s.schedule.n_iterations))])) for s in stages]
-    total = sum(s.schedule.n_iterations for s in stages)
+    if search not in SEARCHES:
+        raise InputError(None, f"unknown --search {search!r}; expected one of {', '.join(SEARCHES)}")
+    if search == "wide" and (global_search or stages[-1].scorer != "edge"):
+        raise InputError(None, "--search wide refines a rough --init with the edge scorer: it needs --init and "
+                               "--method edge or auto")
+    n_wide = 0
+    if search == "wide":
+        from calib_app.retrieval.wide import WideConfig
+
+        n_wide = WideConfig().trans_counts ** 3 + WideConfig().top_k
+    total = sum(s.schedule.n_iterations for s in stages) + n_wide
     done = [0]
     runs: list[StageRun] = []
     timings = {"views_s": 0.0, "prepare_s": 0.0, "retrieve_s": 0.0, "refine_s": 0.0}
     T = T_start
+    wide = None
+    if search == "wide":
+        from calib_app.retrieval.edge_scorer import EdgeScorer
+        from calib_app.retrieval.wide import wide_search
+
+        t0 = time.perf_counter()
+        edge = EdgeScorer()
+        res = wide_search(edge, edge.prepare(frame), T_start, progress=None if progress is None else
+                          (lambda d, n: progress(d, total)))
+        T = res.T_cam_lidar
+        wide = res.summary()
+        timings["wide_s"] = time.perf_counter() - t0
+        done[0] = n_wide
     last = None  # (scorer, prepared, schedule) of the last retrieval stage, for the guard
     for stage in stages:
         t0 = time.perf_counter()
@@ -475,7 +503,7 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
                              score=start_s if reverted else final_s, start_score=start_s, reverted=reverted,
                              stages=runs, timings=timings,
                              T_gt=None if T_gt is None else np.asarray(T_gt, dtype=np.float64), found_score=found_s,
-                             refine=refined)
+                             refine=refined, wide=wide)
 
 
 def calibrate_moving(frame, T_init: np.ndarray | None = None, speeds: tuple[float, ...] = (0.0,),
@@ -539,10 +567,11 @@ def run_calibrate(cloud: str | Path, image: str | Path, intrinsics: str | Path, 
                   init: str | Path | None = None, method: str = "auto", checkpoint: str | Path | None = None,
                   schedule: str | None = None, trace: str | Path | None = None,
                   progress: Progress | None = None, ego_speed: str | float | None = None,
-                  sweep_hz: float = 10.0, clockwise: bool = True) -> tuple[CalibrationResult, dict[str, Any]]:
+                  sweep_hz: float = 10.0, clockwise: bool = True,
+                  search: str = "fine") -> tuple[CalibrationResult, dict[str, Any]]:
     """The whole ``calib-app calibrate`` job. Every input is read and checked before anything is written.
 
-    ego_speed: None / 0 (a static rig), a forward speed in m/s, or 'auto' (try deskew.AUTO_SPEEDS_MPS and keep the
+    search: fine or wide (see ``calibrate_frame``); ego_speed: None / 0 (a static rig), a forward speed in m/s, or 'auto' (try deskew.AUTO_SPEEDS_MPS and keep the
     best-scoring result); sweep_hz / clockwise describe the spinning LiDAR (KITTI's Velodyne: 10 Hz, clockwise).
 
     Returns (result, paths) where paths = {out, trace, trace_json, inputs...}. Raises InputError (bad input,
@@ -564,6 +593,11 @@ def run_calibrate(cloud: str | Path, image: str | Path, intrinsics: str | Path, 
         raise InputError(None, f"--ego-speed: {e}") from None
     if not (np.isfinite(sweep_hz) and sweep_hz > 0):
         raise InputError(None, f"--sweep-hz must be > 0, got {sweep_hz}")
+    if search not in SEARCHES:
+        raise InputError(None, f"unknown --search {search!r}; expected one of {', '.join(SEARCHES)}")
+    if search == "wide" and (init is None or method not in ("edge", "auto")):
+        raise InputError(None, "--search wide refines a rough --init with the edge scorer: it needs --init and "
+                               "--method edge or auto")
     sched = None if schedule is None else load_schedule(schedule)
     inputs = load_inputs(cloud, image, intrinsics, init)
     ckpt = resolve_checkpoint(method, checkpoint, inputs.T_init is not None)
@@ -574,7 +608,7 @@ def run_calibrate(cloud: str | Path, image: str | Path, intrinsics: str | Path, 
               f"{' with --init' if inputs.T_init is not None else ''}", file=sys.stderr)
     t0 = time.perf_counter()
     result = calibrate_moving(inputs.frame(), inputs.T_init, speeds, sweep_hz, clockwise, progress=progress,
-                              method=method, model=model, schedule=sched)
+                              method=method, model=model, schedule=sched, search=search)
     paths: dict[str, Any] = {"out": str(out), "trace": None, "trace_json": None, **inputs.paths,
                              "checkpoint": None if ckpt is None else str(ckpt)}
     if trace_path is not None:
@@ -584,7 +618,7 @@ def run_calibrate(cloud: str | Path, image: str | Path, intrinsics: str | Path, 
         {k: v for k, v in {**inputs.paths, "checkpoint": paths["checkpoint"]}.items() if v is not None},
         command="calibrate", method_requested=method, stages=result.stage_summary(), reverted=result.reverted,
         start_score=result.start_score, T_start=result.T_start.tolist(), refine=result.refine,
-        ego_speed_mps=result.ego_speed_mps, ego_speed_scores=result.ego_speed_scores,
+        ego_speed_mps=result.ego_speed_mps, ego_speed_scores=result.ego_speed_scores, wide=result.wide,
         seconds=time.perf_counter() - t0,
         trace=paths["trace"])
     write_calibration(out, Calibration(result.T_cam_lidar, inputs.camera, method=result.method, score=result.score,

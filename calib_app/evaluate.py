@@ -115,12 +115,14 @@ def _raw_frame(dataset, i: int):
 def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | None = None, protocol: str = "paper",
              split: str = "test", limit: int | None = None, iterations: int | None = None, ablation: bool = False,
              size: str | None = None, schedule: str | None = None, rotation_deg: float | None = None,
-             translation_m: float | None = None, seed: int = 0, progress: bool = True) -> EvalReport:
+             translation_m: float | None = None, seed: int = 0, progress: bool = True,
+             search: str = "fine") -> EvalReport:
     """Evaluate ``method`` on the pairs of ``data`` under ``protocol``; see the module docstring.
 
     size: the protocol size (paper/small), default the checkpoint's training size, else paper; rotation_deg /
     translation_m: the calib protocol's per-axis perturbation bounds (default +-10 deg, +-0.5 m); seed: the
-    protocol's test transforms. Raises InputError for bad inputs (before any pair is run).
+    protocol's test transforms; search: fine or wide (calib protocol only; see ``calibrate_frame``). Raises
+    InputError for bad inputs (before any pair is run).
     """
     from tqdm import tqdm
 
@@ -151,6 +153,10 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
         if v is not None and not (math.isfinite(v) and v > 0):
             raise InputError(None, f"the calib protocol's {name} bound must be > 0, got {v}")
     has_init = protocol == "calib"
+    if search not in ("fine", "wide"):
+        raise InputError(None, f"unknown --search {search!r}; expected fine or wide")
+    if search == "wide" and (not has_init or method not in ("edge", "auto")):
+        raise InputError(None, "--search wide needs --protocol calib and --method edge or auto")
     sched = None if schedule is None else load_schedule(schedule)
     ckpt = resolve_checkpoint(method, checkpoint, has_init)
     if ablation and ckpt is None:
@@ -199,7 +205,7 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
                 res = calibrate_frame(raw if raw is not None else net, T_cloud_lidar, method, model, sched,
                                       n_iterations=iterations, T_gt=T_gt_lidar, net_frame=net,
                                       cost_volume=CostVolumeConfig(**switches) if switches else None,
-                                      features=feats, seed=seed, global_search=not has_init)
+                                      features=feats, seed=seed, global_search=not has_init, search=search)
                 T_pred = res.T_cam_lidar @ to_cloud
                 after = res.iteration_poses() @ to_cloud
                 info = dict(method=res.method, score=res.score, start_score=res.start_score,
@@ -232,7 +238,7 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
         summaries[name] = {**summarize(pred, T_gt), "per_iteration": iteration_rows(after, T_gt, stage_ends),
                            "reverted": int(sum(r["reverted"] for r in rows if r["variant"] == name)),
                            "failed": int(sum(r["failed"] for r in rows if r["variant"] == name))}
-    settings = {"data": str(root), "protocol": protocol, "split": split, "size": size, "pairs": n,
+    settings = {"data": str(root), "protocol": protocol, "split": split, "size": size, "pairs": n, "search": search,
                 "method": method, "methods": sorted({r["method"] for r in rows if r["method"]}), "stages": [{"scorer": s.scorer, "role": s.role, "schedule": s.schedule.name}
                                              for s in stages],
                 "checkpoint": None if ckpt is None else str(ckpt), "iterations": iterations, "ablation": ablation,
@@ -259,6 +265,8 @@ def format_report(report: EvalReport) -> str:
              f"method {s['method']}: {stages}{ran}; {s['seconds']:.1f} s"]
     if s["protocol"] == "calib":
         lines[0] += f"; start perturbation ±{s['calib_rotation_deg']:g}° / ±{s['calib_translation_m']:g} m per axis"
+        if s.get("search") == "wide":
+            lines[0] += "; wide search"
     head = f"{'':<10} {'RR':>7}  {'RTE (m)':>15}  {'RRE (°, Euler sum)':>18}  {'RRE geodesic (°)':>16}  " \
            f"{'median rot (°)':>14}  {'median trans (cm)':>17}"
     lines += ["", "success: RTE < 5 m and RRE < 10°; mean ± std over the successful pairs, medians over all", head]

@@ -301,6 +301,40 @@ def test_auto_with_init_runs_the_real_edge_scorer_and_refinement(synth, tmp_path
     assert read_calibration(out).method == res["method"]
 
 
+@pytest.fixture(scope="module")
+def demo_full(tmp_path_factory) -> dict:
+    """The simulator's demo frame 0 at full KITTI size, as files."""
+    from calib_app.synth.generate import make_demo_frame
+
+    d = tmp_path_factory.mktemp("demo_full")
+    f = make_demo_frame(0)
+    write_cloud(d / "scan.bin", Cloud(f.points, f.intensity))
+    write_image(d / "image.png", f.image)
+    (d / "camera_info.yaml").write_text(_camera_info(f.camera))
+    return {"cloud": d / "scan.bin", "image": d / "image.png", "intrinsics": d / "camera_info.yaml",
+            "T_true": f.T_cam_lidar}
+
+
+@pytest.mark.slow
+def test_wide_search_recovers_a_rough_guess_with_the_real_edge_scorer(demo_full, tmp_path, capsys):
+    from calib_app.retrieval.sampling import offsets_to_T
+    from calib_app.targetless_eval import perturbations
+
+    # the first +-10 deg / +-0.5 m start of `targetless_eval --synth` on this frame: 10.5 deg / 70 cm from the truth
+    rough = offsets_to_T(perturbations(1, 0, 0, 10.0, 0.5))[0] @ demo_full["T_true"]
+    assert rre_geodesic_deg(rough, demo_full["T_true"]) > 10.0 and rte_m(rough, demo_full["T_true"]) > 0.6
+    (tmp_path / "rough.txt").write_text(_matrix_text(rough))
+    out = tmp_path / "calib.yaml"
+    argv = _argv(demo_full, out, "--search", "wide", "--method", "edge", "--json", init=False)
+    assert main(argv + ["--init", str(tmp_path / "rough.txt")]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["method"] == "mafreei2p-wide+edge+refine" and res["wide"]["starts"] == 125
+    cal = read_calibration(out)
+    assert rre_geodesic_deg(cal.T_cam_lidar, demo_full["T_true"]) < 0.3
+    assert rte_m(cal.T_cam_lidar, demo_full["T_true"]) < 0.03
+    assert cal.provenance["wide"]["top_k"] == 5
+
+
 @pytest.mark.slow
 def test_learned_method_runs_from_a_checkpoint(synth, checkpoint, tmp_path, capsys):
     """A random small network: no accuracy expected, but the whole learned path runs and the guard holds."""
@@ -348,6 +382,9 @@ BAD = {  # name: (extra argv builder, file that must be named, problem text)
     "out under a file": ("out_under_file", "calib.yaml", "is not a folder"),
     "trace not npz": (lambda s, t: ["--trace", str(t / "out" / "trace.json")], "trace.json",
                       "--trace must end in .npz"),
+    "wide search with a network": (lambda s, t: ["--search", "wide", "--method", "learned"], None,
+                                   "--search wide refines a rough --init with the edge scorer"),
+    "ego speed not a speed": (lambda s, t: ["--ego-speed", "fast"], None, "--ego-speed: expected 'auto' or a speed"),
 }
 
 

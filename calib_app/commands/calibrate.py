@@ -30,6 +30,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--trace', help='also write the trace (.npz plus a .json summary beside it; with two stages both '
                                    'are in one trace, iterations chained)')
     p.add_argument('--json', action='store_true', help='print the result as JSON on stdout')
+    p.add_argument('--search', choices=['fine', 'wide'], default='fine',
+                   help='with --init: fine (the guess is within a few degrees and ~10 cm; default) or wide (a rough '
+                        'guess, up to ~10 deg and ~0.5 m per axis: the edge scorer\'s wide-basin search first, '
+                        'about 20x slower)')
     p.add_argument('--ego-speed', default='0', metavar='auto|M_PER_S',
                    help='forward speed of the rig while the LiDAR swept, to de-skew the cloud: 0 = static (default), '
                         'a speed in m/s, or auto (try 0, 3, 6, 9, 12 m/s and keep the best-scoring result; 5x slower)')
@@ -63,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
         result, paths = run_calibrate(args.cloud, args.image, args.intrinsics, args.out, init=args.init,
                                       method=args.method, checkpoint=args.checkpoint, schedule=args.schedule,
                                       trace=args.trace, progress=progress, ego_speed=args.ego_speed,
-                                      sweep_hz=args.sweep_hz, clockwise=args.spin == 'cw')
+                                      sweep_hz=args.sweep_hz, clockwise=args.spin == 'cw', search=args.search)
     except CalibrationFailed as e:
         print(f'calib-app calibrate: failed: {e}; nothing was written', file=sys.stderr)
         return 1

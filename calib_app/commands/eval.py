@@ -27,6 +27,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--rotation-deg', type=float, help='calib protocol: per-axis rotation bound (default 10)')
     p.add_argument('--translation-m', type=float, help='calib protocol: per-axis translation bound (default 0.5)')
     p.add_argument('--seed', type=int, default=0, help='seed of the protocol\'s test transforms (default 0)')
+    p.add_argument('--search', choices=['fine', 'wide'], default='fine',
+                   help='calib protocol, edge/auto: fine (default) or wide (the wide-basin search first; ~20x slower)')
     p.add_argument('--ablation', action='store_true', help='also report baseline, +ZOIF, +W2d, +W3d')
     p.add_argument('--json', help='write the metrics as JSON here')
     p.add_argument('--csv', help='write the per-pair CSV here (default: beside --json)')
@@ -50,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
     report = evaluate(args.data, method=args.method, checkpoint=args.checkpoint, protocol=args.protocol,
                       split=args.split, limit=args.limit, iterations=args.iterations, ablation=args.ablation,
                       size=args.size, schedule=args.schedule, rotation_deg=args.rotation_deg,
-                      translation_m=args.translation_m, seed=args.seed, progress=not args.no_progress)
+                      translation_m=args.translation_m, seed=args.seed, progress=not args.no_progress,
+                      search=args.search)
     print(format_report(report))
     for p in write_outputs(report, json_path, csv_path):
         print(f'wrote {p}')

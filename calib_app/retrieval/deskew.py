@@ -78,9 +78,5 @@ def pick_by_edge_score(scorer, candidates: list[tuple[object, np.ndarray]]) -> t
     ``prepared``: the edge scorer's state of the frame de-skewed at that pair's speed. Each T is scored anchored at
     itself (the outlines it sees) with a sharp potential (PICK_SIGMA_PX): the fraction of its outline weight that
     lands on image edges."""
-    scores = []
-    for prepared, T in candidates:
-        T = np.asarray(T, dtype=np.float64)
-        state = scorer.with_sigma(scorer.anchored(prepared, T), PICK_SIGMA_PX)
-        scores.append(float(scorer.score(state, T[None])[0]))
+    scores = [float(scorer.self_scores(prepared, T, PICK_SIGMA_PX)[0]) for prepared, T in candidates]
     return int(np.argmax(scores)), scores

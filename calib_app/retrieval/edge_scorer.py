@@ -206,6 +206,17 @@ class EdgeScorer:
                              "points_considered": state.n_anchor * T.shape[0]}
         return out
 
+    def self_scores(self, prepared: EdgePrepared, T_cam_lidar: np.ndarray, sigma_px: float = 2.0) -> np.ndarray:
+        """(M,) float64: each T_cam_lidar (M, 4, 4) scored anchored at itself (the outlines it sees) with a sharp
+        potential: the fraction of its outline weight that lands on image edges. Ranks hypotheses that the
+        fixed-anchor ``score`` cannot compare (they see different outlines)."""
+        T = np.asarray(T_cam_lidar, dtype=np.float64).reshape(-1, 4, 4)
+        out = np.empty(len(T))
+        for i, Ti in enumerate(T):
+            state = self.with_sigma(self.anchored(prepared, Ti), sigma_px)
+            out[i] = self.score(state, Ti[None])[0]
+        return out
+
     def anchor_arrays(self, state: EdgePrepared) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The anchor set as (points (A, 3) float32, weights (A,) float32, maps (A,) int64, slack_px (A,) float32)."""
         e, a = state.edges, state.anchor

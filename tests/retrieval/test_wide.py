@@ -1,0 +1,58 @@
+"""The wide-basin edge search: recovers a rough guess that the edge plan alone cannot, and its calibrate wiring."""
+
+import numpy as np
+import pytest
+from edge_toy import toy_frame
+
+from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
+from calib_app.retrieval.edge_scorer import EdgeScorer
+from calib_app.retrieval.refine import retrieve_and_refine
+from calib_app.retrieval.sampling import offsets_to_T
+from calib_app.retrieval.wide import WideConfig, rotation_schedule, wide_search
+
+SMALL = WideConfig(trans_counts=3, trans_range_m=0.4, top_k=2, rounds=1)  # 27 starts: enough for the toy rig
+
+
+@pytest.fixture(scope="module")
+def rough():
+    frame, T_gt = toy_frame()
+    scorer = EdgeScorer()
+    T0 = offsets_to_T(np.array([[np.radians(6), np.radians(-7), np.radians(5), 0.25, -0.2, 0.3]]))[0] @ T_gt
+    return frame, T_gt, scorer, scorer.prepare(frame), T0
+
+
+def test_wide_search_recovers_a_rough_guess_that_the_edge_plan_cannot(rough):
+    frame, T_gt, scorer, prepared, T0 = rough
+    res = wide_search(scorer, prepared, T0, SMALL)
+    assert rre_geodesic_deg(res.T_cam_lidar, T_gt) < 0.6 and rte_m(res.T_cam_lidar, T_gt) < 0.05
+    fine = retrieve_and_refine(scorer, None, T0, None, prepared=prepared).T_cam_lidar
+    assert rre_geodesic_deg(fine, T_gt) > 3.0  # the plain plan stays lost from this start
+    assert res.starts.shape == (27, 4, 4) and res.rotated.shape == (27, 4, 4) and res.refined.shape == (2, 4, 4)
+    assert res.refined_scores[res.chosen] == res.refined_scores.max()
+    np.testing.assert_array_equal(res.starts[13], T0)  # the grid's centre is the guess itself
+
+
+def test_self_scores_rank_the_truth_above_a_rough_guess(rough):
+    _, T_gt, scorer, prepared, T0 = rough
+    s = scorer.self_scores(prepared, np.stack([T_gt, T0]))
+    assert s[0] > s[1] + 0.2
+
+
+def test_rotation_schedule_and_config_checks():
+    sched = rotation_schedule(11.0)
+    assert [lv.n_candidates for lv in sched.levels] == [729, 343, 125]
+    assert sched.levels[0].rot_range_deg == (11.0, 11.0, 11.0) and sched.levels[0].trans_counts == (1, 1, 1)
+    with pytest.raises(ValueError):
+        WideConfig(trans_counts=4)
+    assert WideConfig.from_yaml(SMALL.to_yaml()) == SMALL
+
+
+def test_calibrate_search_wide_needs_an_init_and_the_edge_scorer(rough):
+    from calib_app.calibrate import calibrate_frame
+    from calib_app.errors import InputError
+
+    frame, _, _, _, T0 = rough
+    with pytest.raises(InputError, match="--search wide"):
+        calibrate_frame(frame, None, method="edge", search="wide")
+    with pytest.raises(InputError, match="--search"):
+        calibrate_frame(frame, T0, method="edge", search="sideways")
