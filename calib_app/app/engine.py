@@ -19,7 +19,7 @@ AXIS_NAMES = {"rx": "rx pitch (deg)", "ry": "ry yaw (deg)", "rz": "rz roll (deg)
               "tx": "tx (m)", "ty": "ty (m)", "tz": "tz (m)"}
 AXIS_PAIRS = ("tx-tz", "ry-tx", "ry-tz", "rx-ry", "rx-rz", "ry-rz", "tx-ty", "ty-tz",
               "rx-tx", "rx-ty", "rx-tz", "ry-ty", "rz-tx", "rz-ty", "rz-tz")
-SCHEDULES = ("fine", "paper")
+SCHEDULES = ("fine", "wide", "paper")  # wide: the edge scorer's wide-basin search for a rough guess first
 
 
 # ---------------------------------------------------------------------------------------------------- scorers
@@ -113,7 +113,9 @@ def run(method: str, schedule: str, scene: Any, T_init: np.ndarray,
 
     schedule ``fine`` refines around T_init with the method's own fine plan (``calibrate.default_fine_schedule``:
     for ``edge`` the rotation-first ``edge_scorer.fine_schedule()`` then point-to-line refinement; else the engine's
-    6-DoF ``fine``), exactly as ``calib-app calibrate --init`` without --schedule; ``paper`` is the global search (yaw
+    6-DoF ``fine``), exactly as ``calib-app calibrate --init`` without --schedule; ``wide`` does the same after the
+    edge scorer's wide-basin search (``calibrate --search wide``: for a guess up to ~10 deg / 0.5 m off; edge and
+    auto only); ``paper`` is the global search (yaw
     circle, +-10 m), started at T_init; a schedule file replaces the (fine) stage's schedule. ``auto`` plans its
     own stages (learned/edge global then edge fine for ``paper``; edge fine for ``fine``).
     A method that calibrate does not plan (any scorer registered with ``register_scorer``) runs one stage.
@@ -126,6 +128,8 @@ def run(method: str, schedule: str, scene: Any, T_init: np.ndarray,
 
         return retrieve(build_scorer(method), make_frame(scene), T_init, schedule, progress=progress,
                         T_gt=scene.T_gt, method=method)
+    if schedule == "wide" and method not in ("edge", "auto"):
+        raise ValueError(f"the wide search runs the edge scorer: pick Method edge or auto (not {method})")
     model = learned_model() if method in FEATURE_METHODS or (method == "auto" and schedule == "paper"
                                                              and checkpoint_path() is not None) else None
     # "fine" and "paper" are calibrate's own plans (as `calib-app calibrate` without --schedule): edge's fine stage
@@ -133,7 +137,8 @@ def run(method: str, schedule: str, scene: Any, T_init: np.ndarray,
     custom = None if method == "auto" or schedule in SCHEDULES else schedule
     result = calibrate_frame(make_frame(scene), T_init=np.asarray(T_init, dtype=np.float64), method=method,
                              model=model, schedule=custom, T_gt=scene.T_gt,
-                             progress=progress, global_search=schedule == "paper")
+                             progress=progress, global_search=schedule == "paper",
+                             search="wide" if schedule == "wide" else "fine")
     return result.merged_trace()
 
 

@@ -201,3 +201,10 @@ def test_edge_fine_is_the_calibrate_plan(new_session) -> None:
     assert trace.heatmap_translation(0).scores.shape == (1, 1) and trace.heatmap_translation(0).values[0].size == 1
     first, last = (engine.heatmap_images(trace, i)["translation"] for i in (0, trace.n_iterations - 1))
     assert first.shape != last.shape or not np.array_equal(first, last)
+
+
+def test_wide_search_is_offered_for_the_edge_scorer_only(new_session) -> None:
+    assert "wide" in engine.available_schedules()
+    ctl = SessionController.open(new_session(method=None))
+    with pytest.raises(ValueError, match="wide search runs the edge scorer"):
+        engine.run("distance", "wide", ctl.scene, ctl.scene.T_init)
