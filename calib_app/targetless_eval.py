@@ -1,7 +1,8 @@
 """Measure the training-free edge method on real or synthetic frames from seeded random perturbations of the truth.
 
     python -m calib_app.targetless_eval --frames ../shared/data/kitti_object --perturbations 10 --seed 0 \\
-        [--rot-deg 2] [--trans-m 0.10] [--schedule edge-fine|fine|FILE] [--no-refine] [--json out.json]
+        [--rot-deg 2] [--trans-m 0.10] [--schedule edge-fine|fine|FILE] [--no-refine] [--search fine|wide] \\
+        [--ego-speed 0|V|auto] [--json out.json]
     python -m calib_app.targetless_eval --synth 4 --perturbations 5 --seed 0
 
 For every frame and perturbation: T_init = T_delta @ T_gt with T_delta's six offsets (rotation about the camera's
@@ -105,14 +106,19 @@ def camera_axis_errors(T: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
 def evaluate(frames: list[EvalFrame], n_perturbations: int = 10, seed: int = 0, rot_deg: float = 2.0,
              trans_m: float = 0.10, schedule=None, refine: bool = True, scorer_config=None,
              progress=None, speeds: tuple[float, ...] = (0.0,), sweep_hz: float = 10.0,
-             clockwise: bool = True) -> dict:
+             clockwise: bool = True, search: str = "fine", wide_config=None) -> dict:
     """Run the edge method on every frame and perturbation; returns the report dict (see ``format_table``).
 
     schedule: None (the edge scorer's fine_schedule), a Schedule, or a name / YAML path for load_schedule;
     refine: add the point-to-line LM stage; progress(done, total) after every run; speeds: forward ego speeds (m/s)
     to de-skew the cloud for (calib_app.retrieval.deskew); with several, each run keeps the best-scoring one, as
-    ``calibrate --ego-speed auto`` does.
+    ``calibrate --ego-speed auto`` does; search: ``wide`` runs the wide-basin search (calib_app.retrieval.wide)
+    before the edge plan, as ``calibrate --search wide`` does (wide_config: its WideConfig, default the default).
     """
+    from calib_app.retrieval.wide import WideConfig, wide_search
+
+    if search not in ("fine", "wide"):
+        raise ValueError(f"search must be fine or wide, got {search!r}")
     from calib_app.retrieval.deskew import deskewed_frame, pick_by_edge_score
     from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
     from calib_app.retrieval.edge_scorer import EdgeScorer, EdgeScorerConfig
@@ -139,7 +145,10 @@ def evaluate(frames: list[EvalFrame], n_perturbations: int = 10, seed: int = 0, 
             T_gt = np.asarray(fr.T_cam_lidar, dtype=np.float64)
             T0 = offsets_to_T(d[None])[0] @ T_gt
             t0 = time.perf_counter()
-            tried = [retrieve_and_refine(scorer, None, T0, sched, prepared=p, refine=refine_cfg) for p in prepared]
+            starts = [wide_search(scorer, p, T0, wide_config or WideConfig()).T_cam_lidar if search == "wide" else T0
+                      for p in prepared]
+            tried = [retrieve_and_refine(scorer, None, S, sched, prepared=p, refine=refine_cfg)
+                     for S, p in zip(starts, prepared)]
             best = 0 if len(tried) == 1 else pick_by_edge_score(
                 scorer, [(p, r.T_cam_lidar) for p, r in zip(prepared, tried)])[0]
             res = tried[best]
@@ -161,6 +170,7 @@ def evaluate(frames: list[EvalFrame], n_perturbations: int = 10, seed: int = 0, 
         per_frame.append({"frame": fr.name, "prepare_s": t_prepare, **_summary(rows)})
     return {"n_perturbations": n_perturbations, "seed": seed, "rot_deg": rot_deg, "trans_m": trans_m,
             "schedule": "edge-fine" if sched is None else sched.name, "refine": refine, "speeds": list(speeds),
+            "search": search,
             "frames": per_frame, "all": _summary(runs), "runs": runs, "seconds": time.perf_counter() - t_all}
 
 
@@ -210,6 +220,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="edge-fine (the edge scorer's rotation-first plan, default), fine (the engine's 6-DoF grid) "
                         "or a schedule YAML")
     p.add_argument("--no-refine", action="store_true", help="skip the point-to-line LM stage")
+    p.add_argument("--search", choices=["fine", "wide"], default="fine",
+                   help="wide: the wide-basin search first (for --rot-deg 10 --trans-m 0.5 starts; ~20x slower)")
     p.add_argument("--ego-speed", default="0", metavar="auto|M_PER_S",
                    help="de-skew the cloud for this forward speed (m/s), or auto: try 0, 3, 6, 9, 12 and keep the "
                         "best-scoring result per run (as calibrate --ego-speed auto; default 0)")
@@ -237,14 +249,15 @@ def main(argv: list[str] | None = None) -> int:
 
         report = evaluate(frames, args.perturbations, args.seed, args.rot_deg, args.trans_m, args.schedule,
                           not args.no_refine, progress=progress, speeds=speeds, sweep_hz=args.sweep_hz,
-                          clockwise=args.spin == "cw")
+                          clockwise=args.spin == "cw", search=args.search)
     except InputError as e:
         print(f"targetless_eval: error: {e}", file=sys.stderr)
         return 2
     report["command"] = "python -m calib_app.targetless_eval " + " ".join(sys.argv[1:] if argv is None else argv)
     print(format_table(report))
     print(f"{report['all']['n']} runs in {report['seconds']:.0f} s; schedule {report['schedule']}, "
-          f"refine {'on' if report['refine'] else 'off'}, ego speeds {', '.join(f'{v:g}' for v in speeds)} m/s")
+          f"refine {'on' if report['refine'] else 'off'}, search {args.search}, "
+          f"ego speeds {', '.join(f'{v:g}' for v in speeds)} m/s")
     if args.json:
         from calib_app.io.atomic import atomic_write_text
 

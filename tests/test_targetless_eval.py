@@ -44,6 +44,18 @@ def test_evaluate_on_a_toy_frame_prints_a_table():
     json.dumps(report)  # the report is JSON-serialisable as written by --json
 
 
+def test_wide_search_runs_from_rough_starts():
+    from calib_app.retrieval.wide import WideConfig
+
+    frame, T = toy_frame()
+    ef = EvalFrame("toy", frame.points, frame.intensity, frame.image, frame.camera, T)
+    small = WideConfig(trans_counts=3, trans_range_m=0.4, top_k=2, rounds=1)
+    report = evaluate([ef], n_perturbations=1, seed=0, rot_deg=8.0, trans_m=0.3, search="wide", wide_config=small)
+    r = report["runs"][0]
+    assert report["search"] == "wide" and r["rot_before_deg"] > 4.0
+    assert r["rot_after_deg"] < 0.6 and r["trans_after_cm"] < 5.0
+
+
 def test_kitti_frames_are_read_with_their_truth(kitti_object):
     frames = kitti_object_frames(kitti_object)
     assert [f.name for f in frames] == ["000000", "000001", "000002"]
