@@ -20,22 +20,22 @@ model:
   attn_layers: 2
   height_scale: 2.0
   fs_channels:
-  - 16
   - 8
   - 16
   - 16
-  - 24
-  - 24
   - 32
   - 32
-  - 32
+  - 64
+  - 64
+  - 64
+  - 64
   fs_strides:
   - 2
-  - 2
   - 1
   - 2
   - 1
   - 2
+  - 1
   - 1
   - 1
 data:
@@ -70,11 +70,11 @@ data:
   - 2
   - 3
   seed: 0
-stage1_epochs: 11
-stage2_epochs: 2
+stage1_epochs: 6
+stage2_epochs: 6
 batch_size: 2
 steps_per_epoch: 0
-stage2_steps_per_epoch: 100
+stage2_steps_per_epoch: 500
 lr: 0.001
 lr_decay: 0.8
 lr_step_epochs: 3
