@@ -290,6 +290,7 @@ class CalibrationResult:
     wide: dict | None = None  # the wide-basin search's summary (search="wide"), see calib_app.retrieval.wide
     ego_speed_mps: float = 0.0  # the forward speed the cloud was de-skewed for (calib_app.retrieval.deskew)
     ego_speed_scores: dict | None = None  # with several speeds tried: {speed: edge score of its result}
+    edge_state: tuple | None = field(default=None, repr=False)  # (EdgeScorer, prepared) of the last edge stage
 
     @property
     def method(self) -> str:
@@ -356,6 +357,16 @@ def search_level(schedule: Any, k: int, T_center: np.ndarray | None = None):
                        T_center=None if T_center is None else np.asarray(T_center, dtype=np.float64))
 
 
+def check_search(search: str, has_init: bool, method: str) -> None:
+    """InputError unless ``search`` fits the run: ``wide`` refines an initial guess with the edge scorer, so it needs
+    one and a method whose fine stage is ``edge`` (edge, auto)."""
+    if search not in SEARCHES:
+        raise InputError(None, f"unknown --search {search!r}; expected one of {', '.join(SEARCHES)}")
+    if search == "wide" and (not has_init or method not in ("edge", "auto")):
+        raise InputError(None, "--search wide refines a rough --init with the edge scorer: it needs --init and "
+                               "--method edge or auto")
+
+
 def _flat(trace) -> bool:
     """True when every iteration scored all its candidates the same (no information in the scores)."""
     for it in trace.iterations:
@@ -413,29 +424,28 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     if n_iterations is not None:
         stages = [dataclasses.replace(s, schedule=s.schedule.replace(
             levels=s.schedule.levels[:max(1, min(n_iterations, s.schedule.n_iterations))])) for s in stages]
-    if search not in SEARCHES:
-        raise InputError(None, f"unknown --search {search!r}; expected one of {', '.join(SEARCHES)}")
-    if search == "wide" and (global_search or stages[-1].scorer != "edge"):
-        raise InputError(None, "--search wide refines a rough --init with the edge scorer: it needs --init and "
-                               "--method edge or auto")
-    n_wide = 0
+    check_search(search, not global_search, method)
+    wide_cfg = None
     if search == "wide":
         from calib_app.retrieval.wide import WideConfig
 
-        n_wide = WideConfig().trans_counts ** 3 + WideConfig().top_k
+        wide_cfg = WideConfig()
+    n_wide = 0 if wide_cfg is None else wide_cfg.trans_counts ** 3 + wide_cfg.top_k
     total = sum(s.schedule.n_iterations for s in stages) + n_wide
     done = [0]
     runs: list[StageRun] = []
     timings = {"views_s": 0.0, "prepare_s": 0.0, "retrieve_s": 0.0, "refine_s": 0.0}
     T = T_start
     wide = None
-    if search == "wide":
+    edge_state = None  # (EdgeScorer, its prepared frame) of the wide search, reused by the edge stage
+    if wide_cfg is not None:
         from calib_app.retrieval.edge_scorer import EdgeScorer
         from calib_app.retrieval.wide import wide_search
 
         t0 = time.perf_counter()
         edge = EdgeScorer()
-        res = wide_search(edge, edge.prepare(frame), T_start, progress=None if progress is None else
+        edge_state = (edge, edge.prepare(frame))
+        res = wide_search(edge, edge_state[1], T_start, wide_cfg, progress=None if progress is None else
                           (lambda d, n: progress(d, total)))
         T = res.T_cam_lidar
         wide = res.summary()
@@ -451,9 +461,12 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
         else:
             view = frame
         timings["views_s"] += time.perf_counter() - t0
-        scorer = make_scorer(stage.scorer, model, T, cost_volume, features)
         t0 = time.perf_counter()
-        prepared = scorer.prepare(view)
+        if stage.scorer == "edge" and edge_state is not None:
+            scorer, prepared = edge_state  # the same scorer and frame: edge detection already done
+        else:
+            scorer = make_scorer(stage.scorer, model, T, cost_volume, features)
+            prepared = scorer.prepare(view)
         t_prepare = time.perf_counter() - t0
         timings["prepare_s"] += t_prepare
 
@@ -503,7 +516,8 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
                              score=start_s if reverted else final_s, start_score=start_s, reverted=reverted,
                              stages=runs, timings=timings,
                              T_gt=None if T_gt is None else np.asarray(T_gt, dtype=np.float64), found_score=found_s,
-                             refine=refined, wide=wide)
+                             refine=refined, wide=wide,
+                             edge_state=(scorer, prepared) if _is_edge_scorer(scorer) else None)
 
 
 def calibrate_moving(frame, T_init: np.ndarray | None = None, speeds: tuple[float, ...] = (0.0,),
@@ -525,7 +539,8 @@ def calibrate_moving(frame, T_init: np.ndarray | None = None, speeds: tuple[floa
     best, scores = 0, None
     if len(results) > 1:
         scorer = EdgeScorer()
-        best, s = pick_by_edge_score(scorer, [(scorer.prepare(v), r.T_cam_lidar) for v, r in zip(views, results)])
+        states = [r.edge_state[1] if r.edge_state is not None else scorer.prepare(v) for v, r in zip(views, results)]
+        best, s = pick_by_edge_score(scorer, [(p, r.T_cam_lidar) for p, r in zip(states, results)])
         scores = {str(v): sc for v, sc in zip(speeds, s)}
     result = results[best]
     result.ego_speed_mps, result.ego_speed_scores = speeds[best], scores
@@ -571,8 +586,9 @@ def run_calibrate(cloud: str | Path, image: str | Path, intrinsics: str | Path, 
                   search: str = "fine") -> tuple[CalibrationResult, dict[str, Any]]:
     """The whole ``calib-app calibrate`` job. Every input is read and checked before anything is written.
 
-    search: fine or wide (see ``calibrate_frame``); ego_speed: None / 0 (a static rig), a forward speed in m/s, or 'auto' (try deskew.AUTO_SPEEDS_MPS and keep the
-    best-scoring result); sweep_hz / clockwise describe the spinning LiDAR (KITTI's Velodyne: 10 Hz, clockwise).
+    search: fine or wide (see ``calibrate_frame``); ego_speed: None / 0 (a static rig), a forward speed in m/s, or
+    'auto' (try deskew.AUTO_SPEEDS_MPS and keep the best-scoring result); sweep_hz / clockwise describe the spinning
+    LiDAR (KITTI's Velodyne: 10 Hz, clockwise).
 
     Returns (result, paths) where paths = {out, trace, trace_json, inputs...}. Raises InputError (bad input,
     nothing written) or CalibrationFailed (nothing written)."""
@@ -593,11 +609,7 @@ def run_calibrate(cloud: str | Path, image: str | Path, intrinsics: str | Path, 
         raise InputError(None, f"--ego-speed: {e}") from None
     if not (np.isfinite(sweep_hz) and sweep_hz > 0):
         raise InputError(None, f"--sweep-hz must be > 0, got {sweep_hz}")
-    if search not in SEARCHES:
-        raise InputError(None, f"unknown --search {search!r}; expected one of {', '.join(SEARCHES)}")
-    if search == "wide" and (init is None or method not in ("edge", "auto")):
-        raise InputError(None, "--search wide refines a rough --init with the edge scorer: it needs --init and "
-                               "--method edge or auto")
+    check_search(search, init is not None, method)
     sched = None if schedule is None else load_schedule(schedule)
     inputs = load_inputs(cloud, image, intrinsics, init)
     ckpt = resolve_checkpoint(method, checkpoint, inputs.T_init is not None)

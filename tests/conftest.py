@@ -58,3 +58,17 @@ def kitti_like_camera():
 
     K = np.array([[721.5377, 0.0, 609.5593], [0.0, 721.5377, 172.854], [0.0, 0.0, 1.0]])
     return PinholeCamera(1242, 375, K)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory) -> Path:
+    """A randomly initialised small MaFreeI2P saved the way ``calib-app train`` saves it."""
+    import torch
+
+    from calib_app.model.mafree import build_model
+    from calib_app.train import save_checkpoint, train_preset
+
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("ckpt") / "random_small.pt"
+    save_checkpoint(path, build_model("small"), train_preset("small"), None, 3, 0, 0, 0, [])
+    return path

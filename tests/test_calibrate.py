@@ -108,18 +108,6 @@ def no_shipped_checkpoint(monkeypatch, tmp_path):
     monkeypatch.setattr("calib_app.calibrate.SHIPPED_CHECKPOINT", tmp_path / "absent" / "mafree_small_synth.pt")
 
 
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory) -> Path:
-    """A randomly initialised small MaFreeI2P saved the way ``calib-app train`` saves it."""
-    from calib_app.model.mafree import build_model
-    from calib_app.train import save_checkpoint, train_preset
-
-    torch.manual_seed(0)
-    path = tmp_path_factory.mktemp("ckpt") / "random_small.pt"
-    save_checkpoint(path, build_model("small"), train_preset("small"), None, 3, 0, 0, 0, [])
-    return path
-
-
 # ---------------------------------------------------------------------------------------------------------- plans
 def test_plans_follow_the_method_table():
     def names(method, has_init, has_model):

@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 from calib_app.calibrate import default_fine_schedule
 from calib_app.cli import main
@@ -23,17 +22,6 @@ def toy(tmp_path_factory) -> Path:
     from calib_app.data.kitti import write_toy_dataset
 
     return write_toy_dataset(tmp_path_factory.mktemp("toy"), sequences=1, frames=2, n_points=4000)
-
-
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory) -> Path:
-    from calib_app.model.mafree import build_model
-    from calib_app.train import save_checkpoint, train_preset
-
-    torch.manual_seed(0)
-    path = tmp_path_factory.mktemp("ckpt") / "random_small.pt"
-    save_checkpoint(path, build_model("small"), train_preset("small"), None, 3, 0, 0, 0, [])
-    return path
 
 
 def _csv(path: Path) -> list[dict]:

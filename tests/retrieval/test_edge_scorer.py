@@ -4,7 +4,6 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from edge_toy import toy_frame
 
 from calib_app.geometry.metrics import rre_geodesic_deg
 from calib_app.retrieval.edge_scorer import EdgeScorer, EdgeScorerConfig, edge_alignment, fine_schedule
@@ -12,13 +11,6 @@ from calib_app.retrieval.lidar_edges import LidarEdges
 from calib_app.retrieval.sampling import offsets_to_T
 from calib_app.retrieval.scorers import Frame, SearchLevel, build_scorer
 from calib_app.retrieval.solver import retrieve
-
-
-@pytest.fixture(scope="module")
-def toy():
-    frame, T_gt = toy_frame()
-    scorer = EdgeScorer()
-    return frame, T_gt, scorer, scorer.prepare(frame)
 
 
 def axis_sweep(T_gt, axis, span, n=11):

@@ -1,20 +1,11 @@
 """Point-to-line LM after the grid, and the whole edge method from a perturbed start."""
 
 import numpy as np
-import pytest
-from edge_toy import toy_frame
 
 from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
-from calib_app.retrieval.edge_scorer import EdgeScorer, edge_alignment
+from calib_app.retrieval.edge_scorer import edge_alignment
 from calib_app.retrieval.refine import RefineConfig, edge_match_maps, refine_point_to_line, retrieve_and_refine
 from calib_app.retrieval.sampling import offsets_to_T
-
-
-@pytest.fixture(scope="module")
-def toy():
-    frame, T_gt = toy_frame()
-    scorer = EdgeScorer()
-    return frame, T_gt, scorer, scorer.prepare(frame)
 
 
 def perturbed(T_gt, rot_deg, trans_m, seed=0):
