@@ -37,7 +37,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -391,8 +391,9 @@ def _refine_function() -> Callable | None:
 
 def _is_edge_scorer(scorer) -> bool:
     from calib_app.retrieval.edge_scorer import EdgeScorer
+    from calib_app.retrieval.multi_frame import MultiFrameEdgeScorer
 
-    return isinstance(scorer, EdgeScorer)
+    return isinstance(scorer, (EdgeScorer, MultiFrameEdgeScorer))
 
 
 def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto", model: LearnedModel | None = None,
@@ -401,6 +402,9 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
                     progress: Progress | None = None, refine: bool = True,
                     global_search: bool | None = None, search: str = "fine") -> CalibrationResult:
     """Run the stages of ``method`` on one Frame (LiDAR-frame points, full image) and apply the guard.
+
+    ``frame`` may also be a retrieval.multi_frame.MultiFrame (several frames of the rig, one extrinsic): only the
+    edge scorer runs on it (method edge, or auto with T_init).
 
     T_init: (4, 4) initial T_cam_lidar or None (global search from T_CAM_LIDAR_AXES); model: the network for the
     learned / distance scorers; schedule: see ``plan_stages``; n_iterations: run only the first levels of every
@@ -413,6 +417,7 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     without an initial guess but start at T_init (eval's ``paper`` protocol), default ``T_init is None``.
     Raises CalibrationFailed when every stage's scores were flat.
     """
+    from calib_app.retrieval.multi_frame import MultiFrame, edge_scorer_for
     from calib_app.retrieval.solver import retrieve
 
     t_all = time.perf_counter()
@@ -425,6 +430,9 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
         stages = [dataclasses.replace(s, schedule=s.schedule.replace(
             levels=s.schedule.levels[:max(1, min(n_iterations, s.schedule.n_iterations))])) for s in stages]
     check_search(search, not global_search, method)
+    if isinstance(frame, MultiFrame) and any(s.scorer != "edge" for s in stages):
+        raise InputError(None, f"several frames are scored by the edge scorer only (--method edge, or auto with "
+                               f"--init); --method {method} plans {', '.join(s.scorer for s in stages)}")
     wide_cfg = None
     if search == "wide":
         from calib_app.retrieval.wide import WideConfig
@@ -439,11 +447,10 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     wide = None
     edge_state = None  # (EdgeScorer, its prepared frame) of the wide search, reused by the edge stage
     if wide_cfg is not None:
-        from calib_app.retrieval.edge_scorer import EdgeScorer
         from calib_app.retrieval.wide import wide_search
 
         t0 = time.perf_counter()
-        edge = EdgeScorer()
+        edge = edge_scorer_for(frame)
         edge_state = (edge, edge.prepare(frame))
         res = wide_search(edge, edge_state[1], T_start, wide_cfg, progress=None if progress is None else
                           (lambda d, n: progress(d, total)))
@@ -464,6 +471,9 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
         t0 = time.perf_counter()
         if stage.scorer == "edge" and edge_state is not None:
             scorer, prepared = edge_state  # the same scorer and frame: edge detection already done
+        elif stage.scorer == "edge" and isinstance(frame, MultiFrame):
+            scorer = edge_scorer_for(frame)
+            prepared = scorer.prepare(view)
         else:
             scorer = make_scorer(stage.scorer, model, T, cost_volume, features)
             prepared = scorer.prepare(view)
@@ -528,17 +538,18 @@ def calibrate_moving(frame, T_init: np.ndarray | None = None, speeds: tuple[floa
     speeds: forward speeds in m/s; one speed runs once, several run once each and the result whose outlines the
     edge scorer rates best (``deskew.pick_by_edge_score``) is kept. kwargs go to ``calibrate_frame``."""
     from calib_app.retrieval.deskew import deskewed_frame, pick_by_edge_score
-    from calib_app.retrieval.edge_scorer import EdgeScorer
+    from calib_app.retrieval.multi_frame import edge_scorer_for, map_frames
 
     speeds = tuple(float(v) for v in speeds) or (0.0,)
-    views = [deskewed_frame(frame, v, sweep_hz, clockwise) for v in speeds]
+    # several frames: each speed de-skews every frame (one rig speed per run, measured in README targetless)
+    views = [map_frames(frame, lambda f, v=v: deskewed_frame(f, v, sweep_hz, clockwise)) for v in speeds]
     results = []
     for k, view in enumerate(views):
         step = None if progress is None else (lambda d, n, k=k: progress(k * n + d, len(views) * n))
         results.append(calibrate_frame(view, T_init, progress=step, **kwargs))
     best, scores = 0, None
     if len(results) > 1:
-        scorer = EdgeScorer()
+        scorer = edge_scorer_for(frame)
         states = [r.edge_state[1] if r.edge_state is not None else scorer.prepare(v) for v, r in zip(views, results)]
         best, s = pick_by_edge_score(scorer, [(p, r.T_cam_lidar) for p, r in zip(states, results)])
         scores = {str(v): sc for v, sc in zip(speeds, s)}
@@ -578,13 +589,17 @@ def _save_trace(result: CalibrationResult, path: Path) -> Path:
     return summary_path
 
 
-def run_calibrate(cloud: str | Path, image: str | Path, intrinsics: str | Path, out: str | Path,
+def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | Sequence[str | Path],
+                  intrinsics: str | Path, out: str | Path,
                   init: str | Path | None = None, method: str = "auto", checkpoint: str | Path | None = None,
                   schedule: str | None = None, trace: str | Path | None = None,
                   progress: Progress | None = None, ego_speed: str | float | None = None,
                   sweep_hz: float = 10.0, clockwise: bool = True,
                   search: str = "fine") -> tuple[CalibrationResult, dict[str, Any]]:
     """The whole ``calib-app calibrate`` job. Every input is read and checked before anything is written.
+
+    cloud / image: one path each, or equally long lists: several frames of one rig (same camera, one extrinsic),
+    calibrated together by the edge scorer (calib_app.retrieval.multi_frame).
 
     search: fine or wide (see ``calibrate_frame``); ego_speed: None / 0 (a static rig), a forward speed in m/s, or
     'auto' (try deskew.AUTO_SPEEDS_MPS and keep the best-scoring result); sweep_hz / clockwise describe the spinning
@@ -611,7 +626,27 @@ def run_calibrate(cloud: str | Path, image: str | Path, intrinsics: str | Path, 
         raise InputError(None, f"--sweep-hz must be > 0, got {sweep_hz}")
     check_search(search, init is not None, method)
     sched = None if schedule is None else load_schedule(schedule)
-    inputs = load_inputs(cloud, image, intrinsics, init)
+    clouds = [cloud] if isinstance(cloud, (str, Path)) else list(cloud)
+    images = [image] if isinstance(image, (str, Path)) else list(image)
+    if len(clouds) != len(images) or not clouds:
+        raise InputError(None, f"give one --image per --cloud (got {len(clouds)} clouds and {len(images)} images)")
+    frames_in = [load_inputs(c, i, intrinsics, init) for c, i in zip(clouds, images)]
+    inputs = frames_in[0]
+    if len(frames_in) > 1:
+        from calib_app.retrieval.multi_frame import MultiFrame
+
+        for c, i, f in zip(clouds, images, frames_in):
+            if (f.camera.width, f.camera.height) != (inputs.camera.width, inputs.camera.height):
+                raise InputError(i, f"is {f.camera.width}x{f.camera.height}, but the first image "
+                                    f"{images[0]} is {inputs.camera.width}x{inputs.camera.height} (one camera)")
+        inputs = dataclasses.replace(inputs, paths={**inputs.paths, "cloud": [str(c) for c in clouds],
+                                                    "image": [str(i) for i in images]})
+    frame = inputs.frame() if len(frames_in) == 1 else MultiFrame(tuple(f.frame() for f in frames_in))
+    if len(frames_in) > 1:  # before any checkpoint is looked for
+        wanted = plan_stages(method, inputs.T_init is not None, True, sched)
+        if any(st.scorer != "edge" for st in wanted):
+            raise InputError(None, f"several frames are scored by the edge scorer only (--method edge, or auto "
+                                   f"with --init); --method {method} plans {', '.join(st.scorer for st in wanted)}")
     ckpt = resolve_checkpoint(method, checkpoint, inputs.T_init is not None)
     model = None if ckpt is None else load_learned_model(ckpt)
     plan = plan_stages(method, inputs.T_init is not None, model is not None, sched)
@@ -619,7 +654,7 @@ def run_calibrate(cloud: str | Path, image: str | Path, intrinsics: str | Path, 
         print(f"calib-app calibrate: note: --checkpoint is not used by --method {method}"
               f"{' with --init' if inputs.T_init is not None else ''}", file=sys.stderr)
     t0 = time.perf_counter()
-    result = calibrate_moving(inputs.frame(), inputs.T_init, speeds, sweep_hz, clockwise, progress=progress,
+    result = calibrate_moving(frame, inputs.T_init, speeds, sweep_hz, clockwise, progress=progress,
                               method=method, model=model, schedule=sched, search=search)
     paths: dict[str, Any] = {"out": str(out), "trace": None, "trace_json": None, **inputs.paths,
                              "checkpoint": None if ckpt is None else str(ckpt)}

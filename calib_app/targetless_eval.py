@@ -106,14 +106,16 @@ def camera_axis_errors(T: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
 def evaluate(frames: list[EvalFrame], n_perturbations: int = 10, seed: int = 0, rot_deg: float = 2.0,
              trans_m: float = 0.10, schedule=None, refine: bool = True, scorer_config=None,
              progress=None, speeds: tuple[float, ...] = (0.0,), sweep_hz: float = 10.0,
-             clockwise: bool = True, search: str = "fine", wide_config=None) -> dict:
+             clockwise: bool = True, search: str = "fine", wide_config=None, joint: bool = False) -> dict:
     """Run the edge method on every frame and perturbation; returns the report dict (see ``format_table``).
 
     schedule: None (the edge scorer's fine_schedule), a Schedule, or a name / YAML path for load_schedule;
     refine: add the point-to-line LM stage; progress(done, total) after every run; speeds: forward ego speeds (m/s)
     to de-skew the cloud for (calib_app.retrieval.deskew); with several, each run keeps the best-scoring one, as
     ``calibrate --ego-speed auto`` does; search: ``wide`` runs the wide-basin search (calib_app.retrieval.wide)
-    before the edge plan, as ``calibrate --search wide`` does (wide_config: its WideConfig, default the default).
+    before the edge plan, as ``calibrate --search wide`` does (wide_config: its WideConfig, default the default);
+    joint: frames with the same true extrinsic are calibrated together (retrieval.multi_frame, as ``calibrate``
+    with several --cloud/--image), one row per group, named "a+b"; a group's perturbations are its first frame's.
     """
     from calib_app.retrieval.wide import WideConfig, wide_search
 
@@ -125,20 +127,31 @@ def evaluate(frames: list[EvalFrame], n_perturbations: int = 10, seed: int = 0, 
     from calib_app.retrieval.refine import RefineConfig, retrieve_and_refine
     from calib_app.retrieval.sampling import offsets_to_T
     from calib_app.retrieval.schedule import load_schedule
+    from calib_app.retrieval.multi_frame import MultiFrame, MultiFrameEdgeScorer, map_frames
     from calib_app.retrieval.scorers import Frame
 
     if n_perturbations < 1:
         raise ValueError(f"n_perturbations must be >= 1, got {n_perturbations}")
     sched = None if schedule is None or schedule == "edge-fine" else load_schedule(schedule)
-    scorer = EdgeScorer(scorer_config or EdgeScorerConfig())
+    config = scorer_config or EdgeScorerConfig()
+    scorer = MultiFrameEdgeScorer(config) if joint else EdgeScorer(config)
     refine_cfg = RefineConfig() if refine else RefineConfig(gates_px=())
-    runs, per_frame = [], []
-    total, done = len(frames) * n_perturbations, 0
-    t_all = time.perf_counter()
+    groups: list[list[int]] = []  # frame indices calibrated together
     for fi, fr in enumerate(frames):
-        frame = Frame(points=fr.points, image=fr.image, camera=fr.camera, intensity=fr.intensity)
+        same = [g for g in groups if joint and np.array_equal(frames[g[0]].T_cam_lidar, fr.T_cam_lidar)]
+        (same[0].append(fi) if same else groups.append([fi]))
+    runs, per_frame = [], []
+    total, done = len(groups) * n_perturbations, 0
+    t_all = time.perf_counter()
+    for group in groups:
+        fi, fr = group[0], frames[group[0]]
+        views = [Frame(points=frames[i].points, image=frames[i].image, camera=frames[i].camera,
+                       intensity=frames[i].intensity) for i in group]
+        frame = MultiFrame(tuple(views)) if joint else views[0]
+        name = "+".join(frames[i].name for i in group)
         t0 = time.perf_counter()
-        prepared = [scorer.prepare(deskewed_frame(frame, v, sweep_hz, clockwise)) for v in speeds]
+        prepared = [scorer.prepare(map_frames(frame, lambda f, v=v: deskewed_frame(f, v, sweep_hz, clockwise)))
+                    for v in speeds]
         t_prepare = time.perf_counter() - t0
         rows = []
         for k, d in enumerate(perturbations(n_perturbations, seed, fi, rot_deg, trans_m)):
@@ -154,7 +167,7 @@ def evaluate(frames: list[EvalFrame], n_perturbations: int = 10, seed: int = 0, 
             res = tried[best]
             dt = time.perf_counter() - t0
             T = res.T_cam_lidar
-            row = {"frame": fr.name, "k": k, "offsets": d.tolist(),
+            row = {"frame": name, "k": k, "offsets": d.tolist(),
                    "rot_before_deg": float(rre_geodesic_deg(T0, T_gt)), "trans_before_cm": 100 * float(rte_m(T0, T_gt)),
                    "rot_after_deg": float(rre_geodesic_deg(T, T_gt)), "trans_after_cm": 100 * float(rte_m(T, T_gt)),
                    "axes_after": camera_axis_errors(T, T_gt).tolist(), "seconds": dt, "ego_speed_mps": speeds[best],
@@ -167,10 +180,10 @@ def evaluate(frames: list[EvalFrame], n_perturbations: int = 10, seed: int = 0, 
             if progress is not None:
                 progress(done, total)
         runs.extend(rows)
-        per_frame.append({"frame": fr.name, "prepare_s": t_prepare, **_summary(rows)})
+        per_frame.append({"frame": name, "prepare_s": t_prepare, **_summary(rows)})
     return {"n_perturbations": n_perturbations, "seed": seed, "rot_deg": rot_deg, "trans_m": trans_m,
             "schedule": "edge-fine" if sched is None else sched.name, "refine": refine, "speeds": list(speeds),
-            "search": search,
+            "search": search, "joint": joint,
             "frames": per_frame, "all": _summary(runs), "runs": runs, "seconds": time.perf_counter() - t_all}
 
 
@@ -227,6 +240,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "best-scoring result per run (as calibrate --ego-speed auto; default 0)")
     p.add_argument("--sweep-hz", type=float, default=10.0, help="LiDAR sweep rate for --ego-speed (default 10)")
     p.add_argument("--spin", choices=["cw", "ccw"], default="cw", help="LiDAR spin seen from above (default cw)")
+    p.add_argument("--joint", action="store_true",
+                   help="calibrate frames with the same true extrinsic together (as calibrate with several "
+                        "--cloud/--image); one row per group")
     p.add_argument("--json", help="write the report (per-frame table and every run) as JSON here")
     return p
 
@@ -249,7 +265,7 @@ def main(argv: list[str] | None = None) -> int:
 
         report = evaluate(frames, args.perturbations, args.seed, args.rot_deg, args.trans_m, args.schedule,
                           not args.no_refine, progress=progress, speeds=speeds, sweep_hz=args.sweep_hz,
-                          clockwise=args.spin == "cw", search=args.search)
+                          clockwise=args.spin == "cw", search=args.search, joint=args.joint)
     except InputError as e:
         print(f"targetless_eval: error: {e}", file=sys.stderr)
         return 2

@@ -289,6 +289,24 @@ def test_auto_with_init_runs_the_real_edge_scorer_and_refinement(synth, tmp_path
     assert read_calibration(out).method == res["method"]
 
 
+def test_several_frames_run_together_and_a_frame_twice_gives_the_frame_alone(synth, tmp_path, capsys):
+    """Several --cloud/--image pairs: one extrinsic scored on all (retrieval.multi_frame). The same frame twice
+    doubles every sum, which is exact, so the result is bit-identical to the frame alone."""
+    one, two = tmp_path / "one.yaml", tmp_path / "two.yaml"
+    assert main(_argv(synth, one, "--method", "edge")) == 0
+    pairs = ["--cloud", str(synth["cloud"]), str(synth["cloud"]), "--image", str(synth["image"]), str(synth["image"])]
+    assert main(_argv(synth, two, "--method", "edge", "--ego-speed", "auto", *pairs)) == 0
+    capsys.readouterr()
+    a, b = read_calibration(one), read_calibration(two)
+    assert b.provenance["inputs"]["cloud"] == [str(synth["cloud"])] * 2
+    assert b.provenance["inputs"]["image"] == [str(synth["image"])] * 2
+    assert b.provenance["ego_speed_mps"] is not None and len(b.provenance["ego_speed_scores"]) == 5
+    # with auto ego speed the chosen speed may differ; compare the static run exactly
+    assert main(_argv(synth, two, "--method", "edge", *pairs)) == 0
+    np.testing.assert_array_equal(read_calibration(two).T_cam_lidar, a.T_cam_lidar)
+    assert not np.array_equal(a.T_cam_lidar, synth["T_init"])  # the run did move
+
+
 @pytest.fixture(scope="module")
 def demo_full(tmp_path_factory) -> dict:
     """The simulator's demo frame 0 at full KITTI size, as files."""
@@ -373,6 +391,13 @@ BAD = {  # name: (extra argv builder, file that must be named, problem text)
     "wide search with a network": (lambda s, t: ["--search", "wide", "--method", "learned"], None,
                                    "--search wide refines a rough --init with the edge scorer"),
     "ego speed not a speed": (lambda s, t: ["--ego-speed", "fast"], None, "--ego-speed: expected 'auto' or a speed"),
+    "two clouds, one image": (lambda s, t: ["--cloud", str(s["cloud"]), str(s["cloud"])], None,
+                              "give one --image per --cloud (got 2 clouds and 1 images)"),
+    "two frames, learned": (lambda s, t: ["--cloud", str(s["cloud"]), str(s["cloud"]), "--image", str(s["image"]),
+                                          str(s["image"]), "--method", "learned"], None,
+                            "several frames are scored by the edge scorer only"),
+    "second image missing": (lambda s, t: ["--cloud", str(s["cloud"]), str(s["cloud"]), "--image", str(s["image"]),
+                                           str(t / "gone.png")], "gone.png", "no such file"),
 }
 
 

@@ -74,3 +74,16 @@ def test_bad_inputs_exit_2(tmp_path, capsys):
     assert main(["--frames", str(tmp_path), "--perturbations", "0"]) == 2
     with pytest.raises(SystemExit):
         main([])  # --frames or --synth is required
+
+
+def test_joint_groups_frames_with_the_same_extrinsic():
+    """--joint: frames sharing a true extrinsic form one row ("a+b") calibrated together; the others stay alone."""
+    import dataclasses
+
+    from calib_app.targetless_eval import evaluate, synthetic_frames
+
+    a, b = synthetic_frames(2)
+    twin = dataclasses.replace(a, name="twin")  # a's rig, same extrinsic
+    rep = evaluate([a, b, twin], n_perturbations=1, seed=0, joint=True)
+    assert [f["frame"] for f in rep["frames"]] == [f"{a.name}+twin", b.name]
+    assert rep["joint"] and rep["all"]["n"] == 2

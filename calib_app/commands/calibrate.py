@@ -4,21 +4,30 @@ from __future__ import annotations
 
 import argparse
 
-HELP = 'Estimate T_cam_lidar from one scan and one image with MaFreeI2P pose retrieval.'
+HELP = 'Estimate T_cam_lidar from a scan and an image (or several of one rig) with MaFreeI2P pose retrieval.'
 DESCRIPTION = '''Global retrieval (paper schedule) without --init; 6-DoF fine retrieval (fine schedule) around --init.
 --method auto: without --init, learned global retrieval (edge when no checkpoint is found) then edge fine
 retrieval; with --init, edge fine retrieval only. The result never scores below the start: if it does, the start
 is kept and the run says so. Writes the calibration YAML (parent folders are created); on bad input nothing is
-written and the exit code is 2; exit 1 when the scores carry no signal (nothing written).
+written and the exit code is 2; exit 1 when the scores carry no signal (nothing written). Several --cloud/--image
+pairs of one rig (same camera and extrinsic) are calibrated together: one extrinsic scored on all frames, which
+pins translation far better than one frame.
 
 example (a KITTI object frame; its calib file serves as intrinsics):
   calib-app calibrate --cloud velodyne/000000.bin --image image_2/000000.png --intrinsics calib/000000.txt \\
-      --init guess.yaml --method edge --out calib.yaml --trace trace.npz --json'''
+      --init guess.yaml --method edge --out calib.yaml --trace trace.npz --json
+  two frames of one rig:
+  calib-app calibrate --cloud a.bin b.bin --image a.png b.png --intrinsics calib.txt --init guess.yaml \\
+      --method edge --ego-speed auto --out calib.yaml'''
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument('--cloud', required=True, help='point cloud: KITTI .bin, .pcd, .ply, .npy or .npz')
-    p.add_argument('--image', required=True, help='camera image (PNG or JPEG)')
+    p.add_argument('--cloud', required=True, nargs='+', metavar='CLOUD',
+                   help='point cloud: KITTI .bin, .pcd, .ply, .npy or .npz; several (with as many --image, in the '
+                        'same order): frames of one rig calibrated together by the edge scorer (--method edge, or '
+                        'auto with --init)')
+    p.add_argument('--image', required=True, nargs='+', metavar='IMAGE', help='camera image (PNG or JPEG), one per '
+                                                                              '--cloud')
     p.add_argument('--intrinsics', required=True, help='camera_info YAML, OpenCV YAML or KITTI calib file')
     p.add_argument('--init', help='initial T_cam_lidar (calibration YAML, 3x4/4x4 text, KITTI calib)')
     p.add_argument('--method', default='auto', help='scorer: learned, edge, distance or auto (default auto)')

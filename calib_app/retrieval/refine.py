@@ -139,15 +139,27 @@ def edge_match_maps(prepared: EdgePrepared) -> EdgeMatchMaps:
 
 def refine_point_to_line(scorer: EdgeScorer, prepared: EdgePrepared, T_start: np.ndarray,
                          config: RefineConfig = RefineConfig()) -> RefineResult:
-    """Refine T_start (4, 4) with robust point-to-line LM (see module docstring)."""
+    """Refine T_start (4, 4) with robust point-to-line LM (see module docstring).
+
+    ``prepared`` may also be a multi_frame.MultiFramePrepared (with its MultiFrameEdgeScorer): the residuals of all
+    frames are stacked, each frame's weights scaled so that every frame has the same total weight, and the guard
+    compares the mean of the per-frame scores."""
+    from calib_app.retrieval.multi_frame import frame_parts
+
     T_start = np.asarray(T_start, dtype=np.float64)
     if T_start.shape != (4, 4):
         raise ValueError(f"T_start must be (4, 4), got {T_start.shape}")
-    cam = prepared.camera
-    maps = edge_match_maps(prepared)
-    state = scorer.anchored(prepared, T_start)
-    pts, w, chan, slack = scorer.anchor_arrays(state)
-    noise = np.maximum(slack / np.sqrt(3.0), config.min_noise_px)  # uniform over +-slack -> std slack / sqrt(3)
+    base, parts = frame_parts(scorer, prepared)
+    sets = []  # per frame: (camera, match maps, anchored state, points, weights, maps, noise)
+    for part in parts:
+        state = base.anchored(part, T_start)
+        pts, w, chan, slack = base.anchor_arrays(state)
+        noise = np.maximum(slack / np.sqrt(3.0), config.min_noise_px)  # uniform over +-slack -> std slack / sqrt(3)
+        sets.append([part.camera, edge_match_maps(part), state, pts, w, chan, noise])
+    if len(sets) > 1:  # every frame the same total weight (one frame: weights unchanged)
+        totals = np.array([max(float(s[4].sum()), 1e-12) for s in sets])
+        for s, tot in zip(sets, totals):
+            s[4] = s[4] * (totals.mean() / tot)
     x = np.zeros(6)  # offsets (rx, ry, rz, tx, ty, tz) of T = T_delta(x) @ T_start
     lam = 1e-3
     rounds: list[dict] = []
@@ -159,16 +171,20 @@ def refine_point_to_line(scorer: EdgeScorer, prepared: EdgePrepared, T_start: np
     for gate in config.gates_px:
         for _ in range(config.iterations):
             T = _delta(x) @ T_start
-            lin = _linearise(cam, maps, T, pts, chan, gate)
-            if lin is None or lin[0].size < config.min_matches:
+            lins = [_linearise(cam, maps, T, pts, chan, gate) for cam, maps, _, pts, _, chan, _ in sets]
+            if any(lin is None for lin in lins) or sum(lin[0].size for lin in lins) < config.min_matches:
                 break
-            r, J, sel, _, _ = lin
-            wn = w[sel] / noise[sel] ** 2
-            rn = r / noise[sel]
-            cost0 = _cauchy_cost(rn, w[sel], config.robust_px) + _prior_cost(x, prior)
-            rw = wn / (1.0 + (rn / config.robust_px) ** 2)  # IRLS weights of the Cauchy kernel
-            H = J.T @ (J * rw[:, None])
-            g = J.T @ (rw * r)
+            H, g = np.zeros((6, 6)), np.zeros(6)
+            cost0 = _prior_cost(x, prior)
+            rms = []
+            for (_, _, _, _, w, _, noise), (r, J, sel, _, _) in zip(sets, lins):
+                wn = w[sel] / noise[sel] ** 2
+                rn = r / noise[sel]
+                cost0 += _cauchy_cost(rn, w[sel], config.robust_px)
+                rw = wn / (1.0 + (rn / config.robust_px) ** 2)  # IRLS weights of the Cauchy kernel
+                H += J.T @ (J * rw[:, None])
+                g += J.T @ (rw * r)
+                rms.append(rn)
             if prior is not None:
                 H = H + np.diag(prior)
                 g = g + prior * x
@@ -177,20 +193,26 @@ def refine_point_to_line(scorer: EdgeScorer, prepared: EdgePrepared, T_start: np
                 step = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-9), g)
                 x_new = np.clip(x + step, -box, box)
                 # the same matches at the new pose: did the robust cost drop?
-                r_new = _residuals_fixed(cam, _delta(x_new) @ T_start, pts[sel], lin)
-                if _cauchy_cost(r_new / noise[sel], w[sel], config.robust_px) + _prior_cost(x_new, prior) < cost0:
+                T_new = _delta(x_new) @ T_start
+                cost = _prior_cost(x_new, prior)
+                for (cam, _, _, pts, w, _, noise), lin in zip(sets, lins):
+                    sel = lin[2]
+                    cost += _cauchy_cost(_residuals_fixed(cam, T_new, pts[sel], lin) / noise[sel], w[sel],
+                                         config.robust_px)
+                if cost < cost0:
                     x, lam, accepted = x_new, max(lam / 3.0, 1e-6), True
                     break
                 lam *= 4.0
-            rounds.append({"gate_px": gate, "matches": int(sel.size),
-                           "rms": float(np.sqrt(np.mean(rn ** 2))), "accepted": accepted})
+            rn_all = np.concatenate(rms)
+            rounds.append({"gate_px": gate, "matches": int(rn_all.size),
+                           "rms": float(np.sqrt(np.mean(rn_all ** 2))), "accepted": accepted})
             if not accepted or np.all(np.abs(step) < np.array([1e-5] * 3 + [1e-4] * 3)):
                 break
     T_refined = _delta(x) @ T_start
-    # the guard: the scorer's own objective, anchored at the start, at a sharp potential
-    P, Wt, Mp, S = scorer.anchor_arrays(state)
-    s_ref, s_start = edge_alignment(cam, state.distance, P, Wt, Mp, S, np.stack([T_refined, T_start]),
-                                    config.guard_sigma_px)
+    # the guard: the scorer's own objective, anchored at the start, at a sharp potential (mean over frames)
+    s_ref, s_start = np.mean([edge_alignment(cam, state.distance, *base.anchor_arrays(state),
+                                             np.stack([T_refined, T_start]), config.guard_sigma_px)
+                              for cam, _, state, *_ in sets], axis=0)
     keep = bool(s_ref >= s_start)
     return RefineResult(T_cam_lidar=T_refined if keep else T_start.copy(), T_refined=T_refined, rounds=rounds,
                         guard={"start_score": float(s_start), "refined_score": float(s_ref), "kept": keep})
