@@ -63,6 +63,30 @@ data:
   - 7
   - 8
   - 9
+  - 12
+  - 13
+  - 14
+  - 15
+  - 16
+  - 17
+  - 18
+  - 19
+  - 20
+  - 21
+  - 22
+  - 23
+  - 24
+  - 25
+  - 26
+  - 27
+  - 28
+  - 29
+  - 30
+  - 31
+  - 32
+  - 33
+  - 34
+  - 35
   test_sequences:
   - 10
   - 11
@@ -70,12 +94,12 @@ data:
   - 2
   - 3
   seed: 0
-stage1_epochs: 6
-stage2_epochs: 6
+stage1_epochs: 2
+stage2_epochs: 4
 batch_size: 2
 steps_per_epoch: 0
 stage2_steps_per_epoch: 500
-lr: 0.001
+lr: 0.0006
 lr_decay: 0.8
 lr_step_epochs: 3
 weight_decay: 0.0
