@@ -343,7 +343,8 @@ class CalibrationResult:
                 "T_start": self.T_start.tolist(), "T_init": None if self.T_init is None else self.T_init.tolist(),
                 "stages": self.stage_summary(), "refine": self.refine, "timings": dict(self.timings),
                 "wide": self.wide, "ego_speed_mps": self.ego_speed_mps, "ego_speed_scores": self.ego_speed_scores,
-                "paths": {k: (None if v is None else str(v)) for k, v in (paths or {}).items()}}
+                "paths": {k: (None if v is None else [str(x) for x in v] if isinstance(v, (list, tuple)) else str(v))
+                          for k, v in (paths or {}).items()}}
 
 
 # --------------------------------------------------------------------------------------------------------- running

@@ -294,9 +294,10 @@ def test_several_frames_run_together_and_a_frame_twice_gives_the_frame_alone(syn
     doubles every sum, which is exact, so the result is bit-identical to the frame alone."""
     one, two = tmp_path / "one.yaml", tmp_path / "two.yaml"
     assert main(_argv(synth, one, "--method", "edge")) == 0
-    pairs = ["--cloud", str(synth["cloud"]), str(synth["cloud"]), "--image", str(synth["image"]), str(synth["image"])]
-    assert main(_argv(synth, two, "--method", "edge", "--ego-speed", "auto", *pairs)) == 0
     capsys.readouterr()
+    pairs = ["--cloud", str(synth["cloud"]), str(synth["cloud"]), "--image", str(synth["image"]), str(synth["image"])]
+    assert main(_argv(synth, two, "--method", "edge", "--ego-speed", "auto", "--json", *pairs)) == 0
+    assert json.loads(capsys.readouterr().out)["paths"]["cloud"] == [str(synth["cloud"])] * 2
     a, b = read_calibration(one), read_calibration(two)
     assert b.provenance["inputs"]["cloud"] == [str(synth["cloud"])] * 2
     assert b.provenance["inputs"]["image"] == [str(synth["image"])] * 2
