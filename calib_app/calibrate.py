@@ -337,19 +337,21 @@ class CalibrationResult:
                      t_prepare_s=float(sum(s.trace.t_prepare_s for s in runs)))
 
     def to_json(self, paths: dict[str, Any] | None = None) -> dict:
+        from calib_app.io.calibration import path_text
+
         return {"T_cam_lidar": self.T_cam_lidar.tolist(), "score": self.score, "method": self.method,
                 "iterations": self.iterations, "reverted": self.reverted, "start_score": self.start_score,
                 "found_score": self.found_score,
                 "T_start": self.T_start.tolist(), "T_init": None if self.T_init is None else self.T_init.tolist(),
                 "stages": self.stage_summary(), "refine": self.refine, "timings": dict(self.timings),
                 "wide": self.wide, "ego_speed_mps": self.ego_speed_mps, "ego_speed_scores": self.ego_speed_scores,
-                "paths": {k: (None if v is None else [str(x) for x in v] if isinstance(v, (list, tuple)) else str(v))
-                          for k, v in (paths or {}).items()}}
+                "paths": {k: None if v is None else path_text(v) for k, v in (paths or {}).items()}}
 
 
 # --------------------------------------------------------------------------------------------------------- running
 def search_level(schedule: Any, k: int, T_center: np.ndarray | None = None):
     """The engine's SearchLevel of level k of ``schedule`` around T_center (what scale-aware scorers are told)."""
+
     from calib_app.retrieval.scorers import SearchLevel
 
     lv = schedule.levels[k]
@@ -366,6 +368,13 @@ def check_search(search: str, has_init: bool, method: str) -> None:
     if search == "wide" and (not has_init or method not in ("edge", "auto")):
         raise InputError(None, "--search wide refines a rough --init with the edge scorer: it needs --init and "
                                "--method edge or auto")
+
+
+def check_several_frames(stages: list, method: str) -> None:
+    """InputError unless every stage is the edge scorer: only it scores several frames (retrieval.multi_frame)."""
+    if any(st.scorer != "edge" for st in stages):
+        raise InputError(None, f"several frames are scored by the edge scorer only (--method edge, or auto with "
+                               f"--init); --method {method} plans {', '.join(st.scorer for st in stages)}")
 
 
 def _flat(trace) -> bool:
@@ -431,9 +440,8 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
         stages = [dataclasses.replace(s, schedule=s.schedule.replace(
             levels=s.schedule.levels[:max(1, min(n_iterations, s.schedule.n_iterations))])) for s in stages]
     check_search(search, not global_search, method)
-    if isinstance(frame, MultiFrame) and any(s.scorer != "edge" for s in stages):
-        raise InputError(None, f"several frames are scored by the edge scorer only (--method edge, or auto with "
-                               f"--init); --method {method} plans {', '.join(s.scorer for s in stages)}")
+    if isinstance(frame, MultiFrame):
+        check_several_frames(stages, method)
     wide_cfg = None
     if search == "wide":
         from calib_app.retrieval.wide import WideConfig
@@ -472,11 +480,9 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
         t0 = time.perf_counter()
         if stage.scorer == "edge" and edge_state is not None:
             scorer, prepared = edge_state  # the same scorer and frame: edge detection already done
-        elif stage.scorer == "edge" and isinstance(frame, MultiFrame):
-            scorer = edge_scorer_for(frame)
-            prepared = scorer.prepare(view)
         else:
-            scorer = make_scorer(stage.scorer, model, T, cost_volume, features)
+            scorer = (edge_scorer_for(frame) if isinstance(frame, MultiFrame)
+                      else make_scorer(stage.scorer, model, T, cost_volume, features))
             prepared = scorer.prepare(view)
         t_prepare = time.perf_counter() - t0
         timings["prepare_s"] += t_prepare
@@ -636,7 +642,7 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
     if len(frames_in) > 1:
         from calib_app.retrieval.multi_frame import MultiFrame
 
-        for c, i, f in zip(clouds, images, frames_in):
+        for i, f in zip(images, frames_in):
             if (f.camera.width, f.camera.height) != (inputs.camera.width, inputs.camera.height):
                 raise InputError(i, f"is {f.camera.width}x{f.camera.height}, but the first image "
                                     f"{images[0]} is {inputs.camera.width}x{inputs.camera.height} (one camera)")
@@ -644,10 +650,7 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
                                                     "image": [str(i) for i in images]})
     frame = inputs.frame() if len(frames_in) == 1 else MultiFrame(tuple(f.frame() for f in frames_in))
     if len(frames_in) > 1:  # before any checkpoint is looked for
-        wanted = plan_stages(method, inputs.T_init is not None, True, sched)
-        if any(st.scorer != "edge" for st in wanted):
-            raise InputError(None, f"several frames are scored by the edge scorer only (--method edge, or auto "
-                                   f"with --init); --method {method} plans {', '.join(st.scorer for st in wanted)}")
+        check_several_frames(plan_stages(method, inputs.T_init is not None, True, sched), method)
     ckpt = resolve_checkpoint(method, checkpoint, inputs.T_init is not None)
     model = None if ckpt is None else load_learned_model(ckpt)
     plan = plan_stages(method, inputs.T_init is not None, model is not None, sched)

@@ -139,7 +139,10 @@ def evaluate(frames: list[EvalFrame], n_perturbations: int = 10, seed: int = 0, 
     groups: list[list[int]] = []  # frame indices calibrated together
     for fi, fr in enumerate(frames):
         same = [g for g in groups if joint and np.array_equal(frames[g[0]].T_cam_lidar, fr.T_cam_lidar)]
-        (same[0].append(fi) if same else groups.append([fi]))
+        if same:
+            same[0].append(fi)
+        else:
+            groups.append([fi])
     runs, per_frame = [], []
     total, done = len(groups) * n_perturbations, 0
     t_all = time.perf_counter()

@@ -61,10 +61,14 @@ class Calibration:
         return invert(self.T_cam_lidar)
 
 
+def path_text(v: Any) -> str | list[str]:
+    """A path as text, or a list / tuple of paths as a list of texts (several --cloud / --image)."""
+    return [str(x) for x in v] if isinstance(v, (list, tuple)) else str(v)
+
+
 def make_provenance(inputs: dict[str, Any] | None = None, **extra: Any) -> dict[str, Any]:
     """{"inputs": {role: path or [paths]}, "time": now (UTC, ISO-8601), "calib_app_version": ...} plus ``extra``."""
-    return {"inputs": {k: [str(x) for x in v] if isinstance(v, (list, tuple)) else str(v)
-                       for k, v in (inputs or {}).items()},
+    return {"inputs": {k: path_text(v) for k, v in (inputs or {}).items()},
             "time": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds").replace("+00:00", "Z"),
             "calib_app_version": __version__, **extra}
 
