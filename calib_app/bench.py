@@ -46,10 +46,12 @@ def shipped_similarity(in_channels: int) -> nn.Module:
 
     if not SHIPPED_CHECKPOINT.is_file():
         raise InputError(SHIPPED_CHECKPOINT, "no shipped checkpoint")
-    similarity = load_model(SHIPPED_CHECKPOINT).similarity
-    expected = 2 * load_model(SHIPPED_CHECKPOINT).feat_dim + 2
-    if in_channels != expected:
-        raise InputError(SHIPPED_CHECKPOINT, f"its F_s takes {expected} channels; run the bench with --f {(expected - 2) // 2}")
+    model = load_model(SHIPPED_CHECKPOINT)
+    similarity = model.similarity
+    if in_channels != similarity.in_channels:
+        hint = f"--f {model.feat_dim}" + (" --correlation" if similarity.correlation else "")
+        raise InputError(SHIPPED_CHECKPOINT, f"its F_s takes {similarity.in_channels} channels; run the bench with "
+                         f"{hint}")
     return similarity.eval()
 
 
@@ -92,10 +94,11 @@ class BenchSimilarity(nn.Module):
     Offers the factored hooks: ``first_layer_linear()`` and ``forward_after_first(z)``.
     """
 
-    def __init__(self, in_channels: int, c1: int = 8, seed: int | None = 0):
+    def __init__(self, in_channels: int, c1: int = 8, seed: int | None = 0, correlation: bool = False):
         super().__init__()
         if seed is not None:
             torch.manual_seed(seed)
+        self.correlation = correlation  # the units then carry F2d . F~3d as a last channel (in_channels = 2f + 3)
         self.first = nn.Conv2d(in_channels, c1, 1)
         chans = [(c1, 16, 2), (16, 16, 1), (16, 32, 2), (32, 32, 1), (32, 64, 2), (64, 64, 1), (64, 64, 1)]
         layers: list[nn.Module] = []
@@ -218,14 +221,15 @@ def run_bench(*, n_points: int = 40960, f: int = 32, image_size: tuple[int, int]
               scaling_points: tuple[int, ...] = (10_000, 20_000, 40_960, 80_000, 160_000),
               scaling_candidates: tuple[int, ...] = (81, 729, 6561), schedule: Schedule | None = None,
               gemm_n: int = 2048, compare_naive: bool = True, seed: int = 0, repeats: int = 3,
-              log: Callable[[str], None] | None = None) -> dict:
+              correlation: bool = False, log: Callable[[str], None] | None = None) -> dict:
     """Run the benchmark and return its results as a JSON-ready dict (see the module docstring)."""
     log = log or (lambda s: None)
     if threads:
         torch.set_num_threads(int(threads))
     camera = bench_camera(*image_size)
     schedule = schedule or paper_schedule()
-    sim = similarity if similarity is not None else BenchSimilarity(2 * f + 2)
+    sim = similarity if similarity is not None else BenchSimilarity(2 * f + 2 + int(correlation),
+                                                                    correlation=correlation)
     model_name = model_name or ("BenchSimilarity (random init, 10 conv layers, factored 1x1 first layer)"
                                 if similarity is None else type(similarity).__name__)
     cfg = CostVolumeConfig()
@@ -237,7 +241,8 @@ def run_bench(*, n_points: int = 40960, f: int = 32, image_size: tuple[int, int]
                  "setup": {"points": n_points, "image": list(image_size), "f": f, "model": model_name,
                            "schedule": schedule.name, "iterations": schedule.n_iterations,
                            "candidates_per_iteration": [lv.n_candidates for lv in schedule.levels],
-                           "factored": scorer.factored, "frame": "synthetic 64-beam scan, random features"}}
+                           "factored": scorer.factored, "frame": "synthetic 64-beam scan, random features",
+                           "correlation": bool(getattr(sim, "correlation", False))}}
     log("gemm ...")
     gemm = gemm_gflops(gemm_n)
     out["gemm_before"] = gemm
@@ -246,7 +251,7 @@ def run_bench(*, n_points: int = 40960, f: int = 32, image_size: tuple[int, int]
     prepared = scorer.prepare(frame)
     out["setup"]["prepare_s"] = time.perf_counter() - t0
     fcam = prepared.volume.camera
-    c_in = 2 * f + 2
+    c_in = prepared.volume.n_channels
     example = torch.zeros(1, c_in, fcam.height, fcam.width)
     if scorer.factored:
         c1 = sim.first_layer_linear()[0].shape[0]

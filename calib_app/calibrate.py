@@ -46,6 +46,7 @@ from calib_app.geometry.camera import PinholeCamera
 
 METHODS = ("learned", "edge", "distance", "auto")
 SEARCHES = ("fine", "wide")  # around --init: the stages alone, or the wide-basin edge search first
+GLOBAL_HYPOTHESES = 3  # paths a global (paper-schedule) stage follows from its first iteration (solver.retrieve)
 FEATURE_SCORERS = ("learned", "distance")  # scorers that need the network's features (a checkpoint)
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[1] / "static" / "checkpoints" / "mafree_small_synth.pt"
 
@@ -313,6 +314,9 @@ class CalibrationResult:
             n = s.trace.n_iterations
             out.append({"scorer": s.stage.scorer, "role": s.stage.role, "schedule": s.stage.schedule.name,
                         "iterations": [first, first + n], "seconds": s.seconds, "guard": dict(s.trace.guard)})
+            if s.trace.hypotheses:
+                out[-1]["hypotheses"] = [{**h, "T_final": np.asarray(h["T_final"]).tolist()}
+                                         for h in s.trace.hypotheses]
             first += n
         return out
 
@@ -334,7 +338,8 @@ class CalibrationResult:
         return Trace(method="+".join(s.trace.method for s in runs), schedule=schedule, T_init=self.T_start.copy(),
                      T_final=self.T_cam_lidar.copy(), iterations=iterations, T_gt=self.T_gt,
                      guard={"init_score": self.start_score, "final_score": self.score, "reverted": self.reverted},
-                     t_prepare_s=float(sum(s.trace.t_prepare_s for s in runs)))
+                     t_prepare_s=float(sum(s.trace.t_prepare_s for s in runs)),
+                     hypotheses=list(runs[0].trace.hypotheses))  # seeds index the first stage's iteration 0
 
     def to_json(self, paths: dict[str, Any] | None = None) -> dict:
         from calib_app.io.calibration import path_text
@@ -410,7 +415,8 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
                     schedule: Any = None, *, n_iterations: int | None = None, T_gt: np.ndarray | None = None,
                     net_frame=None, cost_volume: Any = None, features: dict | None = None, seed: int = 0,
                     progress: Progress | None = None, refine: bool = True,
-                    global_search: bool | None = None, search: str = "fine") -> CalibrationResult:
+                    global_search: bool | None = None, search: str = "fine",
+                    hypotheses: int = GLOBAL_HYPOTHESES) -> CalibrationResult:
     """Run the stages of ``method`` on one Frame (LiDAR-frame points, full image) and apply the guard.
 
     ``frame`` may also be a retrieval.multi_frame.MultiFrame (several frames of the rig, one extrinsic): only the
@@ -424,7 +430,9 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     cost_volume: CostVolumeConfig for the feature scorers (the ablation switches);
     features: precomputed network outputs for ``net_frame`` (skips the network); progress(done, total) per iteration;
     refine: use calib_app.retrieval.refine after an edge fine stage when it exists; global_search: plan as
-    without an initial guess but start at T_init (eval's ``paper`` protocol), default ``T_init is None``.
+    without an initial guess but start at T_init (eval's ``paper`` protocol), default ``T_init is None``;
+    hypotheses: paths a global stage follows from its first iteration (1 = the seed's single path; fine stages
+    always follow one).
     Raises CalibrationFailed when every stage's scores were flat.
     """
     from calib_app.retrieval.multi_frame import MultiFrame, edge_scorer_for
@@ -448,7 +456,11 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
 
         wide_cfg = WideConfig()
     n_wide = 0 if wide_cfg is None else wide_cfg.trans_counts ** 3 + wide_cfg.top_k
-    total = sum(s.schedule.n_iterations for s in stages) + n_wide
+    if int(hypotheses) < 1:
+        raise InputError("--hypotheses", f"must be >= 1, got {hypotheses}")
+    paths_of = {id(s): int(hypotheses) if s.role == "global" else 1 for s in stages}
+    n_of = {id(s): s.schedule.n_iterations + (paths_of[id(s)] - 1) * (s.schedule.n_iterations - 1) for s in stages}
+    total = sum(n_of.values()) + n_wide
     done = [0]
     runs: list[StageRun] = []
     timings = {"views_s": 0.0, "prepare_s": 0.0, "retrieve_s": 0.0, "refine_s": 0.0}
@@ -493,9 +505,9 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
 
         t0 = time.perf_counter()
         trace = retrieve(scorer, None, T, stage.schedule, prepared=prepared, T_gt=T_gt, method=stage.scorer,
-                         progress=step)
+                         progress=step, hypotheses=paths_of[id(stage)])
         timings["retrieve_s"] += time.perf_counter() - t0
-        done[0] += stage.schedule.n_iterations
+        done[0] += n_of[id(stage)]
         trace.t_prepare_s = t_prepare
         runs.append(StageRun(stage, trace, time.perf_counter() - t0 + t_prepare))
         T = trace.T_final
@@ -602,13 +614,13 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
                   schedule: str | None = None, trace: str | Path | None = None,
                   progress: Progress | None = None, ego_speed: str | float | None = None,
                   sweep_hz: float = 10.0, clockwise: bool = True,
-                  search: str = "fine") -> tuple[CalibrationResult, dict[str, Any]]:
+                  search: str = "fine", hypotheses: int = GLOBAL_HYPOTHESES) -> tuple[CalibrationResult, dict[str, Any]]:
     """The whole ``calib-app calibrate`` job. Every input is read and checked before anything is written.
 
     cloud / image: one path each, or equally long lists: several frames of one rig (same camera, one extrinsic),
     calibrated together by the edge scorer (calib_app.retrieval.multi_frame).
 
-    search: fine or wide (see ``calibrate_frame``); ego_speed: None / 0 (a static rig), a forward speed in m/s, or
+    search: fine or wide, hypotheses: paths of a global stage (see ``calibrate_frame``); ego_speed: None / 0 (a static rig), a forward speed in m/s, or
     'auto' (try deskew.AUTO_SPEEDS_MPS and keep the best-scoring result); sweep_hz / clockwise describe the spinning
     LiDAR (KITTI's Velodyne: 10 Hz, clockwise).
 
@@ -632,6 +644,8 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
     if not (np.isfinite(sweep_hz) and sweep_hz > 0):
         raise InputError(None, f"--sweep-hz must be > 0, got {sweep_hz}")
     check_search(search, init is not None, method)
+    if int(hypotheses) < 1:
+        raise InputError("--hypotheses", f"must be >= 1, got {hypotheses}")
     sched = None if schedule is None else load_schedule(schedule)
     clouds = [cloud] if isinstance(cloud, (str, Path)) else list(cloud)
     images = [image] if isinstance(image, (str, Path)) else list(image)
@@ -659,7 +673,8 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
               f"{' with --init' if inputs.T_init is not None else ''}", file=sys.stderr)
     t0 = time.perf_counter()
     result = calibrate_moving(frame, inputs.T_init, speeds, sweep_hz, clockwise, progress=progress,
-                              method=method, model=model, schedule=sched, search=search)
+                              method=method, model=model, schedule=sched, search=search,
+                              hypotheses=hypotheses)
     paths: dict[str, Any] = {"out": str(out), "trace": None, "trace_json": None, **inputs.paths,
                              "checkpoint": None if ckpt is None else str(ckpt)}
     if trace_path is not None:

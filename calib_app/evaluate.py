@@ -116,18 +116,23 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
              split: str = "test", limit: int | None = None, iterations: int | None = None, ablation: bool = False,
              size: str | None = None, schedule: str | None = None, rotation_deg: float | None = None,
              translation_m: float | None = None, seed: int = 0, progress: bool = True,
-             search: str = "fine") -> EvalReport:
+             search: str = "fine", hypotheses: int | None = None) -> EvalReport:
     """Evaluate ``method`` on the pairs of ``data`` under ``protocol``; see the module docstring.
 
     size: the protocol size (paper/small), default the checkpoint's training size, else paper; rotation_deg /
     translation_m: the calib protocol's per-axis perturbation bounds (default +-10 deg, +-0.5 m); seed: the
-    protocol's test transforms; search: fine or wide (calib protocol only; see ``calibrate_frame``). Raises
-    InputError for bad inputs (before any pair is run).
+    protocol's test transforms; search: fine or wide (calib protocol only; see ``calibrate_frame``); hypotheses:
+    paths of the global stage (paper protocol; default ``calibrate.GLOBAL_HYPOTHESES``, 1 = the seed's single path).
+    Raises InputError for bad inputs (before any pair is run).
     """
     from tqdm import tqdm
 
-    from calib_app.calibrate import (FEATURE_SCORERS, METHODS, CalibrationFailed, calibrate_frame,
+    from calib_app.calibrate import (FEATURE_SCORERS, GLOBAL_HYPOTHESES, METHODS, CalibrationFailed, calibrate_frame,
                                      load_learned_model, plan_stages, resolve_checkpoint)
+
+    hypotheses = GLOBAL_HYPOTHESES if hypotheses is None else int(hypotheses)
+    if hypotheses < 1:
+        raise InputError("--hypotheses", f"must be >= 1, got {hypotheses}")
     from calib_app.data.protocol import PROTOCOL_SIZES, PROTOCOLS, PairDataset, protocol_config
     from calib_app.geometry.metrics import per_axis_errors, rre_euler_sum_deg, rre_geodesic_deg, rte_m
     from calib_app.geometry.se3 import invert
@@ -205,7 +210,8 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
                 res = calibrate_frame(raw if raw is not None else net, T_cloud_lidar, method, model, sched,
                                       n_iterations=iterations, T_gt=T_gt_lidar, net_frame=net,
                                       cost_volume=CostVolumeConfig(**switches) if switches else None,
-                                      features=feats, seed=seed, global_search=not has_init, search=search)
+                                      features=feats, seed=seed, global_search=not has_init, search=search,
+                                      hypotheses=hypotheses)
                 T_pred = res.T_cam_lidar @ to_cloud
                 after = res.iteration_poses() @ to_cloud
                 info = dict(method=res.method, score=res.score, start_score=res.start_score,
@@ -239,6 +245,7 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
                            "reverted": int(sum(r["reverted"] for r in rows if r["variant"] == name)),
                            "failed": int(sum(r["failed"] for r in rows if r["variant"] == name))}
     settings = {"data": str(root), "protocol": protocol, "split": split, "size": size, "pairs": n, "search": search,
+                "hypotheses": hypotheses if not has_init else 1,
                 "method": method, "methods": sorted({r["method"] for r in rows if r["method"]}), "stages": [{"scorer": s.scorer, "role": s.role, "schedule": s.schedule.name}
                                              for s in stages],
                 "checkpoint": None if ckpt is None else str(ckpt), "iterations": iterations, "ablation": ablation,

@@ -230,8 +230,8 @@ def stage2_losses(model: MaFreeI2P, fs: torch.nn.Module, batch: dict, cfg: Train
         f, h, w = out["F2d"][b].shape
         cam = PinholeCamera(w, h, batch["K_feat"][b].numpy())
         volume = PoseCostVolume(batch["points"][b].cpu(), cam, out["F2d"][b].cpu(), out["F3d"][b].cpu(),
-                                out["y2d"][b].cpu(), out["y3d"][b].cpu())
-        units = volume.volume(T_cand).to(batch["image"].device)  # (M, 2f + 2, h, w)
+                                out["y2d"][b].cpu(), out["y3d"][b].cpu(), correlation=fs.correlation)
+        units = volume.volume(T_cand).to(batch["image"].device)  # (M, C, h, w)
         scores = fs(units)[None]  # (1, M)
         l = similarity_ce(scores, torch.tensor([target], device=scores.device))
         ces.append(l["similarity_ce"])
@@ -293,15 +293,26 @@ def load_init(model: MaFreeI2P, path: str | Path, say: Callable[[str], None] = l
     """Load ``--init`` weights into ``model``; returns (the checkpoint, whether F_s was loaded too).
 
     The model configs must match, except that F_s may have a new shape: then the backbone and heads are loaded and
-    F_s keeps its fresh initialisation (stage 2 trains it anyway)."""
+    F_s keeps its fresh initialisation (stage 2 trains it anyway). The one exception: a checkpoint without the
+    correlation input into a config with it loads F_s too, the new input channel at zero weight."""
     src = read_checkpoint(path)
     src_cfg = ModelConfig.from_dict(src["model_config"], f"{path}:model_config")
     if src_cfg == model.cfg:
         model.load_state_dict(src["model"])
         return src, True
-    if dataclasses.replace(src_cfg, fs_channels=model.cfg.fs_channels, fs_strides=model.cfg.fs_strides) != model.cfg:
+    if dataclasses.replace(src_cfg, fs_channels=model.cfg.fs_channels, fs_strides=model.cfg.fs_strides,
+                           fs_correlation=model.cfg.fs_correlation) != model.cfg:
         raise InputError(path, "--init checkpoint's model config differs from --config's (beyond F_s)")
     state = {k: v for k, v in src["model"].items() if not k.startswith("similarity.")}
+    if dataclasses.replace(src_cfg, fs_correlation=model.cfg.fs_correlation) == model.cfg and model.cfg.fs_correlation:
+        # F_s gains the correlation input: keep the trained F_s and give the new channel zero weight, so the run
+        # starts from exactly the old scorer and learns how much to use it
+        fs = {k: v for k, v in src["model"].items() if k.startswith("similarity.")}
+        w = fs["similarity.first.weight"]  # (c1, 2f + 2, 1, 1)
+        fs["similarity.first.weight"] = torch.cat([w, torch.zeros_like(w[:, :1])], dim=1)  # (c1, 2f + 3, 1, 1)
+        model.load_state_dict({**state, **fs})
+        say(f"--init {path}: backbone, heads and F_s loaded; F_s's new correlation channel starts at zero weight")
+        return src, True
     model.load_state_dict({**model.state_dict(), **state})
     say(f"--init {path}: backbone and heads loaded; F_s has a new shape and starts fresh")
     return src, False

@@ -45,6 +45,33 @@ def test_bench_smoke_tiny_sizes(tmp_path):
     json.dumps(res)
 
 
+def test_bench_with_the_correlation_channel(tmp_path):
+    res = run_bench(n_points=1500, f=4, image_size=(128, 40), scaling_points=(), scaling_candidates=(), repeats=1,
+                    gemm_n=128, correlation=True)
+    assert res["setup"]["correlation"] is True and res["model"]["parameters"] == sum(
+        p.numel() for p in BenchSimilarity(2 * 4 + 3).parameters())
+    assert res["naive_vs_factored_last_level"]["naive"]["seconds"] > 0
+
+
+def test_factored_and_materialised_scores_agree_with_the_correlation_channel():
+    from calib_app.bench import T_CAM_LIDAR_BENCH, _frame_and_features, bench_camera
+    from calib_app.retrieval.sampling import sample_candidates
+    from calib_app.retrieval.schedule import paper_schedule
+    from calib_app.retrieval.scorers import CostVolumeScorer
+
+    frame, feats = _frame_and_features(3000, 4, 0, bench_camera(128, 40))
+    sim = BenchSimilarity(2 * 4 + 3, correlation=True)
+    with torch.no_grad():
+        sim.first.weight[:, -1] *= 50.0  # let the correlation input drive the scores
+    T = sample_candidates(T_CAM_LIDAR_BENCH, paper_schedule().levels[-1]).T
+    scores = []
+    for factored in (True, False):
+        sc = CostVolumeScorer(feats, sim, factored=factored, workers=2)
+        scores.append(sc.score(sc.prepare(frame), T))
+    assert np.ptp(scores[0]) > 5e-5  # a random net: small but real differences between candidates
+    np.testing.assert_allclose(scores[0], scores[1], rtol=0, atol=1e-3 * np.ptp(scores[0]))
+
+
 @pytest.mark.slow
 def test_bench_command_writes_json(tmp_path, capsys):
     out = tmp_path / "bench.json"

@@ -111,6 +111,8 @@ BAD = {  # name: (argv after "eval" given (toy, tmp), problem text)
     "ablation without network": (lambda toy, t: ["--data", str(toy), "--method", "edge", "--ablation"],
                                  "needs a checkpoint"),
     "bad limit": (lambda toy, t: ["--data", str(toy), "--method", "edge", "--limit", "0"], "--limit must be >= 1"),
+    "no hypotheses": (lambda toy, t: ["--data", str(toy), "--method", "edge", "--hypotheses", "0"],
+                      "--hypotheses: must be >= 1, got 0"),
     "json not json": (lambda toy, t: ["--data", str(toy), "--method", "edge", "--json", str(t / "out" / "m.txt")],
                       "--json must end in .json"),
 }

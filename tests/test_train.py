@@ -146,3 +146,48 @@ def test_ddp_two_processes_on_cpu(toy, tmp_path):
     mp.spawn(_ddp_worker, args=(2, port, cfg.to_dict(), str(toy), str(tmp_path / "ddp")), nprocs=2, join=True)
     ck = torch.load(tmp_path / "ddp" / "final.pt", weights_only=True)
     assert ck["global_step"] == 2
+
+
+def test_init_into_the_correlation_input_keeps_the_scorer(toy, tmp_path):
+    """A checkpoint without F_s's correlation input loaded into a config with it: every weight is kept, the new
+    input channel starts at zero weight, so the new F_s scores every unit exactly as the old one did."""
+    from calib_app.geometry.camera import PinholeCamera
+    from calib_app.retrieval.cost_volume import PoseCostVolume
+    from calib_app.train import save_checkpoint
+
+    cfg = tiny_cfg()
+    torch.manual_seed(0)
+    old = MaFreeI2P(TINY)
+    path = save_checkpoint(tmp_path / "old.pt", old, cfg, None, 2, 1, 0, 4, [])
+    new = MaFreeI2P(TINY.replace(fs_correlation=True))
+    assert new.similarity.in_channels == old.similarity.in_channels + 1 == 2 * 8 + 3
+    _, fs_loaded = load_init(new, path)
+    assert fs_loaded is True
+    w_new = new.state_dict()["similarity.first.weight"]
+    assert torch.equal(w_new[:, :-1], old.state_dict()["similarity.first.weight"]) and not w_new[:, -1].any()
+    rng = np.random.default_rng(0)
+    cam = PinholeCamera(16, 8, np.array([[10.0, 0, 8], [0, 10.0, 4], [0, 0, 1]]))
+    pts, F2d, F3d = rng.uniform([-3, -2, 2], [3, 2, 9], (300, 3)), rng.normal(size=(8, 8, 16)), rng.normal(size=(300, 8))
+    T = np.tile(np.eye(4), (4, 1, 1))
+    T[:, 0, 3] = [0.0, 0.2, -0.3, 0.5]
+    with torch.no_grad():
+        s_old = old.similarity(PoseCostVolume(pts, cam, F2d, F3d).volume(T))
+        s_new = new.similarity(PoseCostVolume(pts, cam, F2d, F3d, correlation=True).volume(T))
+    torch.testing.assert_close(s_new, s_old)
+    assert len(set(np.round(s_old.numpy(), 6))) > 1  # the scores differ between candidates: a real comparison
+
+
+def test_stage2_step_with_the_correlation_input_lowers_ce(toy):
+    cfg = tiny_cfg(model=TINY.replace(fs_correlation=True))
+    ds = make_dataset(toy, "paper", "small", split="test", num_points=1024, test_sequences=(1,))
+    batch = collate([ds[0]])
+    torch.manual_seed(0)
+    model = MaFreeI2P(cfg.model)
+    fs = model.similarity
+    opt = torch.optim.Adam(fs.parameters(), lr=1e-3)
+    before = stage2_losses(model, fs, batch, cfg, np.random.default_rng(1))
+    opt.zero_grad()
+    before["loss"].backward()
+    opt.step()
+    after = stage2_losses(model, fs, batch, cfg, np.random.default_rng(1))
+    assert float(after["similarity_ce"]) < float(before["similarity_ce"])

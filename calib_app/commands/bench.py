@@ -25,6 +25,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--points', type=int, default=40960, help='points in the paper-size case (default 40960)')
     p.add_argument('--f', type=int, default=32, help='feature dimension f (default 32)')
     p.add_argument('--model', metavar='MODULE:FACTORY', help='similarity net to time instead of the bench one')
+    p.add_argument('--correlation', action='store_true',
+                   help='units with the F2d . F~3d channel (as F_s built with fs_correlation)')
     p.add_argument('--repeats', type=int, default=3,
                    help='paper-size retrievals to run; the fastest is reported with the median (default 3)')
 
@@ -51,14 +53,16 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f'--{name}', f'must be >= 1, got {v}')
     from calib_app.bench import format_report, run_bench, write_json
 
-    similarity = _load_model(args.model, 2 * args.f + 2) if args.model else None
+    similarity = _load_model(args.model, 2 * args.f + 2 + int(args.correlation)) if args.model else None
     kwargs = {}
     if args.quick:
         kwargs.update(scaling_points=(), scaling_candidates=())
     res = run_bench(n_points=args.points, f=args.f, similarity=similarity, model_name=args.model,
                     threads=args.threads, workers=args.workers, repeats=args.repeats,
+                    correlation=args.correlation,
                     log=lambda s: print(f'bench: {s}', file=sys.stderr), **kwargs)
-    res['arguments'] = {k: getattr(args, k) for k in ('quick', 'threads', 'workers', 'points', 'f', 'model', 'repeats')}
+    res['arguments'] = {k: getattr(args, k) for k in ('quick', 'threads', 'workers', 'points', 'f', 'model', 'repeats',
+                                                    'correlation')}
     print(format_report(res))
     if args.json:
         write_json(res, args.json)

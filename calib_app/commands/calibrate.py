@@ -39,6 +39,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--trace', help='also write the trace (.npz plus a .json summary beside it; with two stages both '
                                    'are in one trace, iterations chained)')
     p.add_argument('--json', action='store_true', help='print the result as JSON on stdout')
+    p.add_argument('--hypotheses', type=int, default=3, metavar='K',
+                   help='global search (no --init): follow the K best distinct first-iteration candidates to the end '
+                        'and keep the best-scoring path (default 3, about 3x the time; 1 = the seed\'s single path)')
     p.add_argument('--search', choices=['fine', 'wide'], default='fine',
                    help='with --init: fine (the guess is within a few degrees and ~10 cm; default) or wide (a rough '
                         'guess, up to ~10 deg and ~0.5 m per axis: the edge scorer\'s wide-basin search first, '
@@ -76,7 +79,8 @@ def run(args: argparse.Namespace) -> int:
         result, paths = run_calibrate(args.cloud, args.image, args.intrinsics, args.out, init=args.init,
                                       method=args.method, checkpoint=args.checkpoint, schedule=args.schedule,
                                       trace=args.trace, progress=progress, ego_speed=args.ego_speed,
-                                      sweep_hz=args.sweep_hz, clockwise=args.spin == 'cw', search=args.search)
+                                      sweep_hz=args.sweep_hz, clockwise=args.spin == 'cw', search=args.search,
+                                      hypotheses=args.hypotheses)
     except CalibrationFailed as e:
         print(f'calib-app calibrate: failed: {e}; nothing was written', file=sys.stderr)
         return 1

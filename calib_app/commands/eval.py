@@ -27,6 +27,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--rotation-deg', type=float, help='calib protocol: per-axis rotation bound (default 10)')
     p.add_argument('--translation-m', type=float, help='calib protocol: per-axis translation bound (default 0.5)')
     p.add_argument('--seed', type=int, default=0, help='seed of the protocol\'s test transforms (default 0)')
+    p.add_argument('--hypotheses', type=int, default=3, metavar='K',
+                   help='global search (paper protocol): follow the K best distinct first-iteration candidates to the end '
+                        'and keep the best-scoring path (default 3, about 3x the time; 1 = the seed\'s single path)')
     p.add_argument('--search', choices=['fine', 'wide'], default='fine',
                    help='calib protocol, edge/auto: fine (default) or wide (the wide-basin search first; ~20x slower)')
     p.add_argument('--ablation', action='store_true', help='also report baseline, +ZOIF, +W2d, +W3d')
@@ -53,7 +56,8 @@ def run(args: argparse.Namespace) -> int:
                       split=args.split, limit=args.limit, iterations=args.iterations, ablation=args.ablation,
                       size=args.size, schedule=args.schedule, rotation_deg=args.rotation_deg,
                       translation_m=args.translation_m, seed=args.seed, progress=not args.no_progress,
-                      search=args.search)
+                      search=args.search,
+                      hypotheses=args.hypotheses)
     print(format_report(report))
     for p in write_outputs(report, json_path, csv_path):
         print(f'wrote {p}')

@@ -45,6 +45,7 @@ class ModelConfig(Config):
     height_scale: float = 2.0
     fs_channels: tuple[int, ...] = FS_CHANNELS
     fs_strides: tuple[int, ...] = FS_STRIDES
+    fs_correlation: bool = False  # F_s also sees F2d . F~3d (the seed's unit has no such channel)
 
 
 MODEL_PRESETS = {
@@ -67,7 +68,7 @@ class MaFreeI2P(nn.Module):
         self.head3d = PointHead(width)
         self.proj2d = nn.Conv2d(width, cfg.feat_dim, 1)
         self.proj3d = nn.Linear(width, cfg.feat_dim)
-        self.similarity = SimilarityNet(cfg.feat_dim, cfg.fs_channels, cfg.fs_strides)
+        self.similarity = SimilarityNet(cfg.feat_dim, cfg.fs_channels, cfg.fs_strides, cfg.fs_correlation)
 
     @property
     def feat_dim(self) -> int:

@@ -1,5 +1,9 @@
 """F_s, the similarity network: one cost-volume unit [F2d, F̃3d, W2d, W̃3d] (C = 2f + 2, H, W) -> one score.
 
+With ``correlation=True`` the unit has one more channel, F2d . F̃3d per pixel (C = 2f + 3; see
+``calib_app.retrieval.cost_volume``): the 1x1 first layer is linear, so without it F_s cannot form the product
+of the two feature halves that matching rests on.
+
 Ten conv layers, built to be cheap because the engine scores thousands of candidates per iteration:
     1     1x1 conv C -> c1 (linear in its input, so the engine may apply it to F2d once and to the 3D features
           *before* the scatter-mean: a linear map commutes with a mean; see ``first_layer`` / ``forward_after_first``)
@@ -23,15 +27,17 @@ FS_STRIDES = (2, 1, 2, 1, 2, 1, 1, 1)
 
 
 class SimilarityNet(nn.Module):
-    """F_s: units (M, 2f + 2, H, W) -> scores (M,). Higher is more similar."""
+    """F_s: units (M, 2f + 2 [+ 1], H, W) -> scores (M,). Higher is more similar."""
 
-    def __init__(self, feat_dim: int, channels: tuple[int, ...] = FS_CHANNELS, strides: tuple[int, ...] = FS_STRIDES):
+    def __init__(self, feat_dim: int, channels: tuple[int, ...] = FS_CHANNELS, strides: tuple[int, ...] = FS_STRIDES,
+                 correlation: bool = False):
         super().__init__()
         if len(channels) != 9 or len(strides) != 8:
             raise ValueError(f"F_s needs 9 channel widths and 8 strides (10 conv layers), got {len(channels)} "
                              f"and {len(strides)}")
         self.feat_dim = feat_dim
-        self.in_channels = 2 * feat_dim + 2
+        self.correlation = bool(correlation)
+        self.in_channels = 2 * feat_dim + 2 + int(self.correlation)
         self.first = nn.Conv2d(self.in_channels, channels[0], 1)
         convs = []
         for i, s in enumerate(strides):
@@ -44,8 +50,8 @@ class SimilarityNet(nn.Module):
             nn.init.zeros_(m.bias)
 
     def first_layer(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """Weights (c1, 2f + 2) and bias (c1,) of the 1x1 first layer, in the unit's channel order
-        [F2d (f), F̃3d (f), W2d (1), W̃3d (1)]."""
+        """Weights (c1, C) and bias (c1,) of the 1x1 first layer, in the unit's channel order
+        [F2d (f), F̃3d (f), W2d (1), W̃3d (1), F2d . F̃3d (1, with ``correlation``)]."""
         return self.first.weight[:, :, 0, 0], self.first.bias
 
     def first_layer_linear(self) -> tuple[torch.Tensor, torch.Tensor]:

@@ -10,6 +10,10 @@ denominator |G| (the paper zeroes the feature, it does not drop the point). The 
     unit_i = [F2d (f), F~3d_i (f), W2d = y2d (1), W~3d_i (1)]        -> (2f + 2, H, W)
 A disabled weight (use_w2d / use_w3d False) is a zero channel, so the channel count never changes (a network seeing
 a constant zero channel is the network without it).
+Optionally (``correlation=True``, our addition to the seed's unit) a last channel C_i[u~] = F2d[u~] . F~3d_i[u~], the
+dot product of the two halves: F_s's first layer is linear and cannot form this product itself, yet it is the
+matching evidence (the seed's "distance" score is built from it). By linearity C_i[u~] = mean_j F2d[u~] . F3d_j, so
+it is a per-hit scalar that rides along in the same scatter-mean.
 
 Structure that is exploited (all exact, tested against ``reference_cost_volume``):
   * Candidates sharing a rotation (a grid's rotation x translation product) share q = R p: it is computed once per
@@ -22,6 +26,8 @@ Structure that is exploited (all exact, tested against ``reference_cost_volume``
         z = (A2 F2d + a_w2 y2d + b)  +  mean_{j in G}(A3 F3d_j)  +  a_w3 * sum_{j in G} y3d_j
     (mean(A3 F) = A3 mean(F), and A3 0 = 0 where a pixel is empty). The first bracket is computed once per frame,
     A3 F3d_j once per point (c channels instead of f), and only c + 2 channels are scattered per candidate.
+    The correlation channel adds a_c * mean_{j in G}(F2d[u~] . F3d_j): each hit's row gets a_c times its dot product
+    (looked up in a (N, HW) table of all point-pixel dot products when it fits the memory cap) before the scatter.
 """
 
 from __future__ import annotations
@@ -281,12 +287,17 @@ def project_hits(points: torch.Tensor, camera: PinholeCamera, T_cand: np.ndarray
         yield project_chunk(task, camera, min_depth, timings)
 
 
-def scatter_sum(hits: HitChunk, values: torch.Tensor, n_pixels: int) -> torch.Tensor:
-    """Per-candidate, per-pixel sums of point ``values`` (N, k): -> (Mc, n_pixels, k) (zero where no point lands)."""
+def scatter_sum(hits: HitChunk, values: torch.Tensor, n_pixels: int,
+                hit_values: Callable[[HitChunk, torch.Tensor], None] | None = None) -> torch.Tensor:
+    """Per-candidate, per-pixel sums of point ``values`` (N, k): -> (Mc, n_pixels, k) (zero where no point lands).
+    ``hit_values(hits, rows)`` may add per-hit terms in place to the gathered rows (P, k) before they are summed."""
     mc = len(hits.candidates)
     out = torch.zeros(mc * n_pixels, values.shape[1], dtype=values.dtype)
     if hits.point.numel():
-        out.index_add_(0, hits.local * n_pixels + hits.pixel, values.index_select(0, hits.point))  # (Mc*HW, k)
+        rows = values.index_select(0, hits.point)  # (P, k)
+        if hit_values is not None:
+            hit_values(hits, rows)
+        out.index_add_(0, hits.local * n_pixels + hits.pixel, rows)  # (Mc*HW, k)
     return out.view(mc, n_pixels, values.shape[1])  # (Mc, HW, k)
 
 
@@ -325,11 +336,12 @@ class PoseCostVolume:
     """The cost volume of one frame: features and cloud fixed, candidates given per call.
 
     points: (N, 3) LiDAR frame; camera: the camera at the feature resolution (W x H of F2d);
-    F2d: (f, H, W); F3d: (N, f); y2d: (H, W) or None (-> ones); y3d: (N,) or None (-> ones).
+    F2d: (f, H, W); F3d: (N, f); y2d: (H, W) or None (-> ones); y3d: (N,) or None (-> ones);
+    correlation: append the channel F2d . F~3d (units of 2f + 3 channels; see the module docstring).
     """
 
     def __init__(self, points, camera: PinholeCamera, F2d, F3d, y2d=None, y3d=None,
-                 config: CostVolumeConfig = CostVolumeConfig()):
+                 config: CostVolumeConfig = CostVolumeConfig(), correlation: bool = False):
         dt = config.torch_dtype
         self.config = config
         self.camera = camera
@@ -353,10 +365,42 @@ class PoseCostVolume:
             raise ValueError(f"y3d must be (N={n},), got {tuple(self.y3d.shape)}")
         self.H, self.W = camera.height, camera.width
         self.HW = self.H * self.W
-        self.n_channels = 2 * self.f + 2
+        self.correlation = bool(correlation)
+        self.n_channels = 2 * self.f + 2 + int(self.correlation)
         keep = (self.y3d >= config.zoif_threshold) if config.zoif else torch.ones(n, dtype=torch.bool)
         self.F3d_used = self.F3d * keep[:, None].to(dt)  # (N, f) ZOIF applied
+        self.F2d_hw = self.F2d.permute(1, 2, 0).reshape(self.HW, self.f).contiguous()  # (HW, f)
+        self._dot_table = None
+        if self.correlation and n * self.HW * self.F2d.element_size() <= config.memory_cap_bytes // 2:
+            self._dot_table = (self.F3d_used @ self.F2d_hw.T).reshape(-1)  # (N * HW,) every point . every pixel
         self.timings = Timings()
+
+    def hit_dots(self, hits: HitChunk) -> torch.Tensor:
+        """F2d[pixel] . F3d_used[point] for every hit: (P,)."""
+        if self._dot_table is not None:
+            return self._dot_table.index_select(0, hits.point * self.HW + hits.pixel)
+        out = torch.empty(hits.point.numel(), dtype=self.F2d.dtype)
+        block = 2**15  # bounds the (block, f) gathers when the table would not fit
+        for a in range(0, len(out), block):
+            p, q = hits.point[a:a + block], hits.pixel[a:a + block]
+            out[a:a + block] = (self.F3d_used.index_select(0, p) * self.F2d_hw.index_select(0, q)).sum(1)
+        return out
+
+    def correlation_rows(self, direction: torch.Tensor) -> Callable[[HitChunk, torch.Tensor], None]:
+        """A ``scatter_sum`` hook adding ``direction`` (k,) x each hit's dot product to the first k columns of its row."""
+        def add(hits: HitChunk, rows: torch.Tensor) -> None:
+            rows[:, :len(direction)].addcmul_(self.hit_dots(hits).unsqueeze(1), direction.unsqueeze(0))
+        return add
+
+    def unit_values(self) -> tuple[torch.Tensor, Callable | None]:
+        """The per-point values the materialised units scatter: F3d_used (N, f), plus a zero column (N, f + 1) that
+        the hook fills with each hit's dot product when the correlation channel is on."""
+        if not self.correlation:
+            return self.F3d_used, None
+        direction = torch.zeros(self.f + 1, dtype=self.F3d_used.dtype)
+        direction[self.f] = 1.0
+        values = torch.cat([self.F3d_used, torch.zeros(len(self.F3d_used), 1, dtype=self.F3d_used.dtype)], 1)
+        return values, self.correlation_rows(direction)
 
     # --------------------------------------------------------------------------------------------- primitives
     def tasks(self, T_cand: np.ndarray, max_candidates: int | None = None,
@@ -382,10 +426,11 @@ class PoseCostVolume:
         return torch.cat([values, ones] + extra, dim=1).contiguous()
 
     def _mean_sum(self, task: ChunkTask, rows: torch.Tensor, k: int, has_weights: bool, base: torch.Tensor | None,
-                  timings: Timings) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+                  timings: Timings, hit_values: Callable | None = None
+                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
         hits = project_chunk(task, self.camera, self.config.min_depth, timings)
         t0 = time.perf_counter()
-        s = scatter_sum(hits, rows, self.HW)  # (Mc, HW, k + extra)
+        s = scatter_sum(hits, rows, self.HW, hit_values)  # (Mc, HW, k + extra)
         count = s[..., k]
         if base is None:
             mean = s[..., :k] / count.unsqueeze(-1).clamp(min=1)
@@ -397,15 +442,16 @@ class PoseCostVolume:
 
     def map_mean_sum(self, T_cand: np.ndarray, values: torch.Tensor, weights: torch.Tensor | None,
                      fn: Callable, max_candidates: int | None = None, base: torch.Tensor | None = None,
-                     workers: int = 1) -> list:
+                     workers: int = 1, hit_values: Callable | None = None) -> list:
         """``fn(candidates (Mc,), mean (Mc, HW, k), count (Mc, HW), wsum (Mc, HW) or None, timings)`` for every
         chunk, on ``workers`` threads; returns the results in chunk order and adds the chunks' timings to
-        ``self.timings`` (thread-seconds). ``mean`` is zero where no point lands (plus ``base`` (HW, k) if given)."""
+        ``self.timings`` (thread-seconds). ``mean`` is zero where no point lands (plus ``base`` (HW, k) if given).
+        ``hit_values``: a ``scatter_sum`` hook for per-hit terms (the correlation channel)."""
         k = values.shape[1]
 
         def work(task: ChunkTask):
             tim = Timings()
-            out = fn(*self._mean_sum(task, rows, k, weights is not None, base, tim), tim)
+            out = fn(*self._mean_sum(task, rows, k, weights is not None, base, tim, hit_values), tim)
             return out, tim
 
         with torch_threads(1 if workers > 1 else torch.get_num_threads()):  # planning too: no idle team spinning
@@ -419,38 +465,52 @@ class PoseCostVolume:
         return [r for r, _ in results]
 
     def scatter_mean_sum(self, T_cand: np.ndarray, values: torch.Tensor, weights: torch.Tensor | None = None,
-                         max_candidates: int | None = None, base: torch.Tensor | None = None
+                         max_candidates: int | None = None, base: torch.Tensor | None = None,
+                         hit_values: Callable | None = None
                          ) -> Iterator[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]]:
         """Sequential form of ``map_mean_sum``: yield (candidates, mean, count, wsum) chunk by chunk."""
         k = values.shape[1]
         rows = self._rows(values, weights)
         bpc = self.HW * rows.shape[1] * rows.element_size() * 2
         for task in self.tasks(T_cand, max_candidates, bpc):
-            yield self._mean_sum(task, rows, k, weights is not None, base, self.timings)
+            yield self._mean_sum(task, rows, k, weights is not None, base, self.timings, hit_values)
 
     # ---------------------------------------------------------------------------------------------- the volume
     def assemble_units(self, mean: torch.Tensor, wsum: torch.Tensor) -> torch.Tensor:
-        """Units (Mc, 2f+2, H, W) (channels-last memory) from a chunk's mean F~3d (Mc, HW, f) and W~3d (Mc, HW)."""
+        """Units (Mc, C, H, W) (channels-last memory) from a chunk's mean of ``unit_values()`` (Mc, HW, f [+ 1]:
+        F~3d [and the mean dot product]) and W~3d (Mc, HW)."""
         cfg = self.config
         mc = len(mean)
+        f = self.f
         out = torch.empty(mc, self.HW, self.n_channels, dtype=self.F2d.dtype)  # (Mc, HW, C)
-        out[..., :self.f] = self.F2d.permute(1, 2, 0).reshape(self.HW, self.f)
-        out[..., self.f:2 * self.f] = mean
-        out[..., 2 * self.f] = self.y2d.reshape(self.HW) if cfg.use_w2d else 0.0
-        out[..., 2 * self.f + 1] = wsum if cfg.use_w3d else 0.0
+        out[..., :f] = self.F2d_hw
+        out[..., f:2 * f] = mean[..., :f]
+        out[..., 2 * f] = self.y2d.reshape(self.HW) if cfg.use_w2d else 0.0
+        out[..., 2 * f + 1] = wsum if cfg.use_w3d else 0.0
+        if self.correlation:
+            out[..., 2 * f + 2] = mean[..., f]
         return out.view(mc, self.H, self.W, self.n_channels).permute(0, 3, 1, 2)  # (Mc, C, H, W)
+
+    def map_units(self, T_cand: np.ndarray, fn: Callable, max_candidates: int | None = None,
+                  workers: int = 1) -> list:
+        """``fn(candidates (Mc,), units (Mc, C, H, W), timings)`` per chunk on ``workers`` threads -> results."""
+        values, hook = self.unit_values()
+        return self.map_mean_sum(T_cand, values, self.y3d,
+                                 lambda cand, mean, _count, wsum, tim: fn(cand, self.assemble_units(mean, wsum), tim),
+                                 max_candidates, workers=workers, hit_values=hook)
 
     def units(self, T_cand: np.ndarray, max_candidates: int | None = None
               ) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
-        """Materialised units chunk by chunk: (candidates (Mc,), units (Mc, 2f+2, H, W), channels-last memory)."""
-        for cand, mean, _, wsum in self.scatter_mean_sum(T_cand, self.F3d_used, self.y3d, max_candidates):
+        """Materialised units chunk by chunk: (candidates (Mc,), units (Mc, C, H, W), channels-last memory)."""
+        values, hook = self.unit_values()
+        for cand, mean, _, wsum in self.scatter_mean_sum(T_cand, values, self.y3d, max_candidates, hit_values=hook):
             t0 = time.perf_counter()
             units = self.assemble_units(mean, wsum)
             self.timings.scatter_s += time.perf_counter() - t0
             yield cand, units
 
     def volume(self, T_cand: np.ndarray, max_candidates: int | None = None) -> torch.Tensor:
-        """The whole cost volume (M, 2f+2, H, W), contiguous (for tests and training)."""
+        """The whole cost volume (M, C, H, W), contiguous (for tests and training)."""
         T_cand = np.asarray(T_cand, dtype=np.float64)
         out = torch.empty(len(T_cand), self.n_channels, self.H, self.W, dtype=self.F2d.dtype)
         for cand, units in self.units(T_cand, max_candidates):
@@ -475,13 +535,13 @@ class FactoredFirstLayer:
                 raise ValueError(f"the factored first layer must be a 1x1 conv, got kernel {tuple(weight.shape[2:])}")
             weight = weight[:, :, 0, 0]
         if weight.ndim != 2 or weight.shape[1] != v.n_channels:
-            raise ValueError(f"first-layer weight must be (c, 2f+2={v.n_channels}), got {tuple(weight.shape)}")
+            raise ValueError(f"first-layer weight must be (c, {v.n_channels}) to match the cost volume's channels, "
+                             f"got {tuple(weight.shape)}")
         self.volume = v
         self.c = int(weight.shape[0])
         f = v.f
         A2, A3, a_w2, a_w3 = weight[:, :f], weight[:, f:2 * f], weight[:, 2 * f], weight[:, 2 * f + 1]
-        F2d_hw = v.F2d.permute(1, 2, 0).reshape(v.HW, f)  # (HW, f)
-        shared = F2d_hw @ A2.T  # (HW, c)
+        shared = v.F2d_hw @ A2.T  # (HW, c)
         if cfg.use_w2d:
             shared = shared + v.y2d.reshape(v.HW, 1) * a_w2
         if bias is not None:
@@ -489,6 +549,7 @@ class FactoredFirstLayer:
         self.shared = shared.contiguous()  # (HW, c): the 2D half, once per frame
         self.a_w3 = a_w3.contiguous() if cfg.use_w3d else None
         self.point_values = (v.F3d_used @ A3.T).contiguous()  # (N, c): A3 F3d_j once per point
+        self.hit_values = v.correlation_rows(weight[:, 2 * f + 2].contiguous()) if v.correlation else None
 
     def _finish(self, cand: torch.Tensor, z: torch.Tensor, wsum: torch.Tensor | None) -> torch.Tensor:
         if wsum is not None:
@@ -507,14 +568,16 @@ class FactoredFirstLayer:
             tim.scatter_s += time.perf_counter() - t0
             return fn(cand, z, tim)
 
-        return v.map_mean_sum(T_cand, self.point_values, weights, per_chunk, max_candidates, self.shared, workers)
+        return v.map_mean_sum(T_cand, self.point_values, weights, per_chunk, max_candidates, self.shared, workers,
+                              self.hit_values)
 
     def __call__(self, T_cand: np.ndarray, max_candidates: int | None = None
                  ) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
         """Yield (candidates (Mc,), z (Mc, c, H, W) channels-last memory), the first layer's output, sequentially."""
         v = self.volume
         weights = v.y3d if self.a_w3 is not None else None
-        for cand, z, _, wsum in v.scatter_mean_sum(T_cand, self.point_values, weights, max_candidates, self.shared):
+        for cand, z, _, wsum in v.scatter_mean_sum(T_cand, self.point_values, weights, max_candidates, self.shared,
+                                                   self.hit_values):
             t0 = time.perf_counter()
             z = self._finish(cand, z, wsum)
             v.timings.scatter_s += time.perf_counter() - t0
@@ -523,14 +586,15 @@ class FactoredFirstLayer:
 
 def reference_cost_volume(points: np.ndarray, camera: PinholeCamera, F2d: np.ndarray, F3d: np.ndarray,
                           y2d: np.ndarray, y3d: np.ndarray, T_cand: np.ndarray,
-                          config: CostVolumeConfig = CostVolumeConfig()) -> np.ndarray:
-    """Slow, obviously-correct cost volume (python loops over candidates and points), float64: (M, 2f+2, H, W).
+                          config: CostVolumeConfig = CostVolumeConfig(), correlation: bool = False) -> np.ndarray:
+    """Slow, obviously-correct cost volume (python loops over candidates and points), float64: (M, 2f+2, H, W),
+    or (M, 2f+3, H, W) with the correlation channel F2d . F~3d last.
 
     Only for tests on tiny inputs.
     """
     f, H, W = F2d.shape
     M = len(T_cand)
-    out = np.zeros((M, 2 * f + 2, H, W))
+    out = np.zeros((M, 2 * f + 2 + int(correlation), H, W))
     for i in range(M):
         sums = np.zeros((H, W, f))
         count = np.zeros((H, W))
@@ -557,4 +621,6 @@ def reference_cost_volume(points: np.ndarray, camera: PinholeCamera, F2d: np.nda
                     out[i, f:2 * f, vi, ui] = sums[vi, ui] / count[vi, ui]
                 out[i, 2 * f, vi, ui] = y2d[vi, ui] if config.use_w2d else 0.0
                 out[i, 2 * f + 1, vi, ui] = wsum[vi, ui] if config.use_w3d else 0.0
+                if correlation:
+                    out[i, 2 * f + 2, vi, ui] = float(np.dot(out[i, :f, vi, ui], out[i, f:2 * f, vi, ui]))
     return out

@@ -24,6 +24,7 @@ Backbone interface (the model issue plugs MaFreeI2P in here):
 F_s interface: nn.Module, forward(units (M, 2f+2, H/4, W/4)) -> (M,); optional factored hooks
     first_layer_linear() -> (weight (c, 2f+2), bias (c,) or None)      its first layer, a 1x1 conv
     forward_after_first(z (M, c, H/4, W/4)) -> (M,)                     the rest, applied to that layer's output
+    correlation = True (attribute)      the units carry a last channel F2d . F~3d (2f+3 channels)
 """
 
 from __future__ import annotations
@@ -138,12 +139,13 @@ def run_backbone(backbone: Backbone, frame: Frame) -> dict[str, torch.Tensor]:
     return res
 
 
-def feature_volume(frame: Frame, feats: dict[str, torch.Tensor], config: CostVolumeConfig) -> PoseCostVolume:
+def feature_volume(frame: Frame, feats: dict[str, torch.Tensor], config: CostVolumeConfig,
+                   correlation: bool = False) -> PoseCostVolume:
     """A PoseCostVolume at the resolution of F2d (the frame's camera resized to it, K kept consistent)."""
     _, h, w = feats["F2d"].shape
     camera = frame.camera.resized(int(w), int(h))
     return PoseCostVolume(frame.points, camera, feats["F2d"], feats["F3d"], feats.get("y2d"), feats.get("y3d"),
-                          config)
+                          config, correlation)
 
 
 class FixedFeatures:
@@ -238,7 +240,8 @@ class CostVolumeScorer:
 
     def prepare(self, frame: Frame) -> FeaturePrepared:
         feats = run_backbone(self.backbone, frame)
-        vol = feature_volume(frame, feats, self.config)
+        # the unit layout follows F_s: the correlation channel only for a net built with it
+        vol = feature_volume(frame, feats, self.config, bool(getattr(self.similarity, "correlation", False)))
         prep = FeaturePrepared(vol)
         if self.factored:
             with torch.inference_mode():
@@ -267,10 +270,7 @@ class CostVolumeScorer:
             if self.factored:
                 results = prepared.extras["first"].map(T_cand, fn, self.max_candidates, workers)
             else:
-                results = vol.map_mean_sum(
-                    T_cand, vol.F3d_used, vol.y3d,
-                    lambda cand, mean, _count, wsum, tim: fn(cand, vol.assemble_units(mean, wsum), tim),
-                    self.max_candidates, workers=workers)
+                results = vol.map_units(T_cand, fn, self.max_candidates, workers)
             for cand, s in results:
                 out[cand.numpy()] = s.double().numpy()
         self.last_timings = vol.timings.wall_split(time.perf_counter() - t0, workers)

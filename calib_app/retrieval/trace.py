@@ -101,7 +101,9 @@ def _axis_id(axis: str | int) -> int:
 @dataclass
 class Trace:
     """A retrieval run. T_init, T_final: (4, 4) T_cam_lidar; T_gt optional; ``guard`` records the final check that
-    the result scores at least as well as T_init at the last level (``reverted`` True if T_init was kept)."""
+    the result scores at least as well as T_init at the last level (``reverted`` True if T_init was kept);
+    ``hypotheses`` (only for a search with several first-iteration seeds): per path its seed (a candidate index of
+    iteration 0), its last-iteration score, its T_final (4, 4) and whether it won (the iterations are the winner's)."""
 
     method: str
     schedule: Schedule
@@ -112,6 +114,7 @@ class Trace:
     guard: dict = field(default_factory=lambda: {"init_score": float("nan"), "final_score": float("nan"),
                                                  "reverted": False})
     t_prepare_s: float = 0.0
+    hypotheses: list[dict] = field(default_factory=list)
 
     # ------------------------------------------------------------------------------------------------- queries
     @property
@@ -202,6 +205,8 @@ class Trace:
                "T_gt": None if self.T_gt is None else self.T_gt.tolist(), "guard": dict(self.guard),
                "t_prepare_s": self.t_prepare_s, "t_total_s": self.total_time_s,
                "iterations": [it.summary() for it in self.iterations]}
+        if self.hypotheses:
+            out["hypotheses"] = [{**h, "T_final": np.asarray(h["T_final"]).tolist()} for h in self.hypotheses]
         if self.T_gt is not None:
             err = self.errors_vs()
             out["errors"] = {k: v.tolist() for k, v in err.items()}
@@ -239,6 +244,11 @@ class Trace:
             "counters": np.array([[it.hits, it.points_considered] for it in self.iterations],
                                  dtype=np.int64).reshape(K, 2),
         }
+        if self.hypotheses:
+            arrays.update(hyp_seed=np.array([h["seed"] for h in self.hypotheses], dtype=np.int64),
+                          hyp_score=np.array([h["final_score"] for h in self.hypotheses], dtype=np.float64),
+                          hyp_T=np.stack([np.asarray(h["T_final"], dtype=np.float64) for h in self.hypotheses]),
+                          hyp_chosen=np.array([bool(h["chosen"]) for h in self.hypotheses]))
         buf = io.BytesIO()
         np.savez_compressed(buf, **arrays)
         with atomic_path(path) as tmp:
@@ -275,7 +285,10 @@ class Trace:
                 t_project_scatter_s=float(t[0]), t_score_s=float(t[1]), t_total_s=float(t[2]),
                 hits=int(d["counters"][k][0]), points_considered=int(d["counters"][k][1])))
         g = d["guard"]
+        hyps = [{"seed": int(sd), "final_score": float(sc), "T_final": T, "chosen": bool(c)}
+                for sd, sc, T, c in zip(d["hyp_seed"], d["hyp_score"], d["hyp_T"], d["hyp_chosen"])
+                ] if "hyp_seed" in d else []
         return cls(method=str(d["method"]), schedule=schedule, T_init=d["T_init"], T_final=d["T_final"],
                    iterations=iterations, T_gt=d["T_gt"] if bool(d["has_T_gt"]) else None,
                    guard={"init_score": float(g[0]), "final_score": float(g[1]), "reverted": bool(g[2])},
-                   t_prepare_s=float(d["t_prepare_s"]))
+                   t_prepare_s=float(d["t_prepare_s"]), hypotheses=hyps)

@@ -128,6 +128,41 @@ def test_factored_first_layer_equals_naive(w2, w3):
         np.testing.assert_allclose(net.forward_after_first(z_fact).numpy(), net(units).numpy(), atol=1e-12)
 
 
+@pytest.mark.parametrize("cap", [256 * 2**20, 2**16])  # the (N, HW) dot table, and per-hit blocks without it
+@pytest.mark.parametrize("zoif", [True, False])
+def test_correlation_channel_is_the_dot_of_the_two_halves(cap, zoif):
+    cam, pts, F2d, F3d, y2d, y3d, T = tiny_case(seed=2, n=400)
+    cfg = F64.replace(zoif=zoif, memory_cap_bytes=cap)
+    vol = PoseCostVolume(pts, cam, F2d, F3d, y2d, y3d, cfg, correlation=True)
+    assert (vol._dot_table is not None) == (cap > 2**16)
+    fast = vol.volume(T).numpy()
+    ref = reference_cost_volume(pts, cam, F2d, F3d, y2d, y3d, T, cfg, correlation=True)
+    assert fast.shape == (len(T), 2 * 3 + 3, 6, 9)
+    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-12)
+    # the last channel is F2d . F~3d pixel by pixel, and the first 2f + 2 channels are the seed's unit unchanged
+    np.testing.assert_allclose(fast[:, -1], (fast[:, :3] * fast[:, 3:6]).sum(1), atol=1e-12)
+    assert np.abs(fast[:, -1]).max() > 0.1
+    plain = PoseCostVolume(pts, cam, F2d, F3d, y2d, y3d, cfg).volume(T).numpy()
+    np.testing.assert_array_equal(fast[:, :-1], plain)
+
+
+def test_factored_first_layer_with_correlation_equals_naive():
+    cam, pts, F2d, F3d, y2d, y3d, T = tiny_case(seed=4)
+    vol = PoseCostVolume(pts, cam, F2d, F3d, y2d, y3d, F64, correlation=True)
+    net = TinySimilarity(vol.n_channels).double()
+    with torch.no_grad():
+        units = vol.volume(T)
+        z_naive = net.first(units)
+        first = vol.factored_first_layer(*net.first_layer_linear())
+        for workers in (1, 2):
+            z_fact = torch.empty_like(z_naive)
+            for cand, z in first.map(T, lambda c, z, _t: (c, z.clone()), max_candidates=4, workers=workers):
+                z_fact[cand] = z
+            np.testing.assert_allclose(z_fact.numpy(), z_naive.numpy(), atol=1e-12)
+        with pytest.raises(ValueError, match=r"\(c, 9\)"):
+            vol.factored_first_layer(torch.zeros(2, 8, dtype=torch.float64), None)
+
+
 def test_bad_shapes_name_what_they_got():
     cam, pts, F2d, F3d, y2d, y3d, T = tiny_case()
     with pytest.raises(ValueError, match=r"F2d must be \(f, 6, 9\)"):

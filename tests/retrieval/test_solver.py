@@ -115,3 +115,66 @@ def test_bad_inputs():
 
     with pytest.raises(ValueError, match="returned shape"):
         retrieve(WrongShape(), None, T_GT, Schedule(name="one", levels=(Level(),)), prepared=0)
+
+
+class TwoBasins:
+    """A broad bump around the truth turned 180 deg about camera y (the street seen the other way), and a narrow,
+    higher peak at the truth that the first level's 40 deg / 2.5 m grid only grazes."""
+
+    name = "two_basins"
+
+    def __init__(self, T_gt):
+        self.T_gt = T_gt
+        self.T_flip = make_T(rot_y(np.pi), [0.0, 0.0, 0.0]) @ T_gt
+
+    def prepare(self, frame):
+        return {}
+
+    def score(self, prepared, T_cand, level=None):
+        def ang(T):  # geodesic angle (deg) of every candidate's rotation to T's
+            cos = (np.einsum("kab,ab->k", T_cand[:, :3, :3], T[:3, :3]) - 1.0) / 2.0
+            return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+        dt = np.linalg.norm(T_cand[:, :3, 3] - self.T_gt[:3, 3], axis=1)
+        return np.exp(-(ang(self.T_flip) / 40.0) ** 2) + 2.0 * np.exp(-(ang(self.T_gt) / 12.0) ** 2 - (dt / 2.0) ** 2)
+
+
+def test_several_hypotheses_escape_the_wrong_heading(tmp_path):
+    from calib_app.retrieval.solver import distinct_seeds
+    from calib_app.retrieval.trace import Trace
+
+    T_gt = make_T(rot_y(np.radians(20.0)), [1.2, 0.0, 1.3])  # between the first level's grid points
+    scorer = TwoBasins(T_gt)
+    one = retrieve(scorer, None, np.eye(4), paper_schedule(), prepared={}, T_gt=T_gt)
+    assert rre_geodesic_deg(one.T_final, T_gt) > 150  # the seed's single path ends in the wrong basin
+    assert one.hypotheses == []
+    done = []
+    three = retrieve(scorer, None, np.eye(4), paper_schedule(), prepared={}, T_gt=T_gt, hypotheses=3,
+                     progress=lambda k, n: done.append((k, n)))
+    assert rre_geodesic_deg(three.T_final, T_gt) < 0.5 and rte_m(three.T_final, T_gt) < 0.1
+    assert done[-1] == (9 + 2 * 8, 9 + 2 * 8) and len(three.iterations) == 9
+    # the first iteration is shared; its recorded choice is the winning path's seed, the rest is that path
+    first = three.iterations[0]
+    np.testing.assert_array_equal(first.T_cand, one.iterations[0].T_cand)
+    assert first.chosen != one.iterations[0].chosen
+    np.testing.assert_allclose(three.iterations[1].T_center, first.T_cand[first.chosen])
+    hyp = three.hypotheses
+    assert len(hyp) == 3 and sum(h["chosen"] for h in hyp) == 1
+    win = next(h for h in hyp if h["chosen"])
+    assert win["seed"] == first.chosen and win["final_score"] == max(h["final_score"] for h in hyp)
+    assert hyp[0]["seed"] == one.iterations[0].chosen  # the single path's choice is always followed too
+    # seeds lie outside each other's next rotation range (75.7 deg), so they are distinct headings
+    seeds = distinct_seeds(one.iterations[0], paper_schedule().levels[1], 3)
+    assert seeds == [h["seed"] for h in hyp]
+    for a in seeds:
+        for b in seeds:
+            if a != b:
+                assert rre_geodesic_deg(first.T_cand[a], first.T_cand[b]) > 75.7
+    # the trace keeps them through save / load and in its JSON summary
+    path = three.save(tmp_path / "t.npz")
+    back = Trace.load(path)
+    assert [(h["seed"], h["chosen"]) for h in back.hypotheses] == [(h["seed"], h["chosen"]) for h in hyp]
+    np.testing.assert_allclose(back.hypotheses[1]["T_final"], hyp[1]["T_final"])
+    assert len(three.summary()["hypotheses"]) == 3
+    with pytest.raises(ValueError, match="hypotheses must be >= 1"):
+        retrieve(scorer, None, np.eye(4), paper_schedule(), prepared={}, hypotheses=0)
