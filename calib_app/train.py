@@ -230,7 +230,8 @@ def stage2_losses(model: MaFreeI2P, fs: torch.nn.Module, batch: dict, cfg: Train
         f, h, w = out["F2d"][b].shape
         cam = PinholeCamera(w, h, batch["K_feat"][b].numpy())
         volume = PoseCostVolume(batch["points"][b].cpu(), cam, out["F2d"][b].cpu(), out["F3d"][b].cpu(),
-                                out["y2d"][b].cpu(), out["y3d"][b].cpu(), correlation=fs.correlation)
+                                out["y2d"][b].cpu(), out["y3d"][b].cpu(),
+                                correlation=model.similarity.correlation)  # fs may be a DDP wrapper
         units = volume.volume(T_cand).to(batch["image"].device)  # (M, C, h, w)
         scores = fs(units)[None]  # (1, M)
         l = similarity_ce(scores, torch.tensor([target], device=scores.device))
