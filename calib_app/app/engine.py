@@ -252,9 +252,16 @@ def iteration_summary(trace: Any, i: int) -> dict[str, Any]:
     rot = ", ".join(f"{a} ±{r:.3g}°" for a, r, n in zip(("rx", "ry", "rz"), lv.rot_range_deg, lv.rot_counts) if n > 1)
     tr = ", ".join(f"{a} ±{r:.3g} m" for a, r, n in zip(("tx", "ty", "tz"), lv.trans_range_m, lv.trans_counts)
                    if n > 1)
-    return {"ranges_text": " · ".join(x for x in (rot, tr) if x) or "none", "n_candidates": int(len(it.scores)),
-            "best_score": float(it.chosen_score), "center_score": float(it.center_score),
-            "grid": tuple(int(x) for x in it.shape), "seconds": float(it.t_total_s)}
+    out = {"ranges_text": " · ".join(x for x in (rot, tr) if x) or "none", "n_candidates": int(len(it.scores)),
+           "best_score": float(it.chosen_score), "center_score": float(it.center_score),
+           "grid": tuple(int(x) for x in it.shape), "seconds": float(it.t_total_s)}
+    hyps = getattr(trace, "hypotheses", None)
+    if i == 0 and hyps:  # a global search followed several first-iteration candidates; the trace is the winner's
+        win = next(k for k, h in enumerate(hyps) if h["chosen"])
+        scores = ", ".join(f"{h['final_score']:.4g}" for h in hyps)
+        out["hypotheses_text"] = (f"{len(hyps)} headings followed from here to the end; kept #{win + 1} "
+                                  f"(last-iteration scores {scores})")
+    return out
 
 
 def _heatmap_image(hm: Any, title: str) -> np.ndarray:

@@ -643,8 +643,10 @@ class CalibApp:
         self.img_pair.image = imgs["pair"]
         delta = info["delta"]
         lines = [f"**iteration {k} / {n}**", f"ranges: {info['ranges_text']}",
-                 f"candidates: {info['n_candidates']}, best score {info['best_score']:.5g}",
+                 f"candidates: {info['n_candidates']}, chosen score {info['best_score']:.5g}",
                  f"pose change: {delta['angle_deg']:.3f}°, {100 * delta['dist_m']:.2f} cm"]
+        if "hypotheses_text" in info:
+            lines.append(info["hypotheses_text"])
         if "error" in info:
             lines.append(f"error vs GT: {_fmt_err(info['error'])}")
         T_refined = engine.refined_result(ctl.trace) if k == n else None

@@ -208,3 +208,26 @@ def test_wide_search_is_offered_for_the_edge_scorer_only(new_session) -> None:
     ctl = SessionController.open(new_session(method=None))
     with pytest.raises(ValueError, match="wide search runs the edge scorer"):
         engine.run("distance", "wide", ctl.scene, ctl.scene.T_init)
+
+
+def test_iteration_panel_names_the_hypotheses_of_a_global_search() -> None:
+    from calib_app.geometry.se3 import make_T
+    from calib_app.retrieval.solver import retrieve
+
+    T_gt = make_T(rot_y(np.radians(30.0)), [1.0, 0.0, -2.0])
+
+    class Bowl:  # minus the distance to the truth
+        def prepare(self, frame):
+            return {}
+
+        def score(self, prepared, T_cand, level=None):
+            return -np.linalg.norm(T_cand[:, :3, :] - T_gt[None, :3, :], axis=(1, 2))
+
+    trace = retrieve(Bowl(), None, np.eye(4), "paper", prepared={}, hypotheses=3)
+    first = engine.iteration_summary(trace, 0)
+    win = 1 + [h["chosen"] for h in trace.hypotheses].index(True)
+    assert first["hypotheses_text"].startswith(f"3 headings followed from here to the end; kept #{win} (")
+    assert trace.hypotheses[win - 1]["final_score"] == max(h["final_score"] for h in trace.hypotheses)
+    assert "hypotheses_text" not in engine.iteration_summary(trace, 1)
+    single = retrieve(Bowl(), None, np.eye(4), "paper", prepared={})
+    assert "hypotheses_text" not in engine.iteration_summary(single, 0)
