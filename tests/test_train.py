@@ -55,10 +55,14 @@ def test_stage2_candidates_contain_the_truth_and_a_step_lowers_ce(toy):
         assert T.shape == (27, 4, 4) and 0 <= target < 27
         d = np.linalg.norm(T[:, :3, 3] - T_true[:3, 3], axis=1)
         assert d[target] <= np.sort(d)[min(3, len(d) - 1)] + 1e-9  # the target is among the nearest
+    assert_one_stage2_step_lowers_ce(toy, cfg)
+
+
+def assert_one_stage2_step_lowers_ce(toy, cfg):
     ds = make_dataset(toy, "paper", "small", split="test", num_points=1024, test_sequences=(1,))
     batch = collate([ds[0]])
     torch.manual_seed(0)
-    model = MaFreeI2P(TINY)
+    model = MaFreeI2P(cfg.model)
     fs = model.similarity
     opt = torch.optim.Adam(fs.parameters(), lr=1e-3)
     before = stage2_losses(model, fs, batch, cfg, np.random.default_rng(1))
@@ -178,16 +182,4 @@ def test_init_into_the_correlation_input_keeps_the_scorer(toy, tmp_path):
 
 
 def test_stage2_step_with_the_correlation_input_lowers_ce(toy):
-    cfg = tiny_cfg(model=TINY.replace(fs_correlation=True))
-    ds = make_dataset(toy, "paper", "small", split="test", num_points=1024, test_sequences=(1,))
-    batch = collate([ds[0]])
-    torch.manual_seed(0)
-    model = MaFreeI2P(cfg.model)
-    fs = model.similarity
-    opt = torch.optim.Adam(fs.parameters(), lr=1e-3)
-    before = stage2_losses(model, fs, batch, cfg, np.random.default_rng(1))
-    opt.zero_grad()
-    before["loss"].backward()
-    opt.step()
-    after = stage2_losses(model, fs, batch, cfg, np.random.default_rng(1))
-    assert float(after["similarity_ce"]) < float(before["similarity_ce"])
+    assert_one_stage2_step_lowers_ce(toy, tiny_cfg(model=TINY.replace(fs_correlation=True)))
