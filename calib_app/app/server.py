@@ -431,6 +431,7 @@ class CalibApp:
             if self.ctl.iteration >= self.ctl.n_iterations:
                 break
             self.submit(self._cmd_step, +1)
+            self.wait_idle(5.0)  # drawn before the next step: on a busy machine the command loop would batch steps
         self._playing.clear()
 
     def _request_score(self) -> None:
