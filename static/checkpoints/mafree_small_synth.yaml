@@ -38,6 +38,7 @@ model:
   - 1
   - 1
   - 1
+  fs_correlation: true
 data:
   protocol: paper
   num_points: 8192
@@ -87,6 +88,18 @@ data:
   - 33
   - 34
   - 35
+  - 36
+  - 37
+  - 38
+  - 39
+  - 40
+  - 41
+  - 42
+  - 43
+  - 44
+  - 45
+  - 46
+  - 47
   test_sequences:
   - 10
   - 11
@@ -94,8 +107,8 @@ data:
   - 2
   - 3
   seed: 0
-stage1_epochs: 2
-stage2_epochs: 4
+stage1_epochs: 0
+stage2_epochs: 5
 batch_size: 2
 steps_per_epoch: 0
 stage2_steps_per_epoch: 500
