@@ -315,8 +315,7 @@ class CalibrationResult:
             out.append({"scorer": s.stage.scorer, "role": s.stage.role, "schedule": s.stage.schedule.name,
                         "iterations": [first, first + n], "seconds": s.seconds, "guard": dict(s.trace.guard)})
             if s.trace.hypotheses:
-                out[-1]["hypotheses"] = [{**h, "T_final": np.asarray(h["T_final"]).tolist()}
-                                         for h in s.trace.hypotheses]
+                out[-1]["hypotheses"] = s.trace.hypotheses_json()
             first += n
         return out
 
@@ -373,6 +372,13 @@ def check_search(search: str, has_init: bool, method: str) -> None:
     if search == "wide" and (not has_init or method not in ("edge", "auto")):
         raise InputError(None, "--search wide refines a rough --init with the edge scorer: it needs --init and "
                                "--method edge or auto")
+
+
+def check_hypotheses(hypotheses: int) -> int:
+    """``hypotheses`` as an int; InputError unless it is >= 1."""
+    if int(hypotheses) < 1:
+        raise InputError("--hypotheses", f"must be >= 1, got {hypotheses}")
+    return int(hypotheses)
 
 
 def check_several_frames(stages: list, method: str) -> None:
@@ -436,7 +442,7 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     Raises CalibrationFailed when every stage's scores were flat.
     """
     from calib_app.retrieval.multi_frame import MultiFrame, edge_scorer_for
-    from calib_app.retrieval.solver import retrieve
+    from calib_app.retrieval.solver import iterations_run, retrieve
 
     t_all = time.perf_counter()
     T_start = T_CAM_LIDAR_AXES.copy() if T_init is None else np.asarray(T_init, dtype=np.float64)
@@ -456,11 +462,9 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
 
         wide_cfg = WideConfig()
     n_wide = 0 if wide_cfg is None else wide_cfg.trans_counts ** 3 + wide_cfg.top_k
-    if int(hypotheses) < 1:
-        raise InputError("--hypotheses", f"must be >= 1, got {hypotheses}")
-    paths_of = {id(s): int(hypotheses) if s.role == "global" else 1 for s in stages}
-    n_of = {id(s): s.schedule.n_iterations + (paths_of[id(s)] - 1) * (s.schedule.n_iterations - 1) for s in stages}
-    total = sum(n_of.values()) + n_wide
+    hypotheses = check_hypotheses(hypotheses)
+    paths = [hypotheses if s.role == "global" else 1 for s in stages]  # fine stages follow one path
+    total = sum(iterations_run(s.schedule, k) for s, k in zip(stages, paths)) + n_wide
     done = [0]
     runs: list[StageRun] = []
     timings = {"views_s": 0.0, "prepare_s": 0.0, "retrieve_s": 0.0, "refine_s": 0.0}
@@ -480,7 +484,7 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
         timings["wide_s"] = time.perf_counter() - t0
         done[0] = n_wide
     last = None  # (scorer, prepared, schedule) of the last retrieval stage, for the guard
-    for stage in stages:
+    for stage, n_paths in zip(stages, paths):
         t0 = time.perf_counter()
         if stage.scorer in FEATURE_SCORERS:
             if net_frame is None:
@@ -505,9 +509,9 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
 
         t0 = time.perf_counter()
         trace = retrieve(scorer, None, T, stage.schedule, prepared=prepared, T_gt=T_gt, method=stage.scorer,
-                         progress=step, hypotheses=paths_of[id(stage)])
+                         progress=step, hypotheses=n_paths)
         timings["retrieve_s"] += time.perf_counter() - t0
-        done[0] += n_of[id(stage)]
+        done[0] += iterations_run(stage.schedule, n_paths)
         trace.t_prepare_s = t_prepare
         runs.append(StageRun(stage, trace, time.perf_counter() - t0 + t_prepare))
         T = trace.T_final
@@ -644,8 +648,7 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
     if not (np.isfinite(sweep_hz) and sweep_hz > 0):
         raise InputError(None, f"--sweep-hz must be > 0, got {sweep_hz}")
     check_search(search, init is not None, method)
-    if int(hypotheses) < 1:
-        raise InputError("--hypotheses", f"must be >= 1, got {hypotheses}")
+    check_hypotheses(hypotheses)
     sched = None if schedule is None else load_schedule(schedule)
     clouds = [cloud] if isinstance(cloud, (str, Path)) else list(cloud)
     images = [image] if isinstance(image, (str, Path)) else list(image)

@@ -128,11 +128,9 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
     from tqdm import tqdm
 
     from calib_app.calibrate import (FEATURE_SCORERS, GLOBAL_HYPOTHESES, METHODS, CalibrationFailed, calibrate_frame,
-                                     load_learned_model, plan_stages, resolve_checkpoint)
+                                     check_hypotheses, load_learned_model, plan_stages, resolve_checkpoint)
 
-    hypotheses = GLOBAL_HYPOTHESES if hypotheses is None else int(hypotheses)
-    if hypotheses < 1:
-        raise InputError("--hypotheses", f"must be >= 1, got {hypotheses}")
+    hypotheses = check_hypotheses(GLOBAL_HYPOTHESES if hypotheses is None else hypotheses)
     from calib_app.data.protocol import PROTOCOL_SIZES, PROTOCOLS, PairDataset, protocol_config
     from calib_app.geometry.metrics import per_axis_errors, rre_euler_sum_deg, rre_geodesic_deg, rte_m
     from calib_app.geometry.se3 import invert

@@ -42,6 +42,17 @@ def _checked_scores(scores: Any, m: int, scorer: Scorer) -> np.ndarray:
     return np.where(np.isnan(s), -np.inf, s)  # a NaN never wins
 
 
+def path_count(schedule: Schedule, hypotheses: int) -> int:
+    """Paths ``retrieve`` follows: ``hypotheses``, at most the first level's candidates, 1 for a one-level schedule."""
+    return max(1, min(int(hypotheses), schedule.levels[0].n_candidates)) if schedule.n_iterations > 1 else 1
+
+
+def iterations_run(schedule: Schedule, hypotheses: int = 1) -> int:
+    """Iterations ``retrieve`` scores: the shared first one, then the remaining levels once per path."""
+    n = schedule.n_iterations
+    return n + (path_count(schedule, hypotheses) - 1) * (n - 1)
+
+
 def _iterate(scorer: Scorer, prepared: Any, schedule: Schedule, k: int, T_center: np.ndarray) -> IterationRecord:
     """One iteration: sample level k around T_center, score, choose (ties keep the centre)."""
     level = schedule.levels[k]
@@ -121,8 +132,8 @@ def retrieve(scorer: Scorer, frame: Frame | None, T_init: np.ndarray, schedule: 
                   T_init=T_init.copy(), T_final=T_init.copy(),
                   T_gt=None if T_gt is None else np.asarray(T_gt, dtype=np.float64), t_prepare_s=t_prepare)
     n = schedule.n_iterations
-    k_paths = max(1, min(int(hypotheses), schedule.levels[0].n_candidates)) if n > 1 else 1
-    total = n + (k_paths - 1) * (n - 1)
+    k_paths = path_count(schedule, hypotheses)
+    total = iterations_run(schedule, hypotheses)
     done = [0]
 
     def step(k: int, T_center: np.ndarray) -> IterationRecord:

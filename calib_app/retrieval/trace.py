@@ -199,6 +199,10 @@ class Trace:
                        tuple("deg" if x < 3 else "m" for x in (a, b)), np.asarray(sub), (int(pos[a]), int(pos[b])))
 
     # ----------------------------------------------------------------------------------------------------- I/O
+    def hypotheses_json(self) -> list[dict]:
+        """``hypotheses`` with each T_final as nested lists (for JSON)."""
+        return [{**h, "T_final": np.asarray(h["T_final"]).tolist()} for h in self.hypotheses]
+
     def summary(self) -> dict:
         out = {"format_version": FORMAT_VERSION, "method": self.method, "schedule": self.schedule.name,
                "n_iterations": self.n_iterations, "T_init": self.T_init.tolist(), "T_final": self.T_final.tolist(),
@@ -206,7 +210,7 @@ class Trace:
                "t_prepare_s": self.t_prepare_s, "t_total_s": self.total_time_s,
                "iterations": [it.summary() for it in self.iterations]}
         if self.hypotheses:
-            out["hypotheses"] = [{**h, "T_final": np.asarray(h["T_final"]).tolist()} for h in self.hypotheses]
+            out["hypotheses"] = self.hypotheses_json()
         if self.T_gt is not None:
             err = self.errors_vs()
             out["errors"] = {k: v.tolist() for k, v in err.items()}
