@@ -295,9 +295,14 @@ class CalibrationResult:
 
     @property
     def method(self) -> str:
-        """e.g. ``mafreei2p-edge`` or ``mafreei2p-learned+edge`` (the calibration YAML's method)."""
-        return "mafreei2p-" + "+".join((["wide"] if self.wide else []) + [s.stage.scorer for s in self.stages]
-                                       + (["refine"] if self.refine else []))
+        """e.g. ``mafreei2p-edge`` or ``mafreei2p-learned+wide+edge+refine`` (the calibration YAML's method): the
+        stages in run order, ``wide`` just before the edge fine stage it fed."""
+        names = []
+        for s in self.stages:
+            if self.wide and s.stage.scorer == "edge" and s.stage.role == "fine" and "wide" not in names:
+                names.append("wide")
+            names.append(s.stage.scorer)
+        return "mafreei2p-" + "+".join(names + (["refine"] if self.refine else []))
 
     @property
     def iterations(self) -> int:
@@ -365,13 +370,14 @@ def search_level(schedule: Any, k: int, T_center: np.ndarray | None = None):
 
 
 def check_search(search: str, has_init: bool, method: str) -> None:
-    """InputError unless ``search`` fits the run: ``wide`` refines an initial guess with the edge scorer, so it needs
-    one and a method whose fine stage is ``edge`` (edge, auto)."""
+    """InputError unless ``search`` fits the run: ``wide`` runs the edge scorer's wide-basin search just before an
+    edge fine stage, so it needs a plan with one: --method edge or auto with --init, or auto without (after its
+    global stage)."""
     if search not in SEARCHES:
         raise InputError(None, f"unknown --search {search!r}; expected one of {', '.join(SEARCHES)}")
-    if search == "wide" and (not has_init or method not in ("edge", "auto")):
-        raise InputError(None, "--search wide refines a rough --init with the edge scorer: it needs --init and "
-                               "--method edge or auto")
+    if search == "wide" and not (method == "auto" or (has_init and method == "edge")):
+        raise InputError(None, "--search wide refines a rough pose with the edge scorer before its fine stage: it "
+                               "needs --method auto, or --method edge with --init")
 
 
 def check_hypotheses(hypotheses: int) -> int:
@@ -422,7 +428,7 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
                     net_frame=None, cost_volume: Any = None, features: dict | None = None, seed: int = 0,
                     progress: Progress | None = None, refine: bool = True,
                     global_search: bool | None = None, search: str = "fine",
-                    hypotheses: int = GLOBAL_HYPOTHESES) -> CalibrationResult:
+                    hypotheses: int = GLOBAL_HYPOTHESES, wide_config: Any = None) -> CalibrationResult:
     """Run the stages of ``method`` on one Frame (LiDAR-frame points, full image) and apply the guard.
 
     ``frame`` may also be a retrieval.multi_frame.MultiFrame (several frames of the rig, one extrinsic): only the
@@ -431,8 +437,10 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     T_init: (4, 4) initial T_cam_lidar or None (global search from T_CAM_LIDAR_AXES); model: the network for the
     learned / distance scorers; schedule: see ``plan_stages``; n_iterations: run only the first levels of every
     stage's schedule; net_frame: the network's view (default ``learned_frame(frame, model.data, seed)``; eval passes
-    the protocol's item); search: ``fine`` (the stages from T_init) or ``wide`` (first the edge scorer's wide-basin
-    search around T_init, calib_app.retrieval.wide, for a rough guess; needs an edge fine stage);
+    the protocol's item); search: ``fine`` (the stages alone) or ``wide`` (the edge scorer's wide-basin search,
+    calib_app.retrieval.wide, just before the edge fine stage: around T_init for a rough guess, or around the
+    global stage's result for ``auto`` without one; see ``check_search``); wide_config: its WideConfig (default
+    the module's);
     cost_volume: CostVolumeConfig for the feature scorers (the ablation switches);
     features: precomputed network outputs for ``net_frame`` (skips the network); progress(done, total) per iteration;
     refine: use calib_app.retrieval.refine after an edge fine stage when it exists; global_search: plan as
@@ -460,7 +468,7 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     if search == "wide":
         from calib_app.retrieval.wide import WideConfig
 
-        wide_cfg = WideConfig()
+        wide_cfg = wide_config or WideConfig()
     n_wide = 0 if wide_cfg is None else wide_cfg.trans_counts ** 3 + wide_cfg.top_k
     hypotheses = check_hypotheses(hypotheses)
     paths = [hypotheses if s.role == "global" else 1 for s in stages]  # fine stages follow one path
@@ -471,20 +479,22 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     T = T_start
     wide = None
     edge_state = None  # (EdgeScorer, its prepared frame) of the wide search, reused by the edge stage
-    if wide_cfg is not None:
-        from calib_app.retrieval.wide import wide_search
-
-        t0 = time.perf_counter()
-        edge = edge_scorer_for(frame)
-        edge_state = (edge, edge.prepare(frame))
-        res = wide_search(edge, edge_state[1], T_start, wide_cfg, progress=None if progress is None else
-                          (lambda d, n: progress(d, total)))
-        T = res.T_cam_lidar
-        wide = res.summary()
-        timings["wide_s"] = time.perf_counter() - t0
-        done[0] = n_wide
     last = None  # (scorer, prepared, schedule) of the last retrieval stage, for the guard
     for stage, n_paths in zip(stages, paths):
+        if wide_cfg is not None and stage.scorer == "edge" and stage.role == "fine":
+            # the wide-basin search from T (the start, or the global stage's result), then this stage from its result
+            from calib_app.retrieval.wide import wide_search
+
+            t0 = time.perf_counter()
+            edge = edge_scorer_for(frame)
+            edge_state = (edge, edge.prepare(frame))
+            base = done[0]
+            res = wide_search(edge, edge_state[1], T, wide_cfg, progress=None if progress is None else
+                              (lambda d, n, base=base: progress(base + d, total)))
+            T = res.T_cam_lidar
+            wide = res.summary()
+            timings["wide_s"] = time.perf_counter() - t0
+            done[0] += n_wide
         t0 = time.perf_counter()
         if stage.scorer in FEATURE_SCORERS:
             if net_frame is None:

@@ -121,14 +121,15 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
 
     size: the protocol size (paper/small), default the checkpoint's training size, else paper; rotation_deg /
     translation_m: the calib protocol's per-axis perturbation bounds (default +-10 deg, +-0.5 m); seed: the
-    protocol's test transforms; search: fine or wide (calib protocol only; see ``calibrate_frame``); hypotheses:
+    protocol's test transforms; search: fine or wide (see ``calibrate_frame``); hypotheses:
     paths of the global stage (paper protocol; default ``calibrate.GLOBAL_HYPOTHESES``, 1 = the seed's single path).
     Raises InputError for bad inputs (before any pair is run).
     """
     from tqdm import tqdm
 
     from calib_app.calibrate import (FEATURE_SCORERS, GLOBAL_HYPOTHESES, METHODS, CalibrationFailed, calibrate_frame,
-                                     check_hypotheses, load_learned_model, plan_stages, resolve_checkpoint)
+                                     check_hypotheses, check_search, load_learned_model, plan_stages,
+                                     resolve_checkpoint)
 
     hypotheses = check_hypotheses(GLOBAL_HYPOTHESES if hypotheses is None else hypotheses)
     from calib_app.data.protocol import PROTOCOL_SIZES, PROTOCOLS, PairDataset, protocol_config
@@ -156,10 +157,7 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
         if v is not None and not (math.isfinite(v) and v > 0):
             raise InputError(None, f"the calib protocol's {name} bound must be > 0, got {v}")
     has_init = protocol == "calib"
-    if search not in ("fine", "wide"):
-        raise InputError(None, f"unknown --search {search!r}; expected fine or wide")
-    if search == "wide" and (not has_init or method not in ("edge", "auto")):
-        raise InputError(None, "--search wide needs --protocol calib and --method edge or auto")
+    check_search(search, has_init, method)
     sched = None if schedule is None else load_schedule(schedule)
     ckpt = resolve_checkpoint(method, checkpoint, has_init)
     if ablation and ckpt is None:
@@ -270,8 +268,8 @@ def format_report(report: EvalReport) -> str:
              f"method {s['method']}: {stages}{ran}; {s['seconds']:.1f} s"]
     if s["protocol"] == "calib":
         lines[0] += f"; start perturbation ±{s['calib_rotation_deg']:g}° / ±{s['calib_translation_m']:g} m per axis"
-        if s.get("search") == "wide":
-            lines[0] += "; wide search"
+    if s.get("search") == "wide":
+        lines[0] += "; wide search"
     head = f"{'':<10} {'RR':>7}  {'RTE (m)':>15}  {'RRE (°, Euler sum)':>18}  {'RRE geodesic (°)':>16}  " \
            f"{'median rot (°)':>14}  {'median trans (cm)':>17}"
     lines += ["", "success: RTE < 5 m and RRE < 10°; mean ± std over the successful pairs, medians over all", head]

@@ -65,6 +65,9 @@ class TrainConfig(Config):
     fs_schedules: tuple[str, ...] = ("paper", "fine")
     fs_max_candidates: int = 243  # candidates scored per pair in stage 2 (the closest one always kept)
     fs_range_jitter: float = 0.3  # each level's ranges are scaled by U(1 - j, 1 + j)
+    # level k of n drawn with weight exp(bias * k / (n - 1)): > 0 trains the late (fine-step) levels more often,
+    # where the translation error is decided; 0 = uniform over levels
+    fs_level_bias: float = 0.0
     num_workers: int = 0
     cache_frames: bool = True  # keep voxelised clouds and resized images in memory (worth it for small sets)
     seed: int = 0
@@ -179,12 +182,20 @@ def candidate_distance(T_cand: np.ndarray, T_true: np.ndarray, rot_scale_deg: fl
     return rre_geodesic_deg(T_cand, T_true) / rot_scale_deg + rte_m(T_cand, T_true) / trans_scale_m
 
 
-def training_level(rng: np.random.Generator, schedules: tuple[str, ...], jitter: float):
-    """A random level of a random schedule, its ranges scaled by U(1 - jitter, 1 + jitter) (counts kept)."""
+def training_level(rng: np.random.Generator, schedules: tuple[str, ...], jitter: float, bias: float = 0.0):
+    """A random level of a random schedule, its ranges scaled by U(1 - jitter, 1 + jitter) (counts kept).
+
+    bias: level k of n is drawn with weight exp(bias * k / (n - 1)) (0 = uniform)."""
     from calib_app.retrieval.schedule import Level, load_schedule
 
     sched = load_schedule(str(schedules[int(rng.integers(len(schedules)))]))
-    lv = sched.levels[int(rng.integers(len(sched.levels)))]
+    n = len(sched.levels)
+    if bias == 0.0 or n == 1:
+        k = int(rng.integers(n))
+    else:
+        w = np.exp(bias * np.arange(n) / (n - 1))
+        k = int(rng.choice(n, p=w / w.sum()))
+    lv = sched.levels[k]
     s = float(rng.uniform(1 - jitter, 1 + jitter))
     rot = tuple(min(179.0, r * s) for r in lv.rot_range_deg)
     return Level(rot_range_deg=rot, rot_counts=lv.rot_counts,
@@ -198,7 +209,7 @@ def stage2_candidates(T_true: np.ndarray, rng: np.random.Generator, cfg: TrainCo
     grid as during inference); at most ``fs_max_candidates`` are kept, always including the closest."""
     from calib_app.retrieval.sampling import apply_offsets, sample_candidates
 
-    level = training_level(rng, cfg.fs_schedules, cfg.fs_range_jitter)
+    level = training_level(rng, cfg.fs_schedules, cfg.fs_range_jitter, cfg.fs_level_bias)
     ranges = np.r_[np.radians(level.rot_range_deg), level.trans_range_m]
     off = rng.uniform(-1, 1, 6) * ranges
     T_center = apply_offsets(T_true, -off[None])[0]

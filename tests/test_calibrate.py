@@ -390,7 +390,7 @@ BAD = {  # name: (extra argv builder, file that must be named, problem text)
     "trace not npz": (lambda s, t: ["--trace", str(t / "out" / "trace.json")], "trace.json",
                       "--trace must end in .npz"),
     "wide search with a network": (lambda s, t: ["--search", "wide", "--method", "learned"], None,
-                                   "--search wide refines a rough --init with the edge scorer"),
+                                   "--search wide refines a rough pose with the edge scorer"),
     "no hypotheses": (lambda s, t: ["--hypotheses", "0"], None, "--hypotheses: must be >= 1, got 0"),
     "ego speed not a speed": (lambda s, t: ["--ego-speed", "fast"], None, "--ego-speed: expected 'auto' or a speed"),
     "two clouds, one image": (lambda s, t: ["--cloud", str(s["cloud"]), str(s["cloud"])], None,

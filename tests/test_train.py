@@ -58,6 +58,25 @@ def test_stage2_candidates_contain_the_truth_and_a_step_lowers_ce(toy):
     assert_one_stage2_step_lowers_ce(toy, cfg)
 
 
+def test_level_bias_draws_the_late_levels_more_often():
+    from calib_app.retrieval.schedule import load_schedule
+    from calib_app.train import training_level
+
+    steps = [lv.trans_range_m[0] for lv in load_schedule("paper").levels]
+
+    def counts(bias):  # how often each paper level is drawn (ranges unjittered, so a level is its range)
+        rng = np.random.default_rng(0)
+        drawn = [training_level(rng, ("paper",), 0.0, bias).trans_range_m[0] for _ in range(3000)]
+        return np.array([np.isclose(drawn, r).sum() for r in steps])
+
+    uniform, late = counts(0.0), counts(1.5)
+    assert uniform.sum() == late.sum() == 3000
+    assert abs(uniform[-1] - uniform[0]) < 120  # ~333 each
+    expected_ratio = np.exp(1.5)  # last / first level
+    assert 0.75 * expected_ratio < late[-1] / late[0] < 1.3 * expected_ratio
+    assert np.all(np.diff(late[::2]) > 0)  # rising with the level
+
+
 def assert_one_stage2_step_lowers_ce(toy, cfg):
     ds = make_dataset(toy, "paper", "small", split="test", num_points=1024, test_sequences=(1,))
     batch = collate([ds[0]])

@@ -56,3 +56,30 @@ def test_calibrate_search_wide_needs_an_init_and_the_edge_scorer(rough):
         calibrate_frame(frame, None, method="edge", search="wide")
     with pytest.raises(InputError, match="--search"):
         calibrate_frame(frame, T0, method="edge", search="sideways")
+
+
+def test_auto_without_an_init_runs_the_wide_search_after_the_global_stage(rough, monkeypatch):
+    import calib_app.retrieval.wide as wide_module
+    from calib_app.calibrate import calibrate_frame
+
+    frame, _, _, _, T0 = rough
+    seen = []
+
+    def spy(scorer, prepared, T_init, config=WideConfig(), progress=None):
+        seen.append(np.array(T_init))
+        res = wide_search(scorer, prepared, T_init, config, progress=progress)
+        seen.append(res.T_cam_lidar)
+        return res
+
+    monkeypatch.setattr(wide_module, "wide_search", spy)
+    ticks = []
+    res = calibrate_frame(frame, T0, method="auto", global_search=True, search="wide", wide_config=SMALL,
+                          n_iterations=1, hypotheses=1, progress=lambda d, n: ticks.append((d, n)))
+    glob, fine = res.stages
+    assert (glob.stage.role, fine.stage.role) == ("global", "fine")
+    np.testing.assert_array_equal(glob.trace.T_init, T0)
+    np.testing.assert_array_equal(seen[0], glob.trace.T_final)  # the wide search starts where the global one ended
+    np.testing.assert_array_equal(fine.trace.T_init, seen[1])  # and the fine stage where the wide one ended
+    assert res.method == "mafreei2p-edge+wide+edge+refine" and res.wide is not None
+    done = [d for d, _ in ticks]
+    assert done == sorted(done) and ticks[-1][0] == ticks[-1][1]  # progress runs once through all of it
