@@ -45,7 +45,7 @@ from calib_app.errors import InputError
 from calib_app.geometry.camera import PinholeCamera
 
 METHODS = ("learned", "edge", "distance", "auto")
-SEARCHES = ("fine", "wide")  # around --init: the stages alone, or the wide-basin edge search first
+SEARCHES = ("fine", "wide")  # the stages alone, or the wide-basin edge search before the edge fine stage
 GLOBAL_HYPOTHESES = 3  # paths a global (paper-schedule) stage follows from its first iteration (solver.retrieve)
 FEATURE_SCORERS = ("learned", "distance")  # scorers that need the network's features (a checkpoint)
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[1] / "static" / "checkpoints" / "mafree_small_synth.pt"
@@ -369,6 +369,15 @@ def search_level(schedule: Any, k: int, T_center: np.ndarray | None = None):
                        T_center=None if T_center is None else np.asarray(T_center, dtype=np.float64))
 
 
+def default_search(method: str, has_init: bool) -> str:
+    """``wide`` for ``auto`` without an initial guess, else ``fine``.
+
+    The learned global stage ends ~0.6 m and ~1 deg off (README model section), outside the edge fine plan's
+    few-cm basin but inside the wide search's +-0.5 m; measured in README section calibrate (synthetic test set:
+    median 1.9 cm against 0.7 m). With --init the guess is the user's, so the fast plan stays the default."""
+    return "wide" if method == "auto" and not has_init else "fine"
+
+
 def check_search(search: str, has_init: bool, method: str) -> None:
     """InputError unless ``search`` fits the run: ``wide`` runs the edge scorer's wide-basin search just before an
     edge fine stage, so it needs a plan with one: --method edge or auto with --init, or auto without (after its
@@ -427,7 +436,7 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
                     schedule: Any = None, *, n_iterations: int | None = None, T_gt: np.ndarray | None = None,
                     net_frame=None, cost_volume: Any = None, features: dict | None = None, seed: int = 0,
                     progress: Progress | None = None, refine: bool = True,
-                    global_search: bool | None = None, search: str = "fine",
+                    global_search: bool | None = None, search: str | None = None,
                     hypotheses: int = GLOBAL_HYPOTHESES, wide_config: Any = None) -> CalibrationResult:
     """Run the stages of ``method`` on one Frame (LiDAR-frame points, full image) and apply the guard.
 
@@ -439,8 +448,8 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     stage's schedule; net_frame: the network's view (default ``learned_frame(frame, model.data, seed)``; eval passes
     the protocol's item); search: ``fine`` (the stages alone) or ``wide`` (the edge scorer's wide-basin search,
     calib_app.retrieval.wide, just before the edge fine stage: around T_init for a rough guess, or around the
-    global stage's result for ``auto`` without one; see ``check_search``); wide_config: its WideConfig (default
-    the module's);
+    global stage's result for ``auto`` without one; see ``check_search``; None = ``default_search``);
+    wide_config: its WideConfig (default the module's);
     cost_volume: CostVolumeConfig for the feature scorers (the ablation switches);
     features: precomputed network outputs for ``net_frame`` (skips the network); progress(done, total) per iteration;
     refine: use calib_app.retrieval.refine after an edge fine stage when it exists; global_search: plan as
@@ -461,6 +470,7 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     if n_iterations is not None:
         stages = [dataclasses.replace(s, schedule=s.schedule.replace(
             levels=s.schedule.levels[:max(1, min(n_iterations, s.schedule.n_iterations))])) for s in stages]
+    search = default_search(method, not global_search) if search is None else search
     check_search(search, not global_search, method)
     if isinstance(frame, MultiFrame):
         check_several_frames(stages, method)
@@ -628,13 +638,15 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
                   schedule: str | None = None, trace: str | Path | None = None,
                   progress: Progress | None = None, ego_speed: str | float | None = None,
                   sweep_hz: float = 10.0, clockwise: bool = True,
-                  search: str = "fine", hypotheses: int = GLOBAL_HYPOTHESES) -> tuple[CalibrationResult, dict[str, Any]]:
+                  search: str | None = None, hypotheses: int = GLOBAL_HYPOTHESES
+                  ) -> tuple[CalibrationResult, dict[str, Any]]:
     """The whole ``calib-app calibrate`` job. Every input is read and checked before anything is written.
 
     cloud / image: one path each, or equally long lists: several frames of one rig (same camera, one extrinsic),
     calibrated together by the edge scorer (calib_app.retrieval.multi_frame).
 
-    search: fine or wide, hypotheses: paths of a global stage (see ``calibrate_frame``); ego_speed: None / 0 (a static rig), a forward speed in m/s, or
+    search: fine, wide or None (``default_search``), hypotheses: paths of a global stage (see
+    ``calibrate_frame``); ego_speed: None / 0 (a static rig), a forward speed in m/s, or
     'auto' (try deskew.AUTO_SPEEDS_MPS and keep the best-scoring result); sweep_hz / clockwise describe the spinning
     LiDAR (KITTI's Velodyne: 10 Hz, clockwise).
 
@@ -657,6 +669,7 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
         raise InputError(None, f"--ego-speed: {e}") from None
     if not (np.isfinite(sweep_hz) and sweep_hz > 0):
         raise InputError(None, f"--sweep-hz must be > 0, got {sweep_hz}")
+    search = default_search(method, init is not None) if search is None else search
     check_search(search, init is not None, method)
     check_hypotheses(hypotheses)
     sched = None if schedule is None else load_schedule(schedule)

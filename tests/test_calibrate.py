@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 import torch
 
-from calib_app.calibrate import (T_CAM_LIDAR_AXES, PointsInStartFrame, default_fine_schedule, learned_frame,
-                                 plan_stages, undistorted_image)
+from calib_app.calibrate import (T_CAM_LIDAR_AXES, PointsInStartFrame, default_fine_schedule, default_search,
+                                 learned_frame, plan_stages, undistorted_image)
 from calib_app.cli import main
 from calib_app.errors import InputError
 from calib_app.geometry.camera import PinholeCamera
@@ -117,6 +117,8 @@ def test_plans_follow_the_method_table():
     assert names("auto", False, True) == [("learned", "paper", "global"), ("edge", edge_fine, "fine")]
     assert names("auto", False, False) == [("edge", "paper", "global"), ("edge", edge_fine, "fine")]
     assert names("auto", True, True) == [("edge", edge_fine, "fine")]
+    assert default_search("auto", has_init=False) == "wide"  # the global stage leaves ~0.6 m: the wide basin
+    assert [default_search(m, h) for m, h in [("auto", True), ("edge", False), ("learned", False)]] == ["fine"] * 3
     assert names("edge", True, False) == [("edge", edge_fine, "fine")]
     assert names("edge", False, False) == [("edge", "paper", "global")]
     assert names("learned", True, True) == [("learned", "fine", "fine")]
@@ -212,7 +214,8 @@ def test_fine_retrieval_recovers_a_small_perturbation(synth, truth_scorer, tmp_p
 def test_auto_without_init_runs_global_then_fine_into_one_trace(synth, truth_scorer, no_shipped_checkpoint,
                                                                   tmp_path, capsys):
     out, trace = tmp_path / "calib.yaml", tmp_path / "trace.npz"
-    assert main(_argv(synth, out, "--trace", str(trace), "--schedule", "fine", init=False)) == 0
+    argv = _argv(synth, out, "--trace", str(trace), "--schedule", "fine", "--search", "fine", init=False)
+    assert main(argv) == 0  # (--search fine: the stages alone; the default adds the wide search, test_wide.py)
     text = capsys.readouterr().out
     assert "edge paper (9 it), edge fine (9 it)" in text and f"wrote {trace}" in text
     cal = read_calibration(out)

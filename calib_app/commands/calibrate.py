@@ -42,10 +42,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--hypotheses', type=int, default=3, metavar='K',
                    help='global search (no --init): follow the K best distinct first-iteration candidates to the end '
                         'and keep the best-scoring path (default 3, about 3x the time; 1 = the seed\'s single path)')
-    p.add_argument('--search', choices=['fine', 'wide'], default='fine',
-                   help='fine (default: the stages alone) or wide (the edge scorer\'s wide-basin search, about 20x '
-                        'slower, just before the edge fine stage: with --init for a rough guess, up to ~10 deg and '
-                        '~0.5 m per axis; with --method auto and no --init, around the global stage\'s result)')
+    p.add_argument('--search', choices=['fine', 'wide'], default=None,
+                   help='fine (the stages alone) or wide (the edge scorer\'s wide-basin search, about 20x slower, '
+                        'just before the edge fine stage: with --init for a rough guess, up to ~10 deg and ~0.5 m '
+                        'per axis; with --method auto and no --init, around the global stage\'s result). Default: '
+                        'wide for auto without --init, else fine')
     p.add_argument('--ego-speed', default='0', metavar='auto|M_PER_S',
                    help='forward speed of the rig while the LiDAR swept, to de-skew the cloud: 0 = static (default), '
                         'a speed in m/s, or auto (try 0, 3, 6, 9, 12 m/s and keep the best-scoring result; 5x slower)')

@@ -30,9 +30,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--hypotheses', type=int, default=3, metavar='K',
                    help='global search (paper protocol): follow the K best distinct first-iteration candidates to the end '
                         'and keep the best-scoring path (default 3, about 3x the time; 1 = the seed\'s single path)')
-    p.add_argument('--search', choices=['fine', 'wide'], default='fine',
-                   help='fine (default) or wide: the edge scorer\'s wide-basin search before the edge fine stage '
-                        '(calib protocol with edge/auto, or paper protocol with auto; ~20x slower)')
+    p.add_argument('--search', choices=['fine', 'wide'], default=None,
+                   help='fine or wide: the edge scorer\'s wide-basin search before the edge fine stage (calib '
+                        'protocol with edge/auto, or paper protocol with auto; ~20x slower). Default: as calibrate '
+                        '(wide for auto under the paper protocol, else fine)')
     p.add_argument('--ablation', action='store_true', help='also report baseline, +ZOIF, +W2d, +W3d')
     p.add_argument('--json', help='write the metrics as JSON here')
     p.add_argument('--csv', help='write the per-pair CSV here (default: beside --json)')

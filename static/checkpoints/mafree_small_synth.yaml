@@ -108,11 +108,11 @@ data:
   - 3
   seed: 0
 stage1_epochs: 0
-stage2_epochs: 5
+stage2_epochs: 8
 batch_size: 2
 steps_per_epoch: 0
 stage2_steps_per_epoch: 500
-lr: 0.0006
+lr: 0.0003
 lr_decay: 0.8
 lr_step_epochs: 3
 weight_decay: 0.0
@@ -130,6 +130,7 @@ fs_schedules:
 - fine
 fs_max_candidates: 243
 fs_range_jitter: 0.3
+fs_level_bias: 1.5
 num_workers: 0
 cache_frames: true
 seed: 0

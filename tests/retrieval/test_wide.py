@@ -58,7 +58,7 @@ def test_calibrate_search_wide_needs_an_init_and_the_edge_scorer(rough):
         calibrate_frame(frame, T0, method="edge", search="sideways")
 
 
-def test_auto_without_an_init_runs_the_wide_search_after_the_global_stage(rough, monkeypatch):
+def test_auto_without_an_init_runs_the_wide_search_after_the_global_stage_by_default(rough, monkeypatch):
     import calib_app.retrieval.wide as wide_module
     from calib_app.calibrate import calibrate_frame
 
@@ -73,7 +73,7 @@ def test_auto_without_an_init_runs_the_wide_search_after_the_global_stage(rough,
 
     monkeypatch.setattr(wide_module, "wide_search", spy)
     ticks = []
-    res = calibrate_frame(frame, T0, method="auto", global_search=True, search="wide", wide_config=SMALL,
+    res = calibrate_frame(frame, T0, method="auto", global_search=True, wide_config=SMALL,
                           n_iterations=1, hypotheses=1, progress=lambda d, n: ticks.append((d, n)))
     glob, fine = res.stages
     assert (glob.stage.role, fine.stage.role) == ("global", "fine")
@@ -83,3 +83,6 @@ def test_auto_without_an_init_runs_the_wide_search_after_the_global_stage(rough,
     assert res.method == "mafreei2p-edge+wide+edge+refine" and res.wide is not None
     done = [d for d, _ in ticks]
     assert done == sorted(done) and ticks[-1][0] == ticks[-1][1]  # progress runs once through all of it
+
+    plain = calibrate_frame(frame, T0, method="auto", global_search=True, search="fine", n_iterations=1, hypotheses=1)
+    assert plain.wide is None and plain.method == "mafreei2p-edge+edge+refine" and len(seen) == 2
