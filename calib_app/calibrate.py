@@ -24,9 +24,12 @@ Inputs per scorer (one Frame each, all in the LiDAR frame so that every stage se
     distance   as the network was trained (train_config.data: e.g. x0.25 and 80x256), the scan voxelised and sampled
                to ``num_points``. The network sees the points in the stage's start camera frame (``p = T_start @
                p_lidar``, as in the ``paper``/``calib`` protocols), the engine projects the LiDAR-frame points.
-The guard: after the last stage the result is scored against the starting pose with the last stage's scorer at its
-last level; the starting pose is kept (and ``reverted`` set) if it scores better, so a run never ends worse, in the
-scorer's terms, than it started.
+The guard: after the last stage the result is scored against its reference pose with the last stage's scorer at its
+last level; the reference is kept (and ``reverted`` set) if it scores better, so a run never ends worse, in the
+scorer's terms, than it started. The reference is the starting pose, except after a global stage: there it is the
+global stage's result (the fine stages' start; the global stage's own guard already compared it with the start in
+its scorer's terms). The edge scorer rates poses on the outline points visible from the reference pose, so a
+start 90 deg away would be judged on points the result does not even see.
 """
 
 from __future__ import annotations
@@ -272,9 +275,10 @@ class CalibrationResult:
     """The outcome of ``calibrate_frame``.
 
     T_cam_lidar: (4, 4) the result; T_start: where the search started (T_init or T_CAM_LIDAR_AXES); T_init: the
-    given guess or None; score / start_score: the last stage's scores of T_cam_lidar and T_start at its last level;
-    reverted: True when T_start was kept because it scored better (found_score: the score of what the search had
-    found); stages: what ran; timings: seconds.
+    given guess or None; score / start_score: the last stage's scores of T_cam_lidar and of the guard's reference
+    (T_start; after a global stage its result, T_guard) at its last level; reverted: True when the reference was
+    kept because it scored better (found_score: the score of what the search had found); stages: what ran;
+    timings: seconds.
     """
 
     T_cam_lidar: np.ndarray
@@ -289,6 +293,7 @@ class CalibrationResult:
     found_score: float = float("nan")
     refine: dict | None = None
     wide: dict | None = None  # the wide-basin search's summary (search="wide"), see calib_app.retrieval.wide
+    T_guard: np.ndarray | None = None  # the guard's reference pose (None = T_start)
     ego_speed_mps: float = 0.0  # the forward speed the cloud was de-skewed for (calib_app.retrieval.deskew)
     ego_speed_scores: dict | None = None  # with several speeds tried: {speed: edge score of its result}
     edge_state: tuple | None = field(default=None, repr=False)  # (EdgeScorer, prepared) of the last edge stage
@@ -352,6 +357,7 @@ class CalibrationResult:
                 "iterations": self.iterations, "reverted": self.reverted, "start_score": self.start_score,
                 "found_score": self.found_score,
                 "T_start": self.T_start.tolist(), "T_init": None if self.T_init is None else self.T_init.tolist(),
+                "T_guard": None if self.T_guard is None else self.T_guard.tolist(),
                 "stages": self.stage_summary(), "refine": self.refine, "timings": dict(self.timings),
                 "wide": self.wide, "ego_speed_mps": self.ego_speed_mps, "ego_speed_scores": self.ego_speed_scores,
                 "paths": {k: None if v is None else path_text(v) for k, v in (paths or {}).items()}}
@@ -490,7 +496,10 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     wide = None
     edge_state = None  # (EdgeScorer, its prepared frame) of the wide search, reused by the edge stage
     last = None  # (scorer, prepared, schedule) of the last retrieval stage, for the guard
+    T_ref = T_start  # the guard's reference: the start, or the global stage's result (module docstring)
     for stage, n_paths in zip(stages, paths):
+        if stage.role == "fine" and runs and runs[-1].stage.role == "global":
+            T_ref = T
         if wide_cfg is not None and stage.scorer == "edge" and stage.role == "fine":
             # the wide-basin search from T (the start, or the global stage's result), then this stage from its result
             from calib_app.retrieval.wide import wide_search
@@ -551,16 +560,16 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
                    "rounds": len(getattr(res, "rounds", []))}
         T = T_refined
     scorer, prepared, sched = last
-    final_s, start_s = np.asarray(scorer.score(prepared, np.stack([T, T_start]),
-                                               level=search_level(sched, sched.n_iterations - 1, T_start)),
+    final_s, start_s = np.asarray(scorer.score(prepared, np.stack([T, T_ref]),
+                                               level=search_level(sched, sched.n_iterations - 1, T_ref)),
                                    dtype=np.float64)
     final_s = -np.inf if np.isnan(final_s) else float(final_s)
     start_s = -np.inf if np.isnan(start_s) else float(start_s)
     found_s = final_s
-    reverted = bool(start_s > final_s) and not np.array_equal(T, T_start)
+    reverted = bool(start_s > final_s) and not np.array_equal(T, T_ref)
     if reverted:
-        T = T_start
-    elif np.array_equal(T, T_start) and any(r.trace.guard.get("reverted") for r in runs):
+        T = T_ref
+    elif np.array_equal(T, T_ref) and any(r.trace.guard.get("reverted") for r in runs):
         reverted = True  # a stage's own guard already went back to the start
         found_s = min(float(r.trace.guard.get("final_score", final_s)) for r in runs if r.trace.guard.get("reverted"))
     timings["total_s"] = time.perf_counter() - t_all
@@ -569,7 +578,7 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
                              score=start_s if reverted else final_s, start_score=start_s, reverted=reverted,
                              stages=runs, timings=timings,
                              T_gt=None if T_gt is None else np.asarray(T_gt, dtype=np.float64), found_score=found_s,
-                             refine=refined, wide=wide,
+                             refine=refined, wide=wide, T_guard=None if T_ref is T_start else T_ref.copy(),
                              edge_state=(scorer, prepared) if _is_edge_scorer(scorer) else None)
 
 

@@ -29,7 +29,8 @@ from calib_app.geometry.se3 import T_from_xyz_rpy, apply, invert, make_T, rot_z
 from calib_app.io.calibration import read_calibration
 from calib_app.io.clouds import Cloud, write_cloud
 from calib_app.io.images import write_image
-from calib_app.retrieval import scorers as scorer_registry
+from calib_app.retrieval import edge_scorer as _registers_edge  # noqa: F401  the real "edge" first, so that the
+from calib_app.retrieval import scorers as scorer_registry     # stand-ins patched over it below are not replaced
 from calib_app.retrieval.trace import Trace
 
 YAW = np.radians(100.0)  # the synthetic LiDAR is mounted turned by 100 deg about its z axis
@@ -260,6 +261,31 @@ def test_a_result_scoring_below_the_start_returns_the_start_and_says_so(synth, m
     assert "kept the starting T_cam_lidar" in cap.err
     cal = read_calibration(out)
     assert np.allclose(cal.T_cam_lidar, synth["T_init"]) and cal.provenance["reverted"] is True
+
+
+def test_after_a_global_stage_the_guard_compares_with_its_result(synth, monkeypatch, no_shipped_checkpoint):
+    """The edge scorer judges poses on the points visible from the guard's reference, so after a global stage the
+    reference is that stage's result, not a start 90 deg away (a fine-only plan keeps the start)."""
+    from calib_app.calibrate import calibrate_frame, load_inputs
+
+    calls = []
+
+    class Recording(TruthDistance):
+        def score(self, prepared, T_cand, level=None):
+            calls.append((np.array(T_cand), level))
+            return super().score(prepared, T_cand, level)
+
+    monkeypatch.setitem(scorer_registry._REGISTRY, "edge", lambda **kw: Recording(synth["T_true"]))
+    frame = load_inputs(synth["cloud"], synth["image"], synth["intrinsics"]).frame()
+    res = calibrate_frame(frame, None, method="auto", search="fine", n_iterations=2, hypotheses=1, refine=False)
+    glob = res.stages[0].trace.T_final
+    assert res.stages[0].stage.role == "global" and rre_geodesic_deg(glob, T_CAM_LIDAR_AXES) > 30
+    T_cand, level = calls[-1]  # the guard's call: (result, reference) at the fine stage's last level
+    assert T_cand.shape == (2, 4, 4) and np.array_equal(T_cand[0], res.T_cam_lidar)
+    assert np.array_equal(T_cand[1], glob) and np.array_equal(level.T_center, glob)
+    assert np.array_equal(res.T_guard, glob) and res.to_json()["T_guard"] == glob.tolist()
+    fine = calibrate_frame(frame, synth["T_init"], method="edge", n_iterations=2, refine=False)
+    assert fine.T_guard is None and np.array_equal(calls[-1][0][1], synth["T_init"])
 
 
 def test_flat_scores_fail_with_exit_1_and_write_nothing(synth, tmp_path, capsys):
