@@ -29,7 +29,8 @@ last level; the reference is kept (and ``reverted`` set) if it scores better, so
 scorer's terms, than it started. The reference is the starting pose, except after a global stage: there it is the
 global stage's result (the fine stages' start; the global stage's own guard already compared it with the start in
 its scorer's terms). The edge scorer rates poses on the outline points visible from the reference pose, so a
-start 90 deg away would be judged on points the result does not even see.
+start 90 deg away would be judged on points the result does not even see. After a global stage the fine stages
+must also stay within ``GLOBAL_TRUST_ROT_DEG`` of its rotation, else its result is kept (``guard_note`` says why).
 """
 
 from __future__ import annotations
@@ -50,6 +51,10 @@ from calib_app.geometry.camera import PinholeCamera
 METHODS = ("learned", "edge", "distance", "auto")
 SEARCHES = ("fine", "wide")  # the stages alone, or the wide-basin edge search before the edge fine stage
 GLOBAL_HYPOTHESES = 3  # paths a global (paper-schedule) stage follows from its first iteration (solver.retrieve)
+# After a global stage the fine stages may turn the camera at most this far from its result: the shipped model's
+# global rotation error is within 4 deg on 98% of the successful selection-set pairs (seed 2 + sel2, 3 hypotheses:
+# p95 2.4 deg, p99 5.2 deg); an edge result further away has locked onto other outlines (README section calibrate).
+GLOBAL_TRUST_ROT_DEG = 4.0
 FEATURE_SCORERS = ("learned", "distance")  # scorers that need the network's features (a checkpoint)
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[1] / "static" / "checkpoints" / "mafree_small_synth.pt"
 
@@ -294,6 +299,7 @@ class CalibrationResult:
     refine: dict | None = None
     wide: dict | None = None  # the wide-basin search's summary (search="wide"), see calib_app.retrieval.wide
     T_guard: np.ndarray | None = None  # the guard's reference pose (None = T_start)
+    guard_note: str = ""  # why the reference was kept, when the scores were not the reason
     ego_speed_mps: float = 0.0  # the forward speed the cloud was de-skewed for (calib_app.retrieval.deskew)
     ego_speed_scores: dict | None = None  # with several speeds tried: {speed: edge score of its result}
     edge_state: tuple | None = field(default=None, repr=False)  # (EdgeScorer, prepared) of the last edge stage
@@ -357,7 +363,7 @@ class CalibrationResult:
                 "iterations": self.iterations, "reverted": self.reverted, "start_score": self.start_score,
                 "found_score": self.found_score,
                 "T_start": self.T_start.tolist(), "T_init": None if self.T_init is None else self.T_init.tolist(),
-                "T_guard": None if self.T_guard is None else self.T_guard.tolist(),
+                "T_guard": None if self.T_guard is None else self.T_guard.tolist(), "guard_note": self.guard_note,
                 "stages": self.stage_summary(), "refine": self.refine, "timings": dict(self.timings),
                 "wide": self.wide, "ego_speed_mps": self.ego_speed_mps, "ego_speed_scores": self.ego_speed_scores,
                 "paths": {k: None if v is None else path_text(v) for k, v in (paths or {}).items()}}
@@ -567,6 +573,15 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     start_s = -np.inf if np.isnan(start_s) else float(start_s)
     found_s = final_s
     reverted = bool(start_s > final_s) and not np.array_equal(T, T_ref)
+    note = ""
+    if not reverted and T_ref is not T_start:
+        from calib_app.geometry.metrics import rre_geodesic_deg
+
+        moved = float(rre_geodesic_deg(T, T_ref))
+        if moved > GLOBAL_TRUST_ROT_DEG:
+            reverted = True
+            note = (f"the fine stages turned the camera {moved:.1f} deg from the global stage's result (more than "
+                    f"{GLOBAL_TRUST_ROT_DEG:g}); kept that result")
     if reverted:
         T = T_ref
     elif np.array_equal(T, T_ref) and any(r.trace.guard.get("reverted") for r in runs):
@@ -579,6 +594,7 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
                              stages=runs, timings=timings,
                              T_gt=None if T_gt is None else np.asarray(T_gt, dtype=np.float64), found_score=found_s,
                              refine=refined, wide=wide, T_guard=None if T_ref is T_start else T_ref.copy(),
+                             guard_note=note,
                              edge_state=(scorer, prepared) if _is_edge_scorer(scorer) else None)
 
 
