@@ -288,6 +288,36 @@ def test_after_a_global_stage_the_guard_compares_with_its_result(synth, monkeypa
     assert fine.T_guard is None and np.array_equal(calls[-1][0][1], synth["T_init"])
 
 
+class GlobalThenElsewhere(TruthDistance):
+    """Leads the global (paper-level) search to T_true and the fine stage to T_other."""
+
+    def __init__(self, T_true, T_other):
+        super().__init__(T_true)
+        self.T_other = T_other
+
+    def score(self, prepared, T_cand, level=None):
+        p, _ = prepared
+        target = self.T_true if level is not None and level.rot_range_deg[0] == 0 else self.T_other  # paper: yaw only
+        return -np.linalg.norm(apply(np.asarray(T_cand), p) - apply(target, p), axis=-1).mean(axis=-1)
+
+
+def test_fine_stages_that_turn_far_from_the_global_result_are_not_kept(synth, monkeypatch, no_shipped_checkpoint):
+    import calib_app.calibrate as calibrate_module
+
+    T_other = T_from_xyz_rpy(np.zeros(3), np.radians([0.0, 2.5, 0.0])) @ synth["T_true"]
+    monkeypatch.setitem(scorer_registry._REGISTRY, "edge", lambda **kw: GlobalThenElsewhere(synth["T_true"], T_other))
+    frame = calibrate_module.load_inputs(synth["cloud"], synth["image"], synth["intrinsics"]).frame()
+    run = dict(method="auto", search="fine", hypotheses=1, refine=False)
+    free = calibrate_module.calibrate_frame(frame, None, **run)  # 2.5 deg is inside the 4 deg trust region
+    assert not free.reverted and free.guard_note == "" and rre_geodesic_deg(free.T_cam_lidar, T_other) < 0.3
+    monkeypatch.setattr(calibrate_module, "GLOBAL_TRUST_ROT_DEG", 1.0)
+    held = calibrate_module.calibrate_frame(frame, None, **run)
+    assert held.reverted and np.array_equal(held.T_cam_lidar, held.T_guard)
+    assert np.array_equal(held.T_guard, held.stages[0].trace.T_final)
+    # (the paper schedule turns about yaw only, so the global result keeps the rig's small tilt: < 1 deg)
+    assert rre_geodesic_deg(held.T_cam_lidar, synth["T_true"]) < 1.0 and "turned the camera 2." in held.guard_note
+
+
 def test_flat_scores_fail_with_exit_1_and_write_nothing(synth, tmp_path, capsys):
     """The real edge scorer with the camera turned to face a side of the scan where no point lies: no signal."""
     d = tmp_path / "inputs"
