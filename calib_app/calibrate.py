@@ -736,6 +736,7 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
         command="calibrate", method_requested=method, stages=result.stage_summary(), reverted=result.reverted,
         start_score=result.start_score, T_start=result.T_start.tolist(), refine=result.refine,
         ego_speed_mps=result.ego_speed_mps, ego_speed_scores=result.ego_speed_scores, wide=result.wide,
+        T_guard=None if result.T_guard is None else result.T_guard.tolist(), guard_note=result.guard_note,
         seconds=time.perf_counter() - t0,
         trace=paths["trace"])
     write_calibration(out, Calibration(result.T_cam_lidar, inputs.camera, method=result.method, score=result.score,
