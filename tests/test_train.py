@@ -42,7 +42,7 @@ def test_one_stage1_step_lowers_the_loss_on_a_fixed_batch(toy):
     before["loss"].backward()
     opt.step()
     after = stage1_losses(model, batch, cfg, torch.Generator().manual_seed(0))
-    assert float(after["loss"]) < float(before["loss"])
+    assert float(after["loss"].detach()) < float(before["loss"].detach())
 
 
 def test_stage2_candidates_contain_the_truth_and_a_step_lowers_ce(toy):

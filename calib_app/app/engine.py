@@ -138,7 +138,8 @@ def run(method: str, schedule: str, scene: Any, T_init: np.ndarray,
     result = calibrate_frame(make_frame(scene), T_init=np.asarray(T_init, dtype=np.float64), method=method,
                              model=model, schedule=custom, T_gt=scene.T_gt,
                              progress=progress, global_search=schedule == "paper",
-                             search="wide" if schedule == "wide" else "fine")
+                             # paper: calibrate's default (the wide search after auto's global stage)
+                             search=None if schedule == "paper" else "wide" if schedule == "wide" else "fine")
     return result.merged_trace()
 
 

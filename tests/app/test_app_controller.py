@@ -210,6 +210,28 @@ def test_wide_search_is_offered_for_the_edge_scorer_only(new_session) -> None:
         engine.run("distance", "wide", ctl.scene, ctl.scene.T_init)
 
 
+def test_each_schedule_runs_calibrates_search(new_session, monkeypatch) -> None:
+    """paper = calibrate without --init (its default search: the wide one after auto's global stage)."""
+    import calib_app.calibrate as calibrate
+
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def spy(frame, **kw):
+        seen.append((kw["global_search"], kw["search"], calibrate.default_search(kw["method"], not kw["global_search"])
+                     if kw["search"] is None else kw["search"]))
+        raise Stop
+
+    monkeypatch.setattr(calibrate, "calibrate_frame", spy)
+    ctl = SessionController.open(new_session(method=None))
+    for schedule in ("paper", "fine", "wide"):
+        with pytest.raises(Stop):
+            engine.run("auto", schedule, ctl.scene, ctl.scene.T_init)
+    assert seen == [(True, None, "wide"), (False, "fine", "fine"), (False, "wide", "wide")]
+
+
 def test_iteration_panel_names_the_hypotheses_of_a_global_search() -> None:
     from calib_app.geometry.se3 import make_T
     from calib_app.retrieval.solver import retrieve
