@@ -89,7 +89,7 @@ def assert_one_stage2_step_lowers_ce(toy, cfg):
     before["loss"].backward()
     opt.step()
     after = stage2_losses(model, fs, batch, cfg, np.random.default_rng(1))
-    assert float(after["similarity_ce"]) < float(before["similarity_ce"])
+    assert float(after["similarity_ce"].detach()) < float(before["similarity_ce"].detach())
 
 
 def test_checkpoint_weights_only_and_exact_resume(toy, tmp_path):
