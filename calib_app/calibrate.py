@@ -386,7 +386,8 @@ def default_search(method: str, has_init: bool) -> str:
 
     The learned global stage ends ~0.6 m and ~1 deg off (README model section), outside the edge fine plan's
     few-cm basin but inside the wide search's +-0.5 m; measured in README section calibrate (synthetic test set:
-    median 1.9 cm against 0.7 m). With --init the guess is the user's, so the fast plan stays the default."""
+    median 3.7 cm against 69 cm without it). With --init the guess is the user's, so the fast plan stays the
+    default."""
     return "wide" if method == "auto" and not has_init else "fine"
 
 
@@ -470,6 +471,7 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     always follow one).
     Raises CalibrationFailed when every stage's scores were flat.
     """
+    from calib_app.geometry.metrics import rre_geodesic_deg
     from calib_app.retrieval.multi_frame import MultiFrame, edge_scorer_for
     from calib_app.retrieval.solver import iterations_run, retrieve
 
@@ -502,10 +504,10 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     wide = None
     edge_state = None  # (EdgeScorer, its prepared frame) of the wide search, reused by the edge stage
     last = None  # (scorer, prepared, schedule) of the last retrieval stage, for the guard
-    T_ref = T_start  # the guard's reference: the start, or the global stage's result (module docstring)
+    T_guard = None  # the global stage's result, once a fine stage follows one: the guard's reference (docstring)
     for stage, n_paths in zip(stages, paths):
         if stage.role == "fine" and runs and runs[-1].stage.role == "global":
-            T_ref = T
+            T_guard = T
         if wide_cfg is not None and stage.scorer == "edge" and stage.role == "fine":
             # the wide-basin search from T (the start, or the global stage's result), then this stage from its result
             from calib_app.retrieval.wide import wide_search
@@ -566,6 +568,7 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
                    "rounds": len(getattr(res, "rounds", []))}
         T = T_refined
     scorer, prepared, sched = last
+    T_ref = T_start if T_guard is None else T_guard
     final_s, start_s = np.asarray(scorer.score(prepared, np.stack([T, T_ref]),
                                                level=search_level(sched, sched.n_iterations - 1, T_ref)),
                                    dtype=np.float64)
@@ -574,9 +577,7 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     found_s = final_s
     reverted = bool(start_s > final_s) and not np.array_equal(T, T_ref)
     note = ""
-    if not reverted and T_ref is not T_start:
-        from calib_app.geometry.metrics import rre_geodesic_deg
-
+    if not reverted and T_guard is not None:
         moved = float(rre_geodesic_deg(T, T_ref))
         if moved > GLOBAL_TRUST_ROT_DEG:
             reverted = True
@@ -593,7 +594,7 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
                              score=start_s if reverted else final_s, start_score=start_s, reverted=reverted,
                              stages=runs, timings=timings,
                              T_gt=None if T_gt is None else np.asarray(T_gt, dtype=np.float64), found_score=found_s,
-                             refine=refined, wide=wide, T_guard=None if T_ref is T_start else T_ref.copy(),
+                             refine=refined, wide=wide, T_guard=None if T_guard is None else T_guard.copy(),
                              guard_note=note,
                              edge_state=(scorer, prepared) if _is_edge_scorer(scorer) else None)
 

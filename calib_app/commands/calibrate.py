@@ -91,8 +91,9 @@ def run(args: argparse.Namespace) -> int:
     if result.reverted and result.guard_note:
         print(f'calib-app calibrate: warning: {result.guard_note}', file=sys.stderr)
     elif result.reverted:
-        kept = "the global stage's result" if result.T_guard is not None else "the starting T_cam_lidar"
-        print(f'calib-app calibrate: warning: the result scored below the start ({result.found_score:.6g} vs '
+        ref = "the global stage's result" if result.T_guard is not None else "the start"
+        kept = ref if result.T_guard is not None else "the starting T_cam_lidar"
+        print(f'calib-app calibrate: warning: the result scored below {ref} ({result.found_score:.6g} vs '
               f'{result.start_score:.6g} by its own scorer); kept {kept}', file=sys.stderr)
     if args.json:
         print(json.dumps(result.to_json(paths), indent=1, allow_nan=True))
