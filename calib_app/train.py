@@ -33,7 +33,7 @@ from calib_app.config import Config
 from calib_app.data.protocol import PairDataset, ProtocolConfig, protocol_config
 from calib_app.errors import InputError
 from calib_app.io.atomic import atomic_path
-from calib_app.model.losses import circle_loss, focal_losses, similarity_ce
+from calib_app.model.losses import circle_loss, expected_distance, focal_losses, similarity_ce
 from calib_app.model.mafree import CHECKPOINT_FORMAT, MODEL_PRESETS, MaFreeI2P, ModelConfig, read_checkpoint
 
 
@@ -68,6 +68,9 @@ class TrainConfig(Config):
     # level k of n drawn with weight exp(bias * k / (n - 1)): > 0 trains the late (fine-step) levels more often,
     # where the translation error is decided; 0 = uniform over levels
     fs_level_bias: float = 0.0
+    # stage-2 loss = CE + fs_expected_weight * the softmax-expected normalised distance of the candidates
+    # (losses.expected_distance; 0 = the seed's Eq. 8 alone)
+    fs_expected_weight: float = 0.0
     num_workers: int = 0
     cache_frames: bool = True  # keep voxelised clouds and resized images in memory (worth it for small sets)
     seed: int = 0
@@ -202,8 +205,10 @@ def training_level(rng: np.random.Generator, schedules: tuple[str, ...], jitter:
                  trans_range_m=tuple(r * s for r in lv.trans_range_m), trans_counts=lv.trans_counts)
 
 
-def stage2_candidates(T_true: np.ndarray, rng: np.random.Generator, cfg: TrainConfig):
-    """A candidate set around a centre whose grid contains the truth: returns (T (M, 4, 4), target index).
+def stage2_candidates(T_true: np.ndarray, rng: np.random.Generator, cfg: TrainConfig, with_distance: bool = False):
+    """A candidate set around a centre whose grid contains the truth: returns (T (M, 4, 4), target index), and with
+    ``with_distance`` also each kept candidate's normalised distance to the truth (M,) (``candidate_distance`` in
+    units of the level's largest steps).
 
     The centre is the truth moved by a uniform offset within the level's half-ranges (so the truth lies inside the
     grid as during inference); at most ``fs_max_candidates`` are kept, always including the closest."""
@@ -222,7 +227,8 @@ def stage2_candidates(T_true: np.ndarray, rng: np.random.Generator, cfg: TrainCo
     if grid.n > cfg.fs_max_candidates:
         others = rng.choice(np.delete(keep, target), cfg.fs_max_candidates - 1, replace=False)
         keep = np.sort(np.r_[others, target])
-    return grid.T[keep], int(np.nonzero(keep == target)[0][0])
+    out = grid.T[keep], int(np.nonzero(keep == target)[0][0])
+    return (*out, d[keep]) if with_distance else out
 
 
 def stage2_losses(model: MaFreeI2P, fs: torch.nn.Module, batch: dict, cfg: TrainConfig, rng: np.random.Generator
@@ -234,10 +240,10 @@ def stage2_losses(model: MaFreeI2P, fs: torch.nn.Module, batch: dict, cfg: Train
     with torch.no_grad():
         model.eval()
         out = model(batch["image"], batch["points"])
-    ces, tops = [], []
+    ces, tops, exps = [], [], []
     for b in range(batch["image"].shape[0]):
         T_true = batch["T_cam_cloud"][b].numpy()
-        T_cand, target = stage2_candidates(T_true, rng, cfg)
+        T_cand, target, dist = stage2_candidates(T_true, rng, cfg, with_distance=True)
         f, h, w = out["F2d"][b].shape
         cam = PinholeCamera(w, h, batch["K_feat"][b].numpy())
         volume = PoseCostVolume(batch["points"][b].cpu(), cam, out["F2d"][b].cpu(), out["F3d"][b].cpu(),
@@ -248,8 +254,12 @@ def stage2_losses(model: MaFreeI2P, fs: torch.nn.Module, batch: dict, cfg: Train
         l = similarity_ce(scores, torch.tensor([target], device=scores.device))
         ces.append(l["similarity_ce"])
         tops.append(l["similarity_top1"])
+        exps.append(expected_distance(scores, torch.as_tensor(dist, device=scores.device)[None]))
     ce = torch.stack(ces).mean()
-    return {"similarity_ce": ce, "similarity_top1": torch.stack(tops).mean(), "loss": ce}
+    expd = torch.stack(exps).mean()
+    loss = ce + cfg.fs_expected_weight * expd if cfg.fs_expected_weight else ce
+    return {"similarity_ce": ce, "similarity_top1": torch.stack(tops).mean(), "expected_distance": expd.detach(),
+            "loss": loss}
 
 
 # ----------------------------------------------------------------------------------------------------- checkpoints
@@ -427,7 +437,8 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, resume: 
                 for k, v in losses.items():
                     sums[k] = sums.get(k, 0.0) + float(v.detach())
                 bar.set_postfix({k: f"{sums[k] / count:.3f}" for k in ("loss", "circle", "focal", "similarity_ce",
-                                                                        "similarity_top1") if k in sums},
+                                                                        "expected_distance", "similarity_top1")
+                                 if k in sums},
                                 refresh=False)
                 if rt.main and (step % cfg.checkpoint_every == 0):
                     save_checkpoint(last, model, cfg, opt, st, ep, step, global_step, history)

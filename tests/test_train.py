@@ -58,6 +58,25 @@ def test_stage2_candidates_contain_the_truth_and_a_step_lowers_ce(toy):
     assert_one_stage2_step_lowers_ce(toy, cfg)
 
 
+def test_stage2_distances_and_the_expected_distance_term(toy):
+    cfg = tiny_cfg()
+    T_true = np.eye(4)
+    T, target, d = stage2_candidates(T_true, np.random.default_rng(3), cfg, with_distance=True)
+    T2, target2 = stage2_candidates(T_true, np.random.default_rng(3), cfg)  # the same draw without distances
+    np.testing.assert_array_equal(T, T2)
+    assert target == target2 == int(np.argmin(d)) and d.shape == (len(T),) and np.all(d >= 0)
+    ds = make_dataset(toy, "paper", "small", split="test", num_points=1024, test_sequences=(1,))
+    batch = collate([ds[0]])
+    torch.manual_seed(0)
+    model = MaFreeI2P(cfg.model)
+    plain = stage2_losses(model, model.similarity, batch, cfg, np.random.default_rng(1))
+    both = stage2_losses(model, model.similarity, batch, cfg.replace(fs_expected_weight=0.5), np.random.default_rng(1))
+    assert float(plain["loss"]) == pytest.approx(float(plain["similarity_ce"]))
+    assert float(both["loss"]) == pytest.approx(float(both["similarity_ce"]) + 0.5 * float(both["expected_distance"]),
+                                                rel=1e-6)
+    assert float(both["expected_distance"]) > 0
+
+
 def test_level_bias_draws_the_late_levels_more_often():
     from calib_app.retrieval.schedule import load_schedule
     from calib_app.train import training_level

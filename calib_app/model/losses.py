@@ -3,6 +3,7 @@
 circle_loss   Eq. 2 of the paper, anchored in 2D pixels and in 3D points (γ = 10, Δp = 0.1, Δn = 1.4)
 focal_loss    the binary focal loss (Lin et al.) on the ỹ2d and ỹ3d heads (Eq. 5)
 similarity_ce the cross-entropy over the candidate scores with the candidate closest to the truth as target (Eq. 8)
+expected_distance  the softmax-expected pose distance of the candidates (an addition to Eq. 8, off by default)
 """
 
 from __future__ import annotations
@@ -95,3 +96,16 @@ def similarity_ce(scores: torch.Tensor, target: torch.Tensor) -> dict[str, torch
     ce = F.cross_entropy(scores, target)
     top1 = (scores.argmax(1) == target).float().mean().detach()
     return {"similarity_ce": ce, "similarity_top1": top1}
+
+
+def expected_distance(scores: torch.Tensor, distance: torch.Tensor) -> torch.Tensor:
+    """Σ_i softmax(scores)_i · distance_i, mean over the batch: scores (B, M), distance (B, M) >= 0 (no gradient).
+
+    Why: the cross-entropy of Eq. 8 counts every wrong candidate alike, so a net that cannot tell the truth from a
+    candidate metres away loses no more than one that confuses it with a neighbour. This term charges probability
+    by how far its candidate is, which is what RTE and RRE measure."""
+    if scores.dim() != 2 or distance.shape != scores.shape:
+        raise ValueError(f"need scores (B, M) and distance of the same shape, got {tuple(scores.shape)}, "
+                         f"{tuple(distance.shape)}")
+    p = torch.softmax(scores, dim=1)  # (B, M)
+    return (p * distance.to(p.dtype).detach()).sum(1).mean()

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from calib_app.model.losses import (circle_loss, circle_loss_from_distances, feature_distances, focal_loss,
-                                    focal_losses, similarity_ce)
+from calib_app.model.losses import (circle_loss, circle_loss_from_distances, expected_distance, feature_distances,
+                                    focal_loss, focal_losses, similarity_ce)
 
 GAMMA, DP, DN = 10.0, 0.1, 1.4
 
@@ -90,6 +90,19 @@ def test_similarity_ce_known_value():
     assert float(out["similarity_ce"]) == pytest.approx(expected, rel=1e-9)
     assert float(out["similarity_top1"]) == 1.0
     assert float(similarity_ce(s, torch.tensor([0]))["similarity_top1"]) == 0.0
+
+
+def test_expected_distance_known_value_and_gradient():
+    s = torch.tensor([[0.0, math.log(3.0)], [0.0, 0.0]], dtype=torch.float64, requires_grad=True)
+    d = torch.tensor([[2.0, 4.0], [1.0, 5.0]], dtype=torch.float64)
+    out = expected_distance(s, d)
+    assert float(out) == pytest.approx((0.25 * 2 + 0.75 * 4 + 0.5 * 1 + 0.5 * 5) / 2, rel=1e-12)
+    out.backward()
+    # d/ds_i = p_i (d_i - E[d]) / B: raising the nearer candidate's score lowers the loss
+    assert float(s.grad[0, 0]) == pytest.approx(0.25 * (2 - 3.5) / 2, rel=1e-12)
+    assert float(s.grad[1, 0]) < 0 < float(s.grad[1, 1])
+    with pytest.raises(ValueError, match="same shape"):
+        expected_distance(torch.zeros(2, 3), torch.zeros(2, 2))
 
 
 def test_losses_reject_bad_shapes():
