@@ -108,7 +108,7 @@ data:
   - 3
   seed: 0
 stage1_epochs: 0
-stage2_epochs: 8
+stage2_epochs: 4
 batch_size: 2
 steps_per_epoch: 0
 stage2_steps_per_epoch: 500
@@ -131,6 +131,7 @@ fs_schedules:
 fs_max_candidates: 243
 fs_range_jitter: 0.3
 fs_level_bias: 1.5
+fs_expected_weight: 0.5
 num_workers: 0
 cache_frames: true
 seed: 0
