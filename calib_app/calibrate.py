@@ -51,9 +51,10 @@ from calib_app.geometry.camera import PinholeCamera
 METHODS = ("learned", "edge", "distance", "auto")
 SEARCHES = ("fine", "wide")  # the stages alone, or the wide-basin edge search before the edge fine stage
 GLOBAL_HYPOTHESES = 3  # paths a global (paper-schedule) stage follows from its first iteration (solver.retrieve)
-# After a global stage the fine stages may turn the camera at most this far from its result: the shipped model's
-# global rotation error is within 4 deg on 98% of the successful selection-set pairs (seed 2 + sel2, 3 hypotheses:
-# p95 2.4 deg, p99 5.2 deg); an edge result further away has locked onto other outlines (README section calibrate).
+# After a global stage the fine stages may turn the camera at most this far from its result: the global rotation
+# error is within 4 deg on 98% of the successful selection-set pairs (seed 2 + sel2, 3 hypotheses; p95 / p99: run r,
+# shipped when this was set, 2.4 / 5.2 deg, run s 2.7 / 5.5 deg); an edge result further away has locked onto other
+# outlines (README section calibrate).
 GLOBAL_TRUST_ROT_DEG = 4.0
 FEATURE_SCORERS = ("learned", "distance")  # scorers that need the network's features (a checkpoint)
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[1] / "static" / "checkpoints" / "mafree_small_synth.pt"
@@ -385,21 +386,24 @@ def default_search(method: str, has_init: bool) -> str:
     """``wide`` for ``auto`` without an initial guess, else ``fine``.
 
     The learned global stage ends ~0.6 m and ~1 deg off (README model section), outside the edge fine plan's
-    few-cm basin but inside the wide search's +-0.5 m; measured in README section calibrate (synthetic test set:
-    median 3.7 cm against 69 cm without it). With --init the guess is the user's, so the fast plan stays the
-    default."""
+    few-cm basin but inside the wide search's +-0.5 m; measured in README section calibrate (synthetic test set,
+    run r's global stage: median 3.7 cm against 69 cm without it). With --init the guess is the user's, so the
+    fast plan stays the default."""
     return "wide" if method == "auto" and not has_init else "fine"
 
 
-def check_search(search: str, has_init: bool, method: str) -> None:
-    """InputError unless ``search`` fits the run: ``wide`` runs the edge scorer's wide-basin search just before an
-    edge fine stage, so it needs a plan with one: --method edge or auto with --init, or auto without (after its
-    global stage)."""
+def check_search(search: str | None, has_init: bool, method: str) -> str:
+    """The run's search (None: ``default_search``); InputError unless it fits the run: ``wide`` runs the edge
+    scorer's wide-basin search just before an edge fine stage, so it needs a plan with one: --method edge or auto
+    with --init, or auto without (after its global stage)."""
+    if search is None:
+        return default_search(method, has_init)
     if search not in SEARCHES:
         raise InputError(None, f"unknown --search {search!r}; expected one of {', '.join(SEARCHES)}")
     if search == "wide" and not (method == "auto" or (has_init and method == "edge")):
         raise InputError(None, "--search wide refines a rough pose with the edge scorer before its fine stage: it "
                                "needs --method auto, or --method edge with --init")
+    return search
 
 
 def check_hypotheses(hypotheses: int) -> int:
@@ -484,8 +488,7 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     if n_iterations is not None:
         stages = [dataclasses.replace(s, schedule=s.schedule.replace(
             levels=s.schedule.levels[:max(1, min(n_iterations, s.schedule.n_iterations))])) for s in stages]
-    search = default_search(method, not global_search) if search is None else search
-    check_search(search, not global_search, method)
+    search = check_search(search, not global_search, method)
     if isinstance(frame, MultiFrame):
         check_several_frames(stages, method)
     wide_cfg = None
@@ -695,8 +698,7 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
         raise InputError(None, f"--ego-speed: {e}") from None
     if not (np.isfinite(sweep_hz) and sweep_hz > 0):
         raise InputError(None, f"--sweep-hz must be > 0, got {sweep_hz}")
-    search = default_search(method, init is not None) if search is None else search
-    check_search(search, init is not None, method)
+    search = check_search(search, init is not None, method)
     check_hypotheses(hypotheses)
     sched = None if schedule is None else load_schedule(schedule)
     clouds = [cloud] if isinstance(cloud, (str, Path)) else list(cloud)

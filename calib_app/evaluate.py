@@ -121,14 +121,14 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
 
     size: the protocol size (paper/small), default the checkpoint's training size, else paper; rotation_deg /
     translation_m: the calib protocol's per-axis perturbation bounds (default +-10 deg, +-0.5 m); seed: the
-    protocol's test transforms; search: fine, wide or None (``calibrate.default_search``); hypotheses:
-    paths of the global stage (paper protocol; default ``calibrate.GLOBAL_HYPOTHESES``, 1 = the seed's single path).
+    protocol's test transforms; search: fine, wide or None (``calibrate.check_search`` picks the default);
+    hypotheses: paths of the global stage (paper protocol; default ``calibrate.GLOBAL_HYPOTHESES``, 1 = the seed's single path).
     Raises InputError for bad inputs (before any pair is run).
     """
     from tqdm import tqdm
 
     from calib_app.calibrate import (FEATURE_SCORERS, GLOBAL_HYPOTHESES, METHODS, CalibrationFailed, calibrate_frame,
-                                     check_hypotheses, check_search, default_search, load_learned_model, plan_stages,
+                                     check_hypotheses, check_search, load_learned_model, plan_stages,
                                      resolve_checkpoint)
 
     hypotheses = check_hypotheses(GLOBAL_HYPOTHESES if hypotheses is None else hypotheses)
@@ -157,8 +157,7 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
         if v is not None and not (math.isfinite(v) and v > 0):
             raise InputError(None, f"the calib protocol's {name} bound must be > 0, got {v}")
     has_init = protocol == "calib"
-    search = default_search(method, has_init) if search is None else search
-    check_search(search, has_init, method)
+    search = check_search(search, has_init, method)
     sched = None if schedule is None else load_schedule(schedule)
     ckpt = resolve_checkpoint(method, checkpoint, has_init)
     if ablation and ckpt is None:
