@@ -77,6 +77,11 @@ class TrainConfig(Config):
     checkpoint_every: int = 100  # steps
     device: str = "auto"  # auto | cpu | cuda
 
+    def __post_init__(self) -> None:
+        if self.model.feature_stride != self.data.feature_stride:
+            raise ValueError(f"model.feature_stride ({self.model.feature_stride}) and data.feature_stride "
+                             f"({self.data.feature_stride}) must be equal: the labels are made at the network's stride")
+
 
 def train_preset(name: str) -> TrainConfig:
     """``small``: CPU-sized (8192 points, 80x256 images); ``paper``: the seed's sizes and 32 + 2 epochs."""
@@ -315,12 +320,21 @@ def load_init(model: MaFreeI2P, path: str | Path, say: Callable[[str], None] = l
     """Load ``--init`` weights into ``model``; returns (the checkpoint, whether F_s was loaded too).
 
     The model configs must match, except that F_s may have a new shape: then the backbone and heads are loaded and
-    F_s keeps its fresh initialisation (stage 2 trains it anyway). The one exception: a checkpoint without the
-    correlation input into a config with it loads F_s too, the new input channel at zero weight."""
+    F_s keeps its fresh initialisation (stage 2 trains it anyway). Two exceptions: a checkpoint without the
+    correlation input into a config with it loads F_s too, the new input channel at zero weight; and a stride-4
+    checkpoint into a stride-2 config loads everything, the new pyramid level starting as a plain upsampling."""
     src = read_checkpoint(path)
     src_cfg = ModelConfig.from_dict(src["model_config"], f"{path}:model_config")
     if src_cfg == model.cfg:
         model.load_state_dict(src["model"])
+        return src, True
+    if src_cfg.feature_stride == 4 and model.cfg.feature_stride == 2 \
+            and dataclasses.replace(src_cfg, feature_stride=2) == model.cfg:
+        missing, unexpected = model.load_state_dict(src["model"], strict=False)
+        if unexpected or any(not k.startswith(("backbone.fpn.lat2.", "backbone.fpn.smooth2.")) for k in missing):
+            raise InputError(path, f"--init weights do not fit the stride-2 network (missing {missing[:3]}, "
+                                   f"unexpected {unexpected[:3]})")
+        say(f"--init {path}: all weights loaded; the new 1/2-scale pyramid level starts as an upsampling")
         return src, True
     if dataclasses.replace(src_cfg, fs_channels=model.cfg.fs_channels, fs_strides=model.cfg.fs_strides,
                            fs_correlation=model.cfg.fs_correlation) != model.cfg:

@@ -97,7 +97,8 @@ def test_level_bias_draws_the_late_levels_more_often():
 
 
 def assert_one_stage2_step_lowers_ce(toy, cfg):
-    ds = make_dataset(toy, "paper", "small", split="test", num_points=1024, test_sequences=(1,))
+    ds = make_dataset(toy, "paper", "small", split="test", num_points=1024, test_sequences=(1,),
+                      feature_stride=cfg.data.feature_stride)
     batch = collate([ds[0]])
     torch.manual_seed(0)
     model = MaFreeI2P(cfg.model)
@@ -217,6 +218,29 @@ def test_init_into_the_correlation_input_keeps_the_scorer(toy, tmp_path):
         s_new = new.similarity(PoseCostVolume(pts, cam, F2d, F3d, correlation=True).volume(T))
     torch.testing.assert_close(s_new, s_old)
     assert len(set(np.round(s_old.numpy(), 6))) > 1  # the scores differ between candidates: a real comparison
+
+
+def test_init_stride_4_into_stride_2_and_the_stride_must_match_the_data(toy, tmp_path):
+    """--init from a stride-4 checkpoint into a stride-2 config loads every weight (F_s included); a stage-2 step
+    at the finer maps lowers CE; a config whose model and data strides differ is refused."""
+    from calib_app.train import save_checkpoint
+
+    cfg = tiny_cfg()
+    torch.manual_seed(0)
+    old = MaFreeI2P(TINY)
+    path = save_checkpoint(tmp_path / "old.pt", old, cfg, None, 2, 1, 0, 4, [])
+    new = MaFreeI2P(TINY.replace(feature_stride=2))
+    _, fs_loaded = load_init(new, path)
+    assert fs_loaded is True
+    for k, v in old.state_dict().items():
+        assert torch.equal(new.state_dict()[k], v), k
+    cfg2 = tiny_cfg(model=TINY.replace(feature_stride=2), data=cfg.data.replace(feature_stride=2))
+    assert_one_stage2_step_lowers_ce(toy, cfg2)
+    with pytest.raises(ValueError, match="feature_stride"):
+        tiny_cfg(model=TINY.replace(feature_stride=2))
+    other = MaFreeI2P(TINY.replace(feature_stride=2, knn=4))
+    with pytest.raises(InputError, match="differs"):
+        load_init(other, path)
 
 
 def test_stage2_step_with_the_correlation_input_lowers_ce(toy):

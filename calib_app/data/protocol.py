@@ -38,7 +38,8 @@ PROTOCOLS = ("paper", "calib")
 
 @dataclass(frozen=True)
 class ProtocolConfig(Config):
-    """Data protocol. ``crop`` is (height, width); ``feature_stride`` is the backbone's (F2d at 1/4)."""
+    """Data protocol. ``crop`` is (height, width); ``feature_stride`` is the backbone's (F2d at 1/4 or 1/2: it must
+    match ModelConfig.feature_stride; the labels and K_feat are made at it)."""
 
     protocol: str = "paper"
     num_points: int = 40960
@@ -60,9 +61,10 @@ class ProtocolConfig(Config):
         if self.protocol not in PROTOCOLS:
             raise ValueError(f"protocol must be one of {PROTOCOLS}, got {self.protocol!r}")
         h, w = self.crop
-        if h % (4 * self.feature_stride) or w % (4 * self.feature_stride):
-            raise ValueError(f"crop {self.crop} must be a multiple of {4 * self.feature_stride} (the backbone's "
-                             f"coarsest stride 16)")
+        if h % 16 or w % 16:
+            raise ValueError(f"crop {self.crop} must be a multiple of 16 (the backbone's coarsest stride)")
+        if self.feature_stride not in (2, 4):
+            raise ValueError(f"feature_stride must be 2 or 4, got {self.feature_stride}")
         if self.num_points <= 0 or self.voxel_size < 0 or self.resize <= 0:
             raise ValueError("num_points and resize must be > 0 and voxel_size >= 0")
 

@@ -65,23 +65,41 @@ class ImageEncoder(nn.Module):
 
 
 class FeaturePyramid(nn.Module):
-    """Top-down pathway with lateral 1x1 convs: coarse (B, c3, H/16, W/16) + laterals -> (B, width, H/4, W/4)."""
+    """Top-down pathway with lateral 1x1 convs: coarse (B, c3, H/16, W/16) + laterals -> (B, width, H/s, W/s),
+    s = ``stride`` (4, or 2 for one more level from the stem's features).
 
-    def __init__(self, channels: tuple[int, int, int, int], width: int):
+    The 1/2 level is residual on the upsampled 1/4 output, its last BatchNorm starting at zero scale: a stride-2
+    network made from a stride-4 one starts out computing exactly the upsampled stride-4 features.
+    """
+
+    def __init__(self, channels: tuple[int, int, int, int], width: int, stride: int = 4):
         super().__init__()
-        _, c1, c2, c3 = channels
+        if stride not in (2, 4):
+            raise ValueError(f"feature stride must be 2 or 4, got {stride}")
+        c0, c1, c2, c3 = channels
+        self.stride = stride
         self.lat16 = nn.Conv2d(c3, width, 1)
         self.lat8 = nn.Conv2d(c2, width, 1)
         self.lat4 = nn.Conv2d(c1, width, 1)
         self.smooth8 = nn.Sequential(nn.Conv2d(width, width, 3, 1, 1, bias=False), nn.BatchNorm2d(width), nn.ReLU(True))
         self.smooth4 = nn.Sequential(nn.Conv2d(width, width, 3, 1, 1, bias=False), nn.BatchNorm2d(width), nn.ReLU(True))
+        if stride == 2:
+            self.lat2 = nn.Conv2d(c0, width, 1)
+            self.smooth2 = nn.Sequential(nn.Conv2d(width, width, 3, 1, 1, bias=False), nn.BatchNorm2d(width),
+                                         nn.ReLU(True), nn.Conv2d(width, width, 3, 1, 1, bias=False),
+                                         nn.BatchNorm2d(width))
+            nn.init.zeros_(self.smooth2[-1].weight)
 
     def forward(self, pyr: dict[int, torch.Tensor], coarse: torch.Tensor) -> torch.Tensor:
         x = self.lat16(coarse)
         x = F.interpolate(x, size=pyr[8].shape[-2:], mode="bilinear", align_corners=False) + self.lat8(pyr[8])
         x = self.smooth8(x)
         x = F.interpolate(x, size=pyr[4].shape[-2:], mode="bilinear", align_corners=False) + self.lat4(pyr[4])
-        return self.smooth4(x)
+        x = self.smooth4(x)
+        if self.stride == 4:
+            return x
+        up = F.interpolate(x, size=pyr[2].shape[-2:], mode="bilinear", align_corners=False)  # (B, width, H/2, W/2)
+        return F.relu(up + self.smooth2(up + self.lat2(pyr[2])))  # up >= 0 (post-ReLU): relu(up + 0) = up at init
 
 
 # ------------------------------------------------------------------------------------------------------------ points
@@ -258,13 +276,13 @@ def sincos_2d(h: int, w: int, dim: int, device: torch.device) -> torch.Tensor:
 class Backbone(nn.Module):
     """Pseudo-siamese backbone: image (B, 3, H, W), points (B, N, 3) -> unnormalised per-pixel and per-point features.
 
-    forward returns {"f2d": (B, width, H/4, W/4), "f3d": (B, N, width)}; the heads and the L2 normalisation are in
+    forward returns {"f2d": (B, width, H/s, W/s), "f3d": (B, N, width)} (s = ``feature_stride``, 4 or 2); the heads and the L2 normalisation are in
     ``calib_app.model.heads`` / ``mafree``.
     """
 
     def __init__(self, image_channels: tuple[int, int, int, int], point_channels: tuple[int, int, int],
                  point_ratios: tuple[int, int, int], knn: int, attn_dim: int, attn_heads: int, attn_layers: int,
-                 width: int, height_scale: float = 2.0):
+                 width: int, height_scale: float = 2.0, feature_stride: int = 4):
         super().__init__()
         self.image = ImageEncoder(image_channels)
         self.points = PointEncoder(point_channels, point_ratios, knn, height_scale)
@@ -273,7 +291,7 @@ class Backbone(nn.Module):
         self.attn = nn.ModuleList([CrossAttentionLayer(attn_dim, attn_heads) for _ in range(attn_layers)])
         self.img_out = nn.Linear(attn_dim, image_channels[3])
         self.pts_out = nn.Linear(attn_dim, point_channels[2])
-        self.fpn = FeaturePyramid(image_channels, width)
+        self.fpn = FeaturePyramid(image_channels, width, feature_stride)
         self.decoder = PointDecoder(point_channels, point_channels[2], width)
         self.attn_dim = attn_dim
 

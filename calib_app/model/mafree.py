@@ -1,8 +1,8 @@
 """MaFreeI2P: backbone + heads + F_s in one module, its config, and loading from a checkpoint.
 
 ``MaFreeI2P.forward(image (B, 3, H, W) in [0, 1], points (B, N, 3))`` returns
-    {"F2d": (B, f, H/4, W/4) L2-normalised, "F3d": (B, N, f) L2-normalised,
-     "y2d": (B, H/4, W/4) in (0, 1), "y3d": (B, N) in (0, 1)}
+    {"F2d": (B, f, H/s, W/s) L2-normalised, "F3d": (B, N, f) L2-normalised,
+     "y2d": (B, H/s, W/s) in (0, 1), "y3d": (B, N) in (0, 1)}     (s = ModelConfig.feature_stride, 4 or 2)
 ``MaFreeI2P.features(image (1, 3, H, W), points (N, 3))`` is the unbatched callable the retrieval engine takes,
 and ``MaFreeI2P.similarity`` is F_s (``calib_app.model.similarity.SimilarityNet``).
 
@@ -27,7 +27,7 @@ from calib_app.model.heads import PixelHead, PointHead
 from calib_app.model.similarity import FS_CHANNELS, FS_STRIDES, SimilarityNet
 
 CHECKPOINT_FORMAT = "calib_app.mafree/1"
-FEATURE_STRIDE = 4  # F2d is at 1/4 of the input image
+FEATURE_STRIDE = 4  # F2d is at 1/4 of the input image unless ModelConfig.feature_stride says 2
 
 
 @dataclass(frozen=True)
@@ -46,6 +46,12 @@ class ModelConfig(Config):
     fs_channels: tuple[int, ...] = FS_CHANNELS
     fs_strides: tuple[int, ...] = FS_STRIDES
     fs_correlation: bool = False  # F_s also sees F2d . F~3d (the seed's unit has no such channel)
+    # F2d at 1/4 of the image (the seed) or 1/2 (one more pyramid level): finer cost-volume cells for small images
+    feature_stride: int = FEATURE_STRIDE
+
+    def __post_init__(self) -> None:
+        if self.feature_stride not in (2, 4):
+            raise ValueError(f"feature_stride must be 2 or 4, got {self.feature_stride}")
 
 
 MODEL_PRESETS = {
@@ -63,7 +69,8 @@ class MaFreeI2P(nn.Module):
         self.cfg = cfg
         width = cfg.feat_dim
         self.backbone = Backbone(cfg.image_channels, cfg.point_channels, cfg.point_ratios, cfg.knn, cfg.attn_dim,
-                                 cfg.attn_heads, cfg.attn_layers, width, cfg.height_scale)
+                                 cfg.attn_heads, cfg.attn_layers, width, cfg.height_scale,
+                                 cfg.feature_stride)
         self.head2d = PixelHead(width)
         self.head3d = PointHead(width)
         self.proj2d = nn.Conv2d(width, cfg.feat_dim, 1)
@@ -86,7 +93,7 @@ class MaFreeI2P(nn.Module):
     @torch.no_grad()
     def features(self, image: torch.Tensor, points: torch.Tensor) -> dict[str, torch.Tensor]:
         """The engine's backbone callable: image (1, 3, H, W) float [0, 1], points (N, 3) ->
-        {"F2d": (f, H/4, W/4), "F3d": (N, f), "y2d": (H/4, W/4), "y3d": (N,)} (eval mode, no gradients)."""
+        {"F2d": (f, H/s, W/s), "F3d": (N, f), "y2d": (H/s, W/s), "y3d": (N,)} (eval mode, no gradients)."""
         if image.dim() == 3:
             image = image[None]
         if image.dim() != 4 or image.shape[:2] != (1, 3):

@@ -32,6 +32,32 @@ def test_forward_shapes_normalised_and_heads_are_probabilities():
         assert float(out[k].detach().min()) > 0.0 and float(out[k].detach().max()) < 1.0
 
 
+def test_stride_2_network_starts_as_the_upsampled_stride_4_one_and_then_differs():
+    """feature_stride 2 adds a 1/2-scale pyramid level; with a stride-4 network's weights and the new level fresh,
+    F2d is exactly the bilinear upsampling of the stride-4 F2d (the level is residual, zero-scaled); once the new
+    level's weights move, it is not (a real change in the output, not an unused branch)."""
+    import torch.nn.functional as F
+
+    torch.manual_seed(0)
+    m4 = MaFreeI2P(TINY).eval()
+    m2 = MaFreeI2P(TINY.replace(feature_stride=2)).eval()
+    missing, unexpected = m2.load_state_dict(m4.state_dict(), strict=False)
+    assert not unexpected and missing and all(k.startswith("backbone.fpn.") and ("lat2" in k or "smooth2" in k)
+                                              for k in missing)
+    image, points = _inputs()
+    with torch.no_grad():
+        f4, f2 = m4.backbone(image, points)["f2d"], m2.backbone(image, points)["f2d"]
+        assert f4.shape == (2, 8, 8, 16) and f2.shape == (2, 8, 16, 32)
+        up = F.interpolate(f4, size=(16, 32), mode="bilinear", align_corners=False)
+        torch.testing.assert_close(f2, up)
+        out = m2(image, points)
+        assert out["F2d"].shape == (2, 8, 16, 32) and out["y2d"].shape == (2, 16, 32)
+        m2.backbone.fpn.smooth2[-1].weight.fill_(1.0)
+        assert (m2.backbone(image, points)["f2d"] - up).abs().max() > 1e-3
+    with pytest.raises(ValueError, match="feature_stride must be 2 or 4"):
+        TINY.replace(feature_stride=8)
+
+
 def test_features_is_the_unbatched_engine_interface():
     torch.manual_seed(0)
     model = MaFreeI2P(TINY)
