@@ -466,7 +466,7 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     the protocol's item); search: ``fine`` (the stages alone) or ``wide`` (the edge scorer's wide-basin search,
     calib_app.retrieval.wide, just before the edge fine stage: around T_init for a rough guess, or around the
     global stage's result for ``auto`` without one; see ``check_search``; None = ``default_search``);
-    wide_config: its WideConfig (default the module's);
+    wide_config: its WideConfig (default: ``wide.after_global_config()`` after a global stage, else ``WideConfig()``);
     cost_volume: CostVolumeConfig for the feature scorers (the ablation switches);
     features: precomputed network outputs for ``net_frame`` (skips the network); progress(done, total) per iteration;
     refine: use calib_app.retrieval.refine after an edge fine stage when it exists; global_search: plan as
@@ -493,9 +493,9 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
         check_several_frames(stages, method)
     wide_cfg = None
     if search == "wide":
-        from calib_app.retrieval.wide import WideConfig
+        from calib_app.retrieval.wide import WideConfig, after_global_config
 
-        wide_cfg = wide_config or WideConfig()
+        wide_cfg = wide_config or (after_global_config() if global_search else WideConfig())
     n_wide = 0 if wide_cfg is None else wide_cfg.trans_counts ** 3 + wide_cfg.top_k
     hypotheses = check_hypotheses(hypotheses)
     paths = [hypotheses if s.role == "global" else 1 for s in stages]  # fine stages follow one path

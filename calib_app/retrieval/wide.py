@@ -76,6 +76,13 @@ class WideResult:
                 float(self.refined_scores[self.chosen]), "seconds": self.seconds}
 
 
+def after_global_config() -> WideConfig:
+    """The wide search's grid after a global stage (``auto`` without an initial guess): 7^3 starts over +-0.825 m,
+    the default's 0.275 m step. The learned global stage's translation error reaches 0.8-1.6 m on the pairs whose
+    result flips between checkpoints, beyond the default's +-0.55 m (README section calibrate measures both)."""
+    return WideConfig(trans_range_m=0.825, trans_counts=7)
+
+
 def rotation_schedule(rot_range_deg: float) -> Schedule:
     """Rotation only about the camera axes: 9^3 over +-r, 7^3 over +-r/3.2, 5^3 over +-r/9.6."""
     r = float(rot_range_deg)

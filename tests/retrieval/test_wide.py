@@ -86,3 +86,25 @@ def test_auto_without_an_init_runs_the_wide_search_after_the_global_stage_by_def
 
     plain = calibrate_frame(frame, T0, method="auto", global_search=True, search="fine", n_iterations=1, hypotheses=1)
     assert plain.wide is None and plain.method == "mafreei2p-edge+edge+refine" and len(seen) == 2
+
+
+def test_the_default_grid_is_wider_after_a_global_stage(rough, monkeypatch):
+    """Without wide_config, the search after a global stage gets after_global_config()'s 7^3 grid over +-0.825 m;
+    around a user's rough guess the module default's 5^3 over +-0.55 m (the spy runs the small grid for speed)."""
+    import calib_app.retrieval.wide as wide_module
+    from calib_app.calibrate import calibrate_frame
+    from calib_app.retrieval.wide import after_global_config
+
+    frame, _, _, _, T0 = rough
+    configs = []
+
+    def spy(scorer, prepared, T_init, config=WideConfig(), progress=None):
+        configs.append(config)
+        return wide_search(scorer, prepared, T_init, SMALL)
+
+    monkeypatch.setattr(wide_module, "wide_search", spy)
+    calibrate_frame(frame, T0, method="auto", global_search=True, n_iterations=1, hypotheses=1)
+    calibrate_frame(frame, T0, method="edge", search="wide", n_iterations=1)
+    assert configs == [after_global_config(), WideConfig()]
+    assert (configs[0].trans_counts, configs[0].trans_range_m) == (7, 0.825)
+    assert configs[0].trans_range_m / 3 == pytest.approx(WideConfig().trans_range_m / 2)  # the same grid step
