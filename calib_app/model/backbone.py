@@ -18,6 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+FEATURE_STRIDES = (2, 4)  # F2d at 1/2 or 1/4 of the image (FeaturePyramid)
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
@@ -74,8 +75,8 @@ class FeaturePyramid(nn.Module):
 
     def __init__(self, channels: tuple[int, int, int, int], width: int, stride: int = 4):
         super().__init__()
-        if stride not in (2, 4):
-            raise ValueError(f"feature stride must be 2 or 4, got {stride}")
+        if stride not in FEATURE_STRIDES:
+            raise ValueError(f"feature_stride must be 2 or 4, got {stride}")
         c0, c1, c2, c3 = channels
         self.stride = stride
         self.lat16 = nn.Conv2d(c3, width, 1)

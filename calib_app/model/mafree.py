@@ -22,7 +22,7 @@ from torch import nn
 
 from calib_app.config import Config
 from calib_app.errors import InputError
-from calib_app.model.backbone import Backbone
+from calib_app.model.backbone import FEATURE_STRIDES, Backbone
 from calib_app.model.heads import PixelHead, PointHead
 from calib_app.model.similarity import FS_CHANNELS, FS_STRIDES, SimilarityNet
 
@@ -50,7 +50,7 @@ class ModelConfig(Config):
     feature_stride: int = FEATURE_STRIDE
 
     def __post_init__(self) -> None:
-        if self.feature_stride not in (2, 4):
+        if self.feature_stride not in FEATURE_STRIDES:
             raise ValueError(f"feature_stride must be 2 or 4, got {self.feature_stride}")
 
 
