@@ -2,7 +2,8 @@
 
 Stage 1 trains the backbone and heads with circle + focal losses; stage 2 freezes them and trains F_s with the
 cross-entropy over candidate sets drawn from the retrieval engine's sampler and cost volume, at ranges and steps that
-cover every level of the ``paper`` schedule and of the ``fine`` 6-DoF schedule. Adam at ``lr``, ×``lr_decay`` every
+cover every level of the ``paper`` schedule and of the ``fine`` 6-DoF schedule. With ``fs_train_backbone`` stage 2
+trains end to end instead: the cost volume keeps its graph, so F_s's loss reaches the backbone too. Adam at ``lr``, ×``lr_decay`` every
 ``lr_step_epochs`` epochs (restarted for stage 2).
 
 Checkpoints (``OUT/last.pt`` during a run, ``OUT/stage1.pt`` and ``OUT/final.pt`` at stage ends) are written
@@ -71,6 +72,12 @@ class TrainConfig(Config):
     # stage-2 loss = CE + fs_expected_weight * the softmax-expected normalised distance of the candidates
     # (losses.expected_distance; 0 = the seed's Eq. 8 alone)
     fs_expected_weight: float = 0.0
+    # stage 2 end to end: the backbone and heads train too, through the cost volume, at lr x fs_backbone_lr_scale
+    # (their BatchNorm statistics stay frozen), and the stage-1 losses of the same forward pass are added with
+    # fs_stage1_weight (keeps F2d / F3d matching while F_s's loss reshapes them); False = the seed's frozen backbone
+    fs_train_backbone: bool = False
+    fs_backbone_lr_scale: float = 0.1
+    fs_stage1_weight: float = 0.0
     num_workers: int = 0
     cache_frames: bool = True  # keep voxelised clouds and resized images in memory (worth it for small sets)
     seed: int = 0
@@ -78,6 +85,10 @@ class TrainConfig(Config):
     device: str = "auto"  # auto | cpu | cuda
 
     def __post_init__(self) -> None:
+        if not self.fs_backbone_lr_scale > 0:
+            raise ValueError(f"fs_backbone_lr_scale must be > 0, got {self.fs_backbone_lr_scale}")
+        if self.fs_stage1_weight < 0:
+            raise ValueError(f"fs_stage1_weight must be >= 0, got {self.fs_stage1_weight}")
         if self.model.feature_stride != self.data.feature_stride:
             raise ValueError(f"model.feature_stride ({self.model.feature_stride}) and data.feature_stride "
                              f"({self.data.feature_stride}) must be equal: the labels are made at the network's stride")
@@ -153,11 +164,13 @@ def collate(items: list[dict]) -> dict:
 
 
 # ----------------------------------------------------------------------------------------------------------- steps
-def stage1_losses(model: torch.nn.Module, batch: dict, cfg: TrainConfig, gen: torch.Generator | None = None
-                  ) -> dict[str, torch.Tensor]:
+def stage1_losses(model: torch.nn.Module, batch: dict, cfg: TrainConfig, gen: torch.Generator | None = None,
+                  out: dict | None = None) -> dict[str, torch.Tensor]:
     """Backbone step: forward a batch, circle loss on up to ``circle_samples`` in-frustum points per pair, focal
-    loss on both heads. Returns the named losses with "loss" the weighted total."""
-    out = model(batch["image"], batch["points"])
+    loss on both heads. Returns the named losses with "loss" the weighted total. ``out``: the model's output for
+    this batch when the caller already has it (the end-to-end stage 2)."""
+    if out is None:
+        out = model(batch["image"], batch["points"])
     f2d, f3d = out["F2d"], out["F3d"]  # (B, f, h, w), (B, N, f)
     c2d, c3d, n_ok = 0.0, 0.0, 0
     for b in range(f2d.shape[0]):
@@ -238,12 +251,18 @@ def stage2_candidates(T_true: np.ndarray, rng: np.random.Generator, cfg: TrainCo
 
 def stage2_losses(model: MaFreeI2P, fs: torch.nn.Module, batch: dict, cfg: TrainConfig, rng: np.random.Generator
                   ) -> dict[str, torch.Tensor]:
-    """F_s step: frozen backbone features, one candidate set per pair, cost volume by the engine, CE on the scores."""
+    """F_s step: backbone features, one candidate set per pair, cost volume by the engine, CE on the scores.
+
+    The backbone is frozen (no graph) unless ``cfg.fs_train_backbone``: then the cost volume keeps the graph
+    (``PoseCostVolume(differentiable=True)``), the loss reaches F2d, F3d, y2d and y3d, and
+    ``cfg.fs_stage1_weight`` x the stage-1 losses of the same forward pass is added. BatchNorm runs on its stored
+    statistics either way (eval mode)."""
     from calib_app.geometry.camera import PinholeCamera
     from calib_app.retrieval.cost_volume import PoseCostVolume
 
-    with torch.no_grad():
-        model.eval()
+    e2e = cfg.fs_train_backbone
+    model.eval()
+    with torch.set_grad_enabled(e2e and torch.is_grad_enabled()):
         out = model(batch["image"], batch["points"])
     ces, tops, exps = [], [], []
     for b in range(batch["image"].shape[0]):
@@ -253,7 +272,8 @@ def stage2_losses(model: MaFreeI2P, fs: torch.nn.Module, batch: dict, cfg: Train
         cam = PinholeCamera(w, h, batch["K_feat"][b].numpy())
         volume = PoseCostVolume(batch["points"][b].cpu(), cam, out["F2d"][b].cpu(), out["F3d"][b].cpu(),
                                 out["y2d"][b].cpu(), out["y3d"][b].cpu(),
-                                correlation=model.similarity.correlation)  # fs may be a DDP wrapper
+                                correlation=model.similarity.correlation,  # fs may be a DDP wrapper
+                                differentiable=e2e)
         units = volume.volume(T_cand).to(batch["image"].device)  # (M, C, h, w)
         scores = fs(units)[None]  # (1, M)
         l = similarity_ce(scores, torch.tensor([target], device=scores.device))
@@ -263,8 +283,13 @@ def stage2_losses(model: MaFreeI2P, fs: torch.nn.Module, batch: dict, cfg: Train
     ce = torch.stack(ces).mean()
     expd = torch.stack(exps).mean()
     loss = ce + cfg.fs_expected_weight * expd if cfg.fs_expected_weight else ce
-    return {"similarity_ce": ce, "similarity_top1": torch.stack(tops).mean(), "expected_distance": expd.detach(),
-            "loss": loss}
+    losses = {"similarity_ce": ce, "similarity_top1": torch.stack(tops).mean(), "expected_distance": expd.detach()}
+    if e2e and cfg.fs_stage1_weight > 0:
+        s1 = stage1_losses(model, batch, cfg, out=out)
+        loss = loss + cfg.fs_stage1_weight * s1["loss"]
+        losses.update(circle=s1["circle"].detach(), focal=s1["focal"].detach())
+    losses["loss"] = loss
+    return losses
 
 
 # ----------------------------------------------------------------------------------------------------- checkpoints
@@ -294,17 +319,40 @@ def _lr_at(cfg: TrainConfig, epoch: int) -> float:
     return cfg.lr * cfg.lr_decay ** (epoch // max(1, cfg.lr_step_epochs))
 
 
-def _make_optimizer(params, cfg: TrainConfig) -> torch.optim.Optimizer:
-    return torch.optim.Adam([p for p in params if p.requires_grad], lr=cfg.lr, weight_decay=cfg.weight_decay)
+def _make_optimizer(model: MaFreeI2P, stage: int, cfg: TrainConfig) -> torch.optim.Optimizer:
+    """Adam over the stage's trainable parameters; in an end-to-end stage 2 the backbone and heads form a second
+    group at ``fs_backbone_lr_scale`` x the learning rate (its ``lr_scale``, applied by ``_set_lr``)."""
+    fs_ids = {id(p) for p in model.similarity.parameters()}
+    groups = [{"params": [p for p in model.parameters() if p.requires_grad and (stage == 1 or id(p) in fs_ids)],
+               "lr_scale": 1.0}]
+    if stage == 2 and cfg.fs_train_backbone:
+        groups.append({"params": [p for p in model.parameters() if p.requires_grad and id(p) not in fs_ids],
+                       "lr_scale": cfg.fs_backbone_lr_scale})
+    return torch.optim.Adam(groups, lr=cfg.lr, weight_decay=cfg.weight_decay)
 
 
-def _set_stage(model: MaFreeI2P, stage: int) -> list[torch.nn.Parameter]:
-    """Freeze what the stage does not train; returns the trainable parameters."""
+def _set_lr(opt: torch.optim.Optimizer, cfg: TrainConfig, epoch: int) -> None:
+    for g in opt.param_groups:
+        g["lr"] = _lr_at(cfg, epoch) * g.get("lr_scale", 1.0)
+
+
+def _set_stage(model: MaFreeI2P, stage: int, cfg: TrainConfig | None = None) -> list[torch.nn.Parameter]:
+    """Freeze what the stage does not train (nothing in an end-to-end stage 2); returns the trainable parameters."""
+    everything = stage == 1 or (stage == 2 and cfg is not None and cfg.fs_train_backbone)
     for p in model.parameters():
-        p.requires_grad_(stage == 1)
+        p.requires_grad_(everything)
     for p in model.similarity.parameters():
         p.requires_grad_(stage == 2)
     return [p for p in model.parameters() if p.requires_grad]
+
+
+def _allreduce_grads(params: list[torch.nn.Parameter], rt: Runtime) -> None:
+    """Average the gradients over processes by hand: the end-to-end stage 2 calls the backbone and F_s as separate
+    modules, so one DistributedDataParallel wrapper would not see the whole forward pass."""
+    for p in params:
+        if p.grad is not None:
+            dist.all_reduce(p.grad)
+            p.grad /= rt.world
 
 
 def _reduce_mean(x: float, rt: Runtime) -> float:
@@ -405,18 +453,18 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, resume: 
             continue
         n_epochs = cfg.stage1_epochs if st == 1 else cfg.stage2_epochs
         n_steps = n_steps_1 if st == 1 or not cfg.stage2_steps_per_epoch else cfg.stage2_steps_per_epoch
-        params = _set_stage(model, st)
+        params = _set_stage(model, st, cfg)
         module: torch.nn.Module = model if st == 1 else model.similarity
-        if rt.world > 1:
+        manual_sync = rt.world > 1 and st == 2 and cfg.fs_train_backbone
+        if rt.world > 1 and not manual_sync:
             module = torch.nn.parallel.DistributedDataParallel(
                 module, device_ids=[rt.device.index] if rt.device.type == "cuda" else None)
-        opt = _make_optimizer(params, cfg)
+        opt = _make_optimizer(model, st, cfg)
         if opt_state and st == stage:
             opt.load_state_dict(opt_state)
         ep0 = epoch if st == stage else 0
         for ep in range(ep0, n_epochs):
-            for g in opt.param_groups:
-                g["lr"] = _lr_at(cfg, ep)
+            _set_lr(opt, cfg, ep)
             skip = step_in_epoch if (st == stage and ep == ep0) else 0
             sampler = EpochSampler(len(dataset), cfg.seed + 7919 * st, ep, rt.rank, rt.world,
                                    n_steps * cfg.batch_size, skip * cfg.batch_size)
@@ -443,6 +491,8 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, resume: 
                     losses = stage2_losses(model, module, batch, cfg, rng)
                 opt.zero_grad(set_to_none=True)
                 losses["loss"].backward()
+                if manual_sync:
+                    _allreduce_grads(params, rt)
                 opt.step()
                 step += 1
                 global_step += 1

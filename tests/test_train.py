@@ -96,6 +96,46 @@ def test_level_bias_draws_the_late_levels_more_often():
     assert np.all(np.diff(late[::2]) > 0)  # rising with the level
 
 
+def test_end_to_end_stage2_trains_the_backbone_through_the_cost_volume(toy):
+    from calib_app.train import _make_optimizer, _set_lr, _set_stage
+
+    ds = make_dataset(toy, "paper", "small", split="test", num_points=1024, test_sequences=(1,))
+    batch = collate([ds[0]])
+
+    def step(cfg):
+        torch.manual_seed(0)
+        model = MaFreeI2P(cfg.model)
+        _set_stage(model, 2, cfg)
+        opt = _make_optimizer(model, 2, cfg)
+        _set_lr(opt, cfg, 0)
+        backbone = {n: p.detach().clone() for n, p in model.named_parameters() if not n.startswith("similarity.")}
+        before = stage2_losses(model, model.similarity, batch, cfg, np.random.default_rng(1))
+        opt.zero_grad()
+        before["loss"].backward()
+        reached = [n for n, p in model.named_parameters()
+                   if n in backbone and p.grad is not None and float(p.grad.abs().sum()) > 0]
+        opt.step()
+        after = stage2_losses(model, model.similarity, batch, cfg, np.random.default_rng(1))
+        moved = [n for n, p in model.named_parameters() if n in backbone and not torch.equal(p.detach(), backbone[n])]
+        return opt, before, after, reached, moved
+
+    e2e = tiny_cfg(fs_train_backbone=True, fs_stage1_weight=0.1, fs_backbone_lr_scale=0.5)
+    opt, before, after, reached, moved = step(e2e)
+    assert [g["lr"] for g in opt.param_groups] == [pytest.approx(e2e.lr), pytest.approx(0.5 * e2e.lr)]
+    assert {"circle", "focal"} <= set(before)
+    total = float(before["similarity_ce"]) + 0.1 * (float(before["circle"]) + float(before["focal"]))
+    assert float(before["loss"]) == pytest.approx(total, rel=1e-5)
+    # the similarity loss reaches both branches (image stem and point encoder) and the step lowers the loss
+    assert any(n.startswith("backbone.image.") for n in reached), reached
+    assert any(n.startswith("backbone.points.") for n in reached), reached
+    assert moved and float(after["loss"]) < float(before["loss"])
+    # the seed's stage 2: the backbone gets no gradient and does not move
+    opt, before, after, reached, moved = step(tiny_cfg())
+    assert len(opt.param_groups) == 1 and not reached and not moved and "circle" not in before
+    with pytest.raises(ValueError, match="fs_backbone_lr_scale"):
+        tiny_cfg(fs_backbone_lr_scale=0.0)
+
+
 def assert_one_stage2_step_lowers_ce(toy, cfg):
     ds = make_dataset(toy, "paper", "small", split="test", num_points=1024, test_sequences=(1,),
                       feature_stride=cfg.data.feature_stride)
@@ -177,7 +217,8 @@ def _ddp_worker(rank, world, port, cfg_dict, data, out):
 
 
 @pytest.mark.slow
-def test_ddp_two_processes_on_cpu(toy, tmp_path):
+@pytest.mark.parametrize("end_to_end", [False, True])
+def test_ddp_two_processes_on_cpu(toy, tmp_path, end_to_end):
     import socket
 
     import torch.multiprocessing as mp
@@ -185,10 +226,14 @@ def test_ddp_two_processes_on_cpu(toy, tmp_path):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    cfg = tiny_cfg(steps_per_epoch=1)
+    cfg = tiny_cfg(steps_per_epoch=1, fs_train_backbone=end_to_end, fs_stage1_weight=0.1)
     mp.spawn(_ddp_worker, args=(2, port, cfg.to_dict(), str(toy), str(tmp_path / "ddp")), nprocs=2, join=True)
     ck = torch.load(tmp_path / "ddp" / "final.pt", weights_only=True)
     assert ck["global_step"] == 2
+    s1 = torch.load(tmp_path / "ddp" / "stage1.pt", weights_only=True)["model"]
+    stem = [k for k in s1 if k.startswith("backbone.image.") and k.endswith("weight")][0]
+    # stage 2 moves the backbone only end to end (its gradients averaged by hand across the processes)
+    assert torch.equal(ck["model"][stem], s1[stem]) != end_to_end
 
 
 def test_init_into_the_correlation_input_keeps_the_scorer(toy, tmp_path):

@@ -114,9 +114,9 @@ class Timings:
                 "points_considered": self.points_considered, "hits": self.hits}
 
 
-def _as_tensor(x, dtype: torch.dtype) -> torch.Tensor:
+def _as_tensor(x, dtype: torch.dtype, keep_graph: bool = False) -> torch.Tensor:
     if isinstance(x, torch.Tensor):
-        return x.detach().to(dtype)
+        return x.to(dtype) if keep_graph else x.detach().to(dtype)
     return torch.as_tensor(np.asarray(x), dtype=dtype)
 
 
@@ -337,11 +337,16 @@ class PoseCostVolume:
 
     points: (N, 3) LiDAR frame; camera: the camera at the feature resolution (W x H of F2d);
     F2d: (f, H, W); F3d: (N, f); y2d: (H, W) or None (-> ones); y3d: (N,) or None (-> ones);
-    correlation: append the channel F2d . F~3d (units of 2f + 3 channels; see the module docstring).
+    correlation: append the channel F2d . F~3d (units of 2f + 3 channels; see the module docstring);
+    differentiable: keep the autograd graph of F2d, F3d, y2d and y3d, so that ``volume()`` back-propagates into
+    the backbone (end-to-end training; the engine's inference detaches them). Gradients follow the scatter-mean
+    (each hit's share of its pixel) and flow to the features only: the pixel a point lands on is not
+    differentiable.
     """
 
     def __init__(self, points, camera: PinholeCamera, F2d, F3d, y2d=None, y3d=None,
-                 config: CostVolumeConfig = CostVolumeConfig(), correlation: bool = False):
+                 config: CostVolumeConfig = CostVolumeConfig(), correlation: bool = False,
+                 differentiable: bool = False):
         dt = config.torch_dtype
         self.config = config
         self.camera = camera
@@ -349,18 +354,19 @@ class PoseCostVolume:
         if self.points.ndim != 2 or self.points.shape[1] != 3:
             raise ValueError(f"points must be (N, 3), got {tuple(self.points.shape)}")
         n = self.points.shape[0]
-        self.F2d = _as_tensor(F2d, dt)
+        graph = bool(differentiable)
+        self.F2d = _as_tensor(F2d, dt, graph)
         if self.F2d.ndim != 3 or self.F2d.shape[1:] != (camera.height, camera.width):
             raise ValueError(f"F2d must be (f, {camera.height}, {camera.width}) to match the feature camera, "
                              f"got {tuple(self.F2d.shape)}")
         self.f = int(self.F2d.shape[0])
-        self.F3d = _as_tensor(F3d, dt)
+        self.F3d = _as_tensor(F3d, dt, graph)
         if self.F3d.shape != (n, self.f):
             raise ValueError(f"F3d must be (N={n}, f={self.f}), got {tuple(self.F3d.shape)}")
-        self.y2d = torch.ones(camera.height, camera.width, dtype=dt) if y2d is None else _as_tensor(y2d, dt)
+        self.y2d = torch.ones(camera.height, camera.width, dtype=dt) if y2d is None else _as_tensor(y2d, dt, graph)
         if self.y2d.shape != (camera.height, camera.width):
             raise ValueError(f"y2d must be ({camera.height}, {camera.width}), got {tuple(self.y2d.shape)}")
-        self.y3d = torch.ones(n, dtype=dt) if y3d is None else _as_tensor(y3d, dt).reshape(-1)
+        self.y3d = torch.ones(n, dtype=dt) if y3d is None else _as_tensor(y3d, dt, graph).reshape(-1)
         if self.y3d.shape != (n,):
             raise ValueError(f"y3d must be (N={n},), got {tuple(self.y3d.shape)}")
         self.H, self.W = camera.height, camera.width

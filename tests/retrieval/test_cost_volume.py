@@ -171,3 +171,17 @@ def test_bad_shapes_name_what_they_got():
         PoseCostVolume(pts, cam, F2d, F3d[:-1], y2d, y3d)
     with pytest.raises(ValueError, match="candidates must be"):
         PoseCostVolume(pts, cam, F2d, F3d, y2d, y3d).volume(np.eye(4))
+
+
+def test_differentiable_volume_passes_gradcheck_and_the_default_detaches():
+    cam, pts, F2d, F3d, y2d, y3d, T = tiny_case(seed=5, n=60)
+    T = T[:4]
+    leaves = [torch.tensor(a, requires_grad=True) for a in (F2d, F3d, y2d, y3d)]
+
+    def volume(*x):
+        return PoseCostVolume(pts, cam, *x, F64, correlation=True, differentiable=True).volume(T)
+
+    assert torch.autograd.gradcheck(volume, leaves)  # the analytic gradient of the scatter-mean units
+    same = PoseCostVolume(pts, cam, F2d, F3d, y2d, y3d, F64, correlation=True).volume(T)
+    np.testing.assert_allclose(volume(*leaves).detach().numpy(), same.numpy(), rtol=0, atol=1e-12)
+    assert not PoseCostVolume(pts, cam, *leaves, F64, correlation=True).volume(T).requires_grad
