@@ -53,8 +53,8 @@ SEARCHES = ("fine", "wide")  # the stages alone, or the wide-basin edge search b
 GLOBAL_HYPOTHESES = 3  # paths a global (paper-schedule) stage follows from its first iteration (solver.retrieve)
 # After a global stage the fine stages may turn the camera at most this far from its result: the global rotation
 # error is within 4 deg on 98% of the successful selection-set pairs (seed 2 + sel2, 3 hypotheses; p95 / p99: run r,
-# shipped when this was set, 2.4 / 5.2 deg, run s 2.7 / 5.5 deg); an edge result further away has locked onto other
-# outlines (README section calibrate).
+# shipped when this was set, 2.4 / 5.2 deg; run s 2.7 / 5.5; run w, 100% within 4 deg, 2.3 / 3.3); an edge result
+# further away has locked onto other outlines (README section calibrate).
 GLOBAL_TRUST_ROT_DEG = 4.0
 FEATURE_SCORERS = ("learned", "distance")  # scorers that need the network's features (a checkpoint)
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[1] / "static" / "checkpoints" / "mafree_small_synth.pt"

@@ -39,6 +39,7 @@ model:
   - 1
   - 1
   fs_correlation: true
+  feature_stride: 4
 data:
   protocol: paper
   num_points: 8192
@@ -108,7 +109,7 @@ data:
   - 3
   seed: 0
 stage1_epochs: 0
-stage2_epochs: 4
+stage2_epochs: 3
 batch_size: 2
 steps_per_epoch: 0
 stage2_steps_per_epoch: 500
@@ -132,6 +133,9 @@ fs_max_candidates: 243
 fs_range_jitter: 0.3
 fs_level_bias: 1.5
 fs_expected_weight: 0.5
+fs_train_backbone: true
+fs_backbone_lr_scale: 0.3
+fs_stage1_weight: 0.1
 num_workers: 0
 cache_frames: true
 seed: 0
