@@ -387,7 +387,7 @@ def default_search(method: str, has_init: bool) -> str:
 
     The learned global stage ends ~0.6 m and ~1 deg off (README model section), outside the edge fine plan's
     few-cm basin but inside the wide search's grid (``wide.after_global_config``, +-0.825 m after a global stage);
-    measured in README section calibrate (synthetic test set, run s: median 5.5 cm; the global stage alone 62 cm).
+    measured in README section calibrate (synthetic test set, run w: median 5.6 cm; the global stage alone 62 cm).
     With --init the guess is the user's, so the fast plan stays the default."""
     return "wide" if method == "auto" and not has_init else "fine"
 

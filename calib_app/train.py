@@ -3,8 +3,8 @@
 Stage 1 trains the backbone and heads with circle + focal losses; stage 2 freezes them and trains F_s with the
 cross-entropy over candidate sets drawn from the retrieval engine's sampler and cost volume, at ranges and steps that
 cover every level of the ``paper`` schedule and of the ``fine`` 6-DoF schedule. With ``fs_train_backbone`` stage 2
-trains end to end instead: the cost volume keeps its graph, so F_s's loss reaches the backbone too. Adam at ``lr``, ×``lr_decay`` every
-``lr_step_epochs`` epochs (restarted for stage 2).
+trains end to end instead: the cost volume keeps its graph, so F_s's loss reaches the backbone too. Adam at ``lr``,
+×``lr_decay`` every ``lr_step_epochs`` epochs (restarted for stage 2).
 
 Checkpoints (``OUT/last.pt`` during a run, ``OUT/stage1.pt`` and ``OUT/final.pt`` at stage ends) are written
 atomically and are plain dicts of tensors and primitives, loadable with ``torch.load(weights_only=True)``:
@@ -350,9 +350,10 @@ def _allreduce_grads(params: list[torch.nn.Parameter], rt: Runtime) -> None:
     """Average the gradients over processes by hand: the end-to-end stage 2 calls the backbone and F_s as separate
     modules, so one DistributedDataParallel wrapper would not see the whole forward pass."""
     for p in params:
-        if p.grad is not None:
-            dist.all_reduce(p.grad)
-            p.grad /= rt.world
+        if p.grad is None:  # every process must join every all_reduce, in the same order
+            p.grad = torch.zeros_like(p)
+        dist.all_reduce(p.grad)
+        p.grad /= rt.world
 
 
 def _reduce_mean(x: float, rt: Runtime) -> float:
