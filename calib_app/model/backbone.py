@@ -277,8 +277,8 @@ def sincos_2d(h: int, w: int, dim: int, device: torch.device) -> torch.Tensor:
 class Backbone(nn.Module):
     """Pseudo-siamese backbone: image (B, 3, H, W), points (B, N, 3) -> unnormalised per-pixel and per-point features.
 
-    forward returns {"f2d": (B, width, H/s, W/s), "f3d": (B, N, width)} (s = ``feature_stride``, 4 or 2); the heads and the L2 normalisation are in
-    ``calib_app.model.heads`` / ``mafree``.
+    forward returns {"f2d": (B, width, H/s, W/s), "f3d": (B, N, width)} (s = ``feature_stride``, 4 or 2); the
+    heads and the L2 normalisation are in ``calib_app.model.heads`` / ``mafree``.
     """
 
     def __init__(self, image_channels: tuple[int, int, int, int], point_channels: tuple[int, int, int],
