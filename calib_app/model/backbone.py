@@ -171,7 +171,8 @@ class SetAbstraction(nn.Module):
         self.with_shape = with_shape
         self.mlp = mlp([c_in + 3 + (5 if with_shape else 0), c_out, c_out])
 
-    def forward(self, xyz: torch.Tensor, feats: torch.Tensor, centres: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, xyz: torch.Tensor, feats: torch.Tensor, centres: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor]:
         """xyz (B, N, 3), feats (B, N, C), centres (B, M) indices -> (xyz (B, M, 3), feats (B, M, c_out))."""
         cxyz = gather_points(xyz, centres)  # (B, M, 3)
         nbr = knn_indices(cxyz, xyz, self.k)  # (B, M, k)
@@ -190,7 +191,8 @@ class FeaturePropagation(nn.Module):
         super().__init__()
         self.mlp = mlp([c_coarse + c_skip, c_out, c_out])
 
-    def forward(self, xyz_f: torch.Tensor, xyz_c: torch.Tensor, feat_c: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
+    def forward(self, xyz_f: torch.Tensor, xyz_c: torch.Tensor, feat_c: torch.Tensor, skip: torch.Tensor
+                ) -> torch.Tensor:
         """xyz_f (B, N, 3), xyz_c (B, M, 3), feat_c (B, M, C), skip (B, N, S) -> (B, N, c_out)."""
         idx = knn_indices(xyz_f, xyz_c, 3)  # (B, N, 3)
         d = (gather_points(xyz_c, idx) - xyz_f[:, :, None]).norm(dim=-1)  # (B, N, 3)

@@ -12,8 +12,9 @@ grid in all six offsets, or a wide potential, cannot tell the basins apart. Two 
 
 So: a grid of translation offsets around T_init (5^3 over +-0.55 m: every start lies within half a step, 14 cm,
 of some grid point per axis; 7^3 over +-0.825 m after a global stage, ``after_global_config``), a rotation-only
-retrieval from each (9^3 over +-rot_range_deg, then 7^3, then 5^3), the top_k results by self-score, each refined by ``rounds`` of wide point-to-line LM (+-lm_max_rot_deg,
-+-lm_max_trans_m) followed by the edge plan and its LM, and the best of those by self-score. Measured on
+retrieval from each (9^3 over +-rot_range_deg, then 7^3, then 5^3), the top_k results by self-score, each refined
+by ``rounds`` of wide point-to-line LM (+-lm_max_rot_deg, +-lm_max_trans_m) followed by the edge plan and its LM,
+and the best of those by self-score. Measured on
 synthetic frames (README section targetless): from U(+-10 deg, +-0.5 m) per axis to a median 0.07 deg / 1.1 cm;
 about 125 times the candidates of the edge plan (15-20 s on one core).
 """
