@@ -109,11 +109,11 @@ data:
   - 3
   seed: 0
 stage1_epochs: 0
-stage2_epochs: 3
+stage2_epochs: 1
 batch_size: 2
 steps_per_epoch: 0
 stage2_steps_per_epoch: 500
-lr: 0.0003
+lr: 0.0001
 lr_decay: 0.8
 lr_step_epochs: 3
 weight_decay: 0.0
