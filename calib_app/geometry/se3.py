@@ -145,10 +145,14 @@ def matrix_to_axis_angle(R: np.ndarray) -> np.ndarray:
 
 
 def rotation_angle(R: np.ndarray) -> np.ndarray:
-    """Geodesic angle of R (..., 3, 3) in radians, in [0, pi]."""
+    """Geodesic angle of R (..., 3, 3) in radians, in [0, pi].
+
+    atan2(sin, cos) with sin from the skew part: arccos of the trace alone loses precision near 0 (a rounding error
+    of 1e-16 in the trace reads as ~1e-8 rad), and that noise differs from CPU to CPU."""
     R = np.asarray(R, dtype=np.float64)
     cos = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
-    return np.arccos(np.clip(cos, -1.0, 1.0))
+    axial = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1)
+    return np.arctan2(0.5 * np.linalg.norm(axial, axis=-1), cos)
 
 
 # -------------------------------------------------------------------------------------------------------------- SE(3)

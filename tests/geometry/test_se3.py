@@ -165,6 +165,14 @@ def test_axis_angle_small_angle_and_batch():
     assert np.allclose(se3.matrix_to_axis_angle(R), rv, atol=1e-12)
 
 
+def test_rotation_angle_is_exact_near_zero_and_pi():
+    # arccos of the trace would give ~1e-8 rad of rounding noise here, or 0 for the 1e-10 rotation
+    R = se3.axis_angle_to_matrix(np.array([[1e-10, 0, 0], [0, 2e-9, 0], [0, 0, np.pi - 1e-9]]))
+    np.testing.assert_allclose(se3.rotation_angle(R), [1e-10, 2e-9, np.pi - 1e-9], rtol=1e-6, atol=0)
+    Rk = se3.T_from_xyz_rpy([0, 0, 0], [0.3, -1.1, 2.0])[:3, :3]
+    assert se3.rotation_angle(Rk @ Rk.T) < 1e-14  # rounding only
+
+
 # ---------------------------------------------------------------------------------------------------- rigidity
 def test_rigidity_and_orthonormalize():
     T = se3.T_from_xyz_rpy([1, 2, 3], [0.1, 0.2, 0.3])
