@@ -116,13 +116,17 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
              split: str = "test", limit: int | None = None, iterations: int | None = None, ablation: bool = False,
              size: str | None = None, schedule: str | None = None, rotation_deg: float | None = None,
              translation_m: float | None = None, seed: int = 0, progress: bool = True,
-             search: str | None = None, hypotheses: int | None = None) -> EvalReport:
+             search: str | None = None, hypotheses: int | None = None, state: str | Path | None = None,
+             resume: bool = False) -> EvalReport:
     """Evaluate ``method`` on the pairs of ``data`` under ``protocol``; see the module docstring.
 
     size: the protocol size (paper/small), default the checkpoint's training size, else paper; rotation_deg /
     translation_m: the calib protocol's per-axis perturbation bounds (default +-10 deg, +-0.5 m); seed: the
     protocol's test transforms; search: fine, wide or None (``calibrate.check_search`` picks the default);
     hypotheses: paths of the global stage (paper protocol; default ``calibrate.GLOBAL_HYPOTHESES``, 1 = the seed's single path).
+    state: a ``.npz`` rewritten atomically after every pair (the per-pair poses and rows, see ``save_state``);
+    resume: continue from ``state`` when it exists, skipping its pairs (it must come from the same settings, any
+    ``limit``: a longer run extends it).
     Raises InputError for bad inputs (before any pair is run).
     """
     from tqdm import tqdm
@@ -185,8 +189,16 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
     rows: list[dict] = []
     per_variant: dict[str, dict[str, list]] = {name: {"pred": [], "after": []} for name, _ in variants}
     gts, inits, stage_ends = [], [], []
+    fingerprint = dict(data=str(root), method=method, protocol=protocol, split=split, size=size, search=search,
+                       hypotheses=hypotheses, iterations=iterations, ablation=ablation, seed=seed,
+                       checkpoint=None if ckpt is None else file_digest(ckpt),
+                       schedule=None if sched is None else sched.to_dict(), protocol_config=cfg.to_dict())
+    start, seconds_before = 0, 0.0
+    if resume and state is not None and Path(state).is_file():
+        start, seconds_before, stage_ends = load_state(state, fingerprint, n, rows, per_variant, gts, inits)
     t_run = time.perf_counter()
-    for i in tqdm(range(n), desc="eval", unit="pair", file=sys.stderr, disable=not progress):
+    for i in tqdm(range(start, n), desc="eval", unit="pair", file=sys.stderr, disable=not progress,
+                  initial=start, total=n):
         item = dataset[i]
         T_cloud_lidar = item["T_cloud_lidar"].numpy()
         T_gt_cloud = item["T_cam_cloud"].numpy()
@@ -232,6 +244,9 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
                          "init_rte_m": float(rte_m(np.eye(4), T_gt_cloud)),
                          "init_rre_geodesic_deg": float(rre_geodesic_deg(np.eye(4), T_gt_cloud)),
                          **info, "failed": failed, "seconds": time.perf_counter() - t0})
+        if state is not None:
+            save_state(state, fingerprint, rows, per_variant, gts, stage_ends,
+                       seconds_before + time.perf_counter() - t_run)
     T_gt = np.stack(gts)
     summaries: dict[str, dict] = {"start": {**summarize(np.stack(inits), T_gt), "per_iteration": []}}
     for name, _ in variants:
@@ -248,8 +263,67 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
                 "seed": seed, "num_points": cfg.num_points, "crop": list(cfg.crop), "resize": cfg.resize,
                 "calib_rotation_deg": cfg.calib_rotation_deg if has_init else None,
                 "calib_translation_m": cfg.calib_translation_m if has_init else None,
-                "seconds": time.perf_counter() - t_run}
+                "resumed_pairs": start, "seconds": seconds_before + time.perf_counter() - t_run}
     return EvalReport(settings, summaries, rows)
+
+
+# ---------------------------------------------------------------------------------------------------- run state
+STATE_FORMAT = "calib_app.eval-state/1"
+
+
+def file_digest(path: str | Path) -> str:
+    """sha256 of a file's bytes: a checkpoint replaced under the same name makes a saved state stale."""
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def save_state(path: str | Path, fingerprint: dict, rows: list[dict], per_variant: dict[str, dict[str, list]],
+               gts: list[np.ndarray], stage_ends: list[int], seconds: float) -> Path:
+    """Write the pairs done so far atomically: ``T_gt`` (B, 4, 4), per variant ``pred/<name>`` (B, 4, 4) and
+    ``after/<name>`` (B, K, 4, 4) in the protocol's cloud frame, the CSV rows and the settings as JSON strings.
+    Plain arrays only, so ``np.load(allow_pickle=False)`` reads it back."""
+    from calib_app.io.atomic import atomic_path
+
+    arrays = {"format": np.array(STATE_FORMAT), "fingerprint": np.array(json.dumps(fingerprint, sort_keys=True)),
+              "rows": np.array(json.dumps(rows)), "T_gt": np.stack(gts), "stage_ends": np.asarray(stage_ends, int),
+              "seconds": np.array(seconds)}
+    for name, v in per_variant.items():
+        arrays[f"pred/{name}"] = np.stack(v["pred"])
+        arrays[f"after/{name}"] = np.stack(v["after"])
+    with atomic_path(path, suffix=".npz") as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+    return Path(path)
+
+
+def load_state(path: str | Path, fingerprint: dict, n: int, rows: list[dict], per_variant: dict[str, dict[str, list]],
+               gts: list[np.ndarray], inits: list[np.ndarray]) -> tuple[int, float, list[int]]:
+    """Fill rows, per_variant, gts and inits from a saved state (its first ``n`` pairs) and return (pairs done,
+    seconds spent, stage_ends). InputError when the file is not a state or was saved with other settings."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if str(z["format"]) != STATE_FORMAT:
+                raise ValueError(f"format {str(z['format'])!r}")
+            saved = json.loads(str(z["fingerprint"]))
+            data = {k: z[k] for k in z.files}
+    except (OSError, ValueError, KeyError) as e:
+        raise InputError(path, f"not an eval state file ({e}); delete it or drop --resume") from None
+    current = json.loads(json.dumps(fingerprint, sort_keys=True))  # the same JSON round trip as the saved one
+    if saved != current:
+        differ = sorted(k for k in set(saved) | set(current) if saved.get(k) != current.get(k))
+        raise InputError(path, f"saved by an eval with other settings ({', '.join(differ)} differ); "
+                               "delete it or drop --resume")
+    k = min(len(data["T_gt"]), n)
+    n_variants = len(per_variant)
+    rows.extend(json.loads(str(data["rows"]))[:k * n_variants])
+    for name, v in per_variant.items():
+        v["pred"].extend(data[f"pred/{name}"][:k])
+        v["after"].extend(data[f"after/{name}"][:k])
+    gts.extend(data["T_gt"][:k])
+    inits.extend(np.eye(4) for _ in range(k))
+    seconds = float(data["seconds"]) * k / len(data["T_gt"])  # the share of the saved time these k pairs took
+    return k, seconds, [int(e) for e in data["stage_ends"]]
 
 
 # --------------------------------------------------------------------------------------------------------- output

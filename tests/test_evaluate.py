@@ -68,7 +68,93 @@ def test_eval_calib_protocol_prints_metrics_and_writes_json_and_csv(toy, tmp_pat
     # the CSV's errors are the ones the summary was computed from
     assert np.isclose(np.median([float(r["rre_geodesic_deg"]) for r in rows]), result["rre_geodesic_deg_median"])
     assert np.isclose(np.median([float(r["init_rte_m"]) for r in rows]) * 100, start["rte_cm_median"])
-    assert sorted(p.name for p in out.parent.iterdir()) == ["eval.csv", "eval.json"]
+    assert sorted(p.name for p in out.parent.iterdir()) == ["eval.csv", "eval.json", "eval.state.npz"]
+    with np.load(out.with_suffix(".state.npz"), allow_pickle=False) as z:  # the per-pair poses, plain arrays
+        assert z["pred/result"].shape == (3, 4, 4) and z["after/result"].shape == (3, 2, 4, 4)
+
+
+# ------------------------------------------------------------------------------------------------------- resume
+def _edge_argv(toy: Path, out: Path, limit: int, *extra: str) -> list[str]:
+    return ["eval", "--data", str(toy), "--split", "all", "--protocol", "calib", "--method", "edge", "--limit",
+            str(limit), "--iterations", "2", "--rotation-deg", "2", "--translation-m", "0.1", "--json", str(out),
+            "--no-progress", *extra]
+
+
+def _count_calls(monkeypatch, fail_at: int | None = None) -> list[int]:
+    """Wrap calibrate_frame to count the pairs it runs; raise KeyboardInterrupt (a user's Ctrl-C) on call fail_at."""
+    import calib_app.calibrate as cal
+
+    real, calls = cal.calibrate_frame, []
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        if fail_at is not None and len(calls) == fail_at:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(cal, "calibrate_frame", counted)
+    return calls
+
+
+def test_eval_resume_after_an_interrupt_runs_only_the_missing_pairs(toy, tmp_path, capsys, monkeypatch):
+    fresh = tmp_path / "fresh" / "eval.json"
+    assert main(_edge_argv(toy, fresh, 3)) == 0
+    out = tmp_path / "cut" / "eval.json"
+    with monkeypatch.context() as m:
+        _count_calls(m, fail_at=3)
+        assert main(_edge_argv(toy, out, 3)) == 130  # interrupted in the third pair: two saved, no report
+    assert not out.exists() and out.with_suffix(".state.npz").is_file()
+    capsys.readouterr()
+    calls = _count_calls(monkeypatch)
+    assert main(_edge_argv(toy, out, 3, "--resume")) == 0
+    assert len(calls) == 1  # only the third pair ran again
+    res, ref = json.loads(out.read_text()), json.loads(fresh.read_text())
+    assert res["settings"]["resumed_pairs"] == 2 and res["settings"]["pairs"] == 3
+    for key in ("rr", "rte_cm_median", "rre_geodesic_deg_median", "rte_cm_max"):
+        assert np.isclose(res["summaries"]["result"][key], ref["summaries"]["result"][key]), key
+    assert res["summaries"]["result"]["per_iteration"] == ref["summaries"]["result"]["per_iteration"]
+    rows, ref_rows = _csv(out.with_suffix(".csv")), _csv(fresh.with_suffix(".csv"))
+    assert [r["frame"] for r in rows] == [r["frame"] for r in ref_rows]
+    assert np.allclose([float(r["rte_m"]) for r in rows], [float(r["rte_m"]) for r in ref_rows])
+
+
+def test_eval_resume_extends_a_finished_run_to_a_larger_limit(toy, tmp_path, monkeypatch):
+    out = tmp_path / "eval.json"
+    assert main(_edge_argv(toy, out, 2)) == 0
+    calls = _count_calls(monkeypatch)
+    assert main(_edge_argv(toy, out, 4, "--resume")) == 0
+    assert len(calls) == 2
+    assert len(_csv(out.with_suffix(".csv"))) == 4 and json.loads(out.read_text())["settings"]["resumed_pairs"] == 2
+
+
+def test_eval_without_resume_starts_afresh_and_says_so(toy, tmp_path, capsys, monkeypatch):
+    out = tmp_path / "eval.json"
+    assert main(_edge_argv(toy, out, 1)) == 0
+    capsys.readouterr()
+    calls = _count_calls(monkeypatch)
+    assert main(_edge_argv(toy, out, 1)) == 0
+    assert len(calls) == 1 and "starting afresh" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("case", ["other settings", "not a state", "no outputs"])
+def test_eval_resume_refuses_what_it_cannot_continue(toy, tmp_path, capsys, case):
+    out = tmp_path / "eval.json"
+    state = out.with_suffix(".state.npz")
+    if case == "other settings":
+        assert main(_edge_argv(toy, out, 1)) == 0
+        argv, problem = _edge_argv(toy, out, 2, "--resume", "--seed", "5"), "other settings (protocol_config, seed"
+    elif case == "not a state":
+        state.write_bytes(b"not a zip")
+        argv, problem = _edge_argv(toy, out, 2, "--resume"), "not an eval state file"
+    else:
+        argv = [a for a in _edge_argv(toy, out, 2, "--resume") if a not in ("--json", str(out))]
+        problem = "--resume needs --json or --csv"
+    before = state.read_bytes() if state.exists() else None
+    capsys.readouterr()
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and problem in err, err
+    assert (state.read_bytes() if state.exists() else None) == before  # the saved work is untouched
 
 
 @pytest.mark.slow

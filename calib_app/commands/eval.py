@@ -8,7 +8,9 @@ HELP = 'Evaluate registration or calibration accuracy on a dataset.'
 DESCRIPTION = '''RR, RTE, RRE (mean +- std over the successes, 5 m / 10 deg), geodesic RRE, medians over all pairs,
 the errors after iterations 1, 3, 5, 7, 9 (the seed's Table 3) and, with --ablation, the rows baseline, +ZOIF, +W2d,
 +W3d. The paper protocol runs global retrieval from the protocol's start; calib runs fine retrieval around the
-perturbed extrinsic. A per-pair CSV goes to --csv, or beside --json (same name, .csv). Bad input: exit 2.
+perturbed extrinsic. A per-pair CSV goes to --csv, or beside --json (same name, .csv). Beside them a state file
+(same name, .state.npz: the per-pair poses) is rewritten after every pair; --resume continues an interrupted run
+from it, or extends a finished one to a larger --limit. Bad input: exit 2.
 
 example (a synthetic set from `calib-app synth`, training-free scorer, calibration protocol):
   calib-app eval --data synth_set --split all --protocol calib --method edge --json eval.json'''
@@ -37,6 +39,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--ablation', action='store_true', help='also report baseline, +ZOIF, +W2d, +W3d')
     p.add_argument('--json', help='write the metrics as JSON here')
     p.add_argument('--csv', help='write the per-pair CSV here (default: beside --json)')
+    p.add_argument('--resume', action='store_true',
+                   help='continue from the .state.npz beside --json/--csv (same settings; a larger --limit extends it)')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
 
 
@@ -54,12 +58,17 @@ def run(args: argparse.Namespace) -> int:
         csv_path = json_path.with_suffix('.csv')
     if json_path is not None and csv_path is not None and Path(json_path).resolve() == Path(csv_path).resolve():
         raise InputError(csv_path, '--csv and --json must differ')
+    state = None if csv_path is None else Path(csv_path).with_suffix('.state.npz')
+    if args.resume and state is None:
+        raise InputError(None, '--resume needs --json or --csv: the run state is kept beside them')
+    if state is not None and state.is_file() and not args.resume:
+        print(f'calib-app eval: note: starting afresh; {state} (an earlier run) will be replaced (--resume '
+              'continues it)', file=sys.stderr)
     report = evaluate(args.data, method=args.method, checkpoint=args.checkpoint, protocol=args.protocol,
                       split=args.split, limit=args.limit, iterations=args.iterations, ablation=args.ablation,
                       size=args.size, schedule=args.schedule, rotation_deg=args.rotation_deg,
                       translation_m=args.translation_m, seed=args.seed, progress=not args.no_progress,
-                      search=args.search,
-                      hypotheses=args.hypotheses)
+                      search=args.search, hypotheses=args.hypotheses, state=state, resume=args.resume)
     print(format_report(report))
     for p in write_outputs(report, json_path, csv_path):
         print(f'wrote {p}')
