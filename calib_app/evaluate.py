@@ -37,9 +37,9 @@ ABLATION = (("baseline", dict(zoif=False, use_w2d=False, use_w3d=False)),
             ("+ZOIF", dict(zoif=True, use_w2d=False, use_w3d=False)),
             ("+W2d", dict(zoif=True, use_w2d=True, use_w3d=False)),
             ("+W3d", dict(zoif=True, use_w2d=True, use_w3d=True)))
-CSV_FIELDS = ("variant", "method", "index", "sequence", "frame", "camera", "success", "rte_m", "rre_deg", "rre_geodesic_deg",
-              "roll_deg", "pitch_deg", "yaw_deg", "x_m", "y_m", "z_m", "init_rte_m", "init_rre_geodesic_deg",
-              "score", "start_score", "reverted", "failed", "iterations", "seconds")
+CSV_FIELDS = ("variant", "method", "index", "sequence", "frame", "camera", "success", "rte_m", "rre_deg",
+              "rre_geodesic_deg", "roll_deg", "pitch_deg", "yaw_deg", "x_m", "y_m", "z_m", "init_rte_m",
+              "init_rre_geodesic_deg", "score", "start_score", "reverted", "failed", "iterations", "seconds")
 
 
 @dataclass
@@ -123,7 +123,8 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
     size: the protocol size (paper/small), default the checkpoint's training size, else paper; rotation_deg /
     translation_m: the calib protocol's per-axis perturbation bounds (default +-10 deg, +-0.5 m); seed: the
     protocol's test transforms; search: fine, wide or None (``calibrate.check_search`` picks the default);
-    hypotheses: paths of the global stage (paper protocol; default ``calibrate.GLOBAL_HYPOTHESES``, 1 = the seed's single path).
+    hypotheses: paths of the global stage (paper protocol; default ``calibrate.GLOBAL_HYPOTHESES``, 1 = the seed's
+    single path).
     state: a ``.npz`` rewritten atomically after every pair (the per-pair poses and rows, see ``save_state``);
     resume: continue from ``state`` when it exists, skipping its pairs (it must come from the same settings, any
     ``limit``: a longer run extends it).
@@ -257,8 +258,8 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
                            "failed": int(sum(r["failed"] for r in rows if r["variant"] == name))}
     settings = {"data": str(root), "protocol": protocol, "split": split, "size": size, "pairs": n, "search": search,
                 "hypotheses": hypotheses if not has_init else 1,
-                "method": method, "methods": sorted({r["method"] for r in rows if r["method"]}), "stages": [{"scorer": s.scorer, "role": s.role, "schedule": s.schedule.name}
-                                             for s in stages],
+                "method": method, "methods": sorted({r["method"] for r in rows if r["method"]}),
+                "stages": [{"scorer": s.scorer, "role": s.role, "schedule": s.schedule.name} for s in stages],
                 "checkpoint": None if ckpt is None else str(ckpt), "iterations": iterations, "ablation": ablation,
                 "seed": seed, "num_points": cfg.num_points, "crop": list(cfg.crop), "resize": cfg.resize,
                 "calib_rotation_deg": cfg.calib_rotation_deg if has_init else None,
