@@ -96,7 +96,7 @@ def test_expected_distance_known_value_and_gradient():
     s = torch.tensor([[0.0, math.log(3.0)], [0.0, 0.0]], dtype=torch.float64, requires_grad=True)
     d = torch.tensor([[2.0, 4.0], [1.0, 5.0]], dtype=torch.float64)
     out = expected_distance(s, d)
-    assert float(out) == pytest.approx((0.25 * 2 + 0.75 * 4 + 0.5 * 1 + 0.5 * 5) / 2, rel=1e-12)
+    assert float(out.detach()) == pytest.approx((0.25 * 2 + 0.75 * 4 + 0.5 * 1 + 0.5 * 5) / 2, rel=1e-12)
     out.backward()
     # d/ds_i = p_i (d_i - E[d]) / B: raising the nearer candidate's score lowers the loss
     assert float(s.grad[0, 0]) == pytest.approx(0.25 * (2 - 3.5) / 2, rel=1e-12)
