@@ -71,6 +71,7 @@ def test_stage2_distances_and_the_expected_distance_term(toy):
     model = MaFreeI2P(cfg.model)
     plain = stage2_losses(model, model.similarity, batch, cfg, np.random.default_rng(1))
     both = stage2_losses(model, model.similarity, batch, cfg.replace(fs_expected_weight=0.5), np.random.default_rng(1))
+    plain, both = ({k: float(v.detach()) for k, v in losses.items()} for losses in (plain, both))  # values only
     assert float(plain["loss"]) == pytest.approx(float(plain["similarity_ce"]))
     assert float(both["loss"]) == pytest.approx(float(both["similarity_ce"]) + 0.5 * float(both["expected_distance"]),
                                                 rel=1e-6)
@@ -117,7 +118,8 @@ def test_end_to_end_stage2_trains_the_backbone_through_the_cost_volume(toy):
         opt.step()
         after = stage2_losses(model, model.similarity, batch, cfg, np.random.default_rng(1))
         moved = [n for n, p in model.named_parameters() if n in backbone and not torch.equal(p.detach(), backbone[n])]
-        return opt, before, after, reached, moved
+        values = [{k: float(v.detach()) for k, v in losses.items()} for losses in (before, after)]
+        return opt, *values, reached, moved
 
     e2e = tiny_cfg(fs_train_backbone=True, fs_stage1_weight=0.1, fs_backbone_lr_scale=0.5)
     opt, before, after, reached, moved = step(e2e)
