@@ -284,7 +284,7 @@ def save_state(path: str | Path, fingerprint: dict, rows: list[dict], per_varian
     """Write the pairs done so far atomically: ``T_gt`` (B, 4, 4), per variant ``pred/<name>`` (B, 4, 4) and
     ``after/<name>`` (B, K, 4, 4) in the protocol's cloud frame, the CSV rows and the settings as JSON strings.
     Plain arrays only, so ``np.load(allow_pickle=False)`` reads it back."""
-    from calib_app.io.atomic import atomic_path
+    from calib_app.io.atomic import atomic_write_bytes
 
     arrays = {"format": np.array(STATE_FORMAT), "fingerprint": np.array(json.dumps(fingerprint, sort_keys=True)),
               "rows": np.array(json.dumps(rows)), "T_gt": np.stack(gts), "stage_ends": np.asarray(stage_ends, int),
@@ -292,10 +292,9 @@ def save_state(path: str | Path, fingerprint: dict, rows: list[dict], per_varian
     for name, v in per_variant.items():
         arrays[f"pred/{name}"] = np.stack(v["pred"])
         arrays[f"after/{name}"] = np.stack(v["after"])
-    with atomic_path(path, suffix=".npz") as tmp:
-        with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
-    return Path(path)
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return atomic_write_bytes(path, buf.getvalue())
 
 
 def load_state(path: str | Path, fingerprint: dict, n: int, rows: list[dict], per_variant: dict[str, dict[str, list]],
