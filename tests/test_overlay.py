@@ -15,7 +15,7 @@ from calib_app.io.images import read_image
 from calib_app.io.intrinsics import read_intrinsics
 from calib_app.io.kitti import read_kitti_calib
 from calib_app.overlay import draw_overlay, point_colors, project_cloud
-from kitti_data import KITTI_FRAME_IDS, kitti_frame_paths
+from kitti_data import KITTI_FRAME_IDS, kitti_frame_paths, write_raw_calib
 
 K = np.array([[500.0, 0.0, 319.5], [0.0, 500.0, 239.5], [0.0, 0.0, 1.0]])
 CAM = PinholeCamera(640, 480, K)
@@ -186,3 +186,20 @@ def test_overlay_command_on_kitti_frame(kitti_frame, tmp_path, capsys):
     # The labelled pedestrian (2D box 712..810 x 143..308) is covered by dots.
     box = (drawn[143:308, 712:811] != image[143:308, 712:811]).any(axis=2)
     assert box.mean() > 0.3
+
+
+def test_overlay_command_with_kitti_raw_calib_files(kitti_frame, tmp_path, capsys):
+    """A raw recording's two calib files (made from the frame's numbers) draw the same overlay as its object file."""
+    h, w = read_image(kitti_frame.image).shape[:2]
+    folder = write_raw_calib(tmp_path / "2011_09_26", kitti_frame.calib.read_text(), size=(w, h))
+    args = ["overlay", "--cloud", str(kitti_frame.cloud), "--image", str(kitti_frame.image)]
+    assert main(args + ["--intrinsics", str(folder / "calib_cam_to_cam.txt"), "--extrinsic",
+                        str(folder / "calib_velo_to_cam.txt"), "--out", str(tmp_path / "raw.png")]) == 0
+    assert main(args + ["--intrinsics", str(kitti_frame.calib), "--extrinsic", str(kitti_frame.calib),
+                        "--out", str(tmp_path / "object.png")]) == 0
+    assert np.array_equal(read_image(tmp_path / "raw.png"), read_image(tmp_path / "object.png"))
+    (folder / "calib_cam_to_cam.txt").unlink()
+    assert main(args + ["--intrinsics", str(kitti_frame.calib), "--extrinsic", str(folder / "calib_velo_to_cam.txt"),
+                        "--out", str(tmp_path / "no.png")]) == 2
+    assert "needs calib_cam_to_cam.txt beside it" in capsys.readouterr().err
+    assert not (tmp_path / "no.png").exists()

@@ -3,7 +3,8 @@
 - our calibration YAML (its ``T_cam_lidar``; a YAML holding only ``T_cam_lidar`` or ``T_lidar_cam`` also works);
 - a plain text file with a 3x4 or 4x4 matrix (rows on lines, numbers split by spaces or commas, ``#`` comments,
   brackets ignored); it must be T_cam_lidar (LiDAR points -> camera frame);
-- a KITTI calib file (object or odometry layout): camera 2's T_cam_lidar, baseline offset included.
+- a KITTI calib file (object or odometry layout): camera 2's T_cam_lidar, baseline offset included;
+- either calib file of a KITTI raw recording (the other one read from the same folder): rectified camera 2's.
 
 Matrices must be rigid to ``RIGID_TOL`` (text rounding noise); the rotation is then re-orthonormalised.
 """
@@ -20,7 +21,7 @@ import yaml
 from calib_app.errors import InputError
 from calib_app.io.text import read_text_file
 from calib_app.geometry.se3 import invert, orthonormalize
-from calib_app.io.kitti import is_kitti_calib_text, read_kitti_calib
+from calib_app.io.kitti import is_kitti_calib_text, kitti_raw_kind, read_kitti_calib, read_kitti_raw
 
 RIGID_TOL = 1e-4  # a rotation printed with 5 significant digits is orthonormal to ~1e-5
 
@@ -51,7 +52,9 @@ def read_extrinsic(path: str | Path) -> np.ndarray:
     """Read T_cam_lidar (4, 4) float64 from a calibration YAML, a 3x4/4x4 text matrix or a KITTI calib file."""
     path = Path(path)
     text = read_text_file(path, "a calibration YAML, a 3x4/4x4 matrix or KITTI calib")
-    if is_kitti_calib_text(text):
+    if kitti_raw_kind(text) is not None:
+        T = read_kitti_raw(path, camera=2).T_cam_lidar
+    elif is_kitti_calib_text(text):
         T = read_kitti_calib(path, camera=2).T_cam_lidar
     else:
         numbers = _parse_matrix_text(text)

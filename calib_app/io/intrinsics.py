@@ -6,7 +6,8 @@
 - OpenCV FileStorage YAML (``%YAML:1.0``, ``!!opencv-matrix``): camera_matrix, distortion_coefficients,
   image_width, image_height (read with cv2.FileStorage);
 - KITTI calib files (either layout; camera 2 unless told): rectified, undistorted; they hold no image size, so
-  ``image_size`` must be given (the CLI passes the image's size).
+  ``image_size`` must be given (the CLI passes the image's size);
+- a KITTI raw recording's ``calib_cam_to_cam.txt``: rectified camera 2 (``P_rect_02``, size ``S_rect_02``).
 
 Distortion models: none, plumb_bob (k1, k2, p1, p2[, k3]), equidistant (k1..k4). rational_polynomial is accepted only
 when k4..k6 are zero (then it is plumb_bob); otherwise it is rejected.
@@ -23,7 +24,8 @@ import yaml
 from calib_app.errors import InputError
 from calib_app.io.text import read_text_file
 from calib_app.geometry.camera import PinholeCamera
-from calib_app.io.kitti import is_kitti_calib_text, read_kitti_calib
+from calib_app.io.kitti import (RAW_CAM_TO_CAM, RAW_VELO_TO_CAM, is_kitti_calib_text, kitti_raw_kind,
+                                read_kitti_calib, read_kitti_raw, raw_unrectified_size)
 
 MODEL_ALIASES = {"": "none", "none": "none", "plumb_bob": "plumb_bob", "radtan": "plumb_bob",
                  "radial-tangential": "plumb_bob", "equidistant": "equidistant", "fisheye": "equidistant",
@@ -40,6 +42,11 @@ def read_intrinsics(path: str | Path, image_size: tuple[int, int] | None = None,
     text = read_text_file(path, "a camera_info YAML, OpenCV YAML or KITTI calib")
     if text.lstrip().startswith("%YAML") or "!!opencv-matrix" in text:
         return _read_opencv(path, image_size)
+    raw = kitti_raw_kind(text)
+    if raw == "velo_to_cam":
+        raise InputError(path, f"a KITTI raw {RAW_VELO_TO_CAM} holds no intrinsics: pass {RAW_CAM_TO_CAM}")
+    if raw == "cam_to_cam":
+        return _read_kitti_raw(path, image_size, camera)
     if is_kitti_calib_text(text):
         if image_size is None:
             raise InputError(path, "KITTI calib files hold no image size; pass the image (its size is used)")
@@ -68,6 +75,18 @@ def check_image_matches(camera: PinholeCamera, image: np.ndarray, image_path: st
     if (w, h) != camera.size:
         raise InputError(image_path, f"image is {w}x{h} but the intrinsics {intrinsics_path} are for "
                                      f"{camera.width}x{camera.height}")
+
+
+def _read_kitti_raw(path: Path, image_size: tuple[int, int] | None, camera: int) -> PinholeCamera:
+    """Rectified camera ``camera`` of a raw recording's calib_cam_to_cam.txt, at its S_rect size."""
+    calib = read_kitti_raw(path, camera, need_extrinsic=False)
+    if image_size is not None and tuple(image_size) != calib.size:
+        if tuple(image_size) == raw_unrectified_size(path, camera):
+            w, h = image_size
+            raise InputError(path, f"the image is {w}x{h}, the unrectified size of camera {camera} (S_0{camera}); "
+                                   f"this file's camera is the rectified one ({calib.size[0]}x{calib.size[1]}): "
+                                   f"use the rectified images (image_0{camera}/data of the synced+rectified download)")
+    return _make_camera(path, calib.size[0], calib.size[1], calib.K, "none", [])
 
 
 # ----------------------------------------------------------------------------------------------------------- helpers

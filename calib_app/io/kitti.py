@@ -9,6 +9,12 @@ KITTI images are rectified, so every camera is an undistorted pinhole ``K = P_i[
     object:    T_cami_velo = [I | t_i] @ R0_rect @ Tr_velo_to_cam
     odometry:  T_cami_velo = [I | t_i] @ Tr
 and ``P_i @ T_rect0_velo @ p = K @ (T_cami_velo @ p)[:3]``: projecting with (K, T_cam_lidar) gives KITTI's pixels.
+
+Raw recordings (``2011_09_26/``) split the same numbers over two files in the date folder:
+``calib_cam_to_cam.txt`` (per camera ``S_0i``, ``K_0i``, ``D_0i``, ``R_0i``, ``T_0i``, ``S_rect_0i``, ``R_rect_0i``,
+``P_rect_0i``) and ``calib_velo_to_cam.txt`` (``R``, ``T``: velodyne -> unrectified camera 0). The devkit projects
+with ``P_rect_0i @ R_rect_00 @ [R | T]``, so ``P_rect_0i`` plays P_i and ``R_rect_00`` R0_rect; the rectified size
+is ``S_rect_0i``. Given either file, ``read_kitti_raw`` reads its sibling from the same folder.
 """
 
 from __future__ import annotations
@@ -25,6 +31,9 @@ from calib_app.geometry.se3 import rigidity_error
 from calib_app.io.atomic import atomic_write_text
 
 P_KEYS = ("P0", "P1", "P2", "P3")
+RAW_CAM_TO_CAM = "calib_cam_to_cam.txt"
+RAW_VELO_TO_CAM = "calib_velo_to_cam.txt"
+RAW_TEXT_KEYS = ("calib_time",)  # the raw files' one line that is not numbers
 RIGID_TOL = 1e-4  # KITTI prints 7 significant digits; its rotations are orthonormal to ~1e-6
 
 
@@ -40,13 +49,14 @@ class KittiCalib:
     """
 
     path: str
-    layout: str  # "object" or "odometry"
+    layout: str  # "object", "odometry" or "raw"
     camera: int
     P: dict[str, np.ndarray]
     K: np.ndarray
     T_cam_lidar: np.ndarray
     T_rect0_lidar: np.ndarray
     R0_rect: np.ndarray = field(default_factory=lambda: np.eye(3))
+    size: tuple[int, int] | None = None  # (width, height) of the rectified images (raw layout: S_rect_0i)
 
     def pinhole(self, width: int, height: int) -> PinholeCamera:
         """The (undistorted) camera for an image of ``width`` x ``height`` pixels (KITTI calib files hold no size)."""
@@ -59,13 +69,34 @@ def is_kitti_calib_text(text: str) -> bool:
     return bool(keys & set(P_KEYS)) and bool(keys & {"Tr", "Tr_velo_to_cam", "Tr_velo_cam"})
 
 
-def parse_kitti_calib_text(text: str, path: str | Path = "calib") -> dict[str, np.ndarray]:
-    """``KEY: floats`` lines -> {KEY: (n,) float64}. Blank lines are skipped; anything else is an InputError."""
+def kitti_raw_kind(text: str) -> str | None:
+    """``"cam_to_cam"`` or ``"velo_to_cam"`` when ``text`` looks like one of a raw recording's calib files, else None."""
+    counts = {}
+    for line in text.splitlines():
+        key, sep, rest = line.partition(":")
+        if sep:
+            try:
+                counts[key.strip()] = len([float(x) for x in rest.split()])
+            except ValueError:
+                counts[key.strip()] = -1  # not numbers (a date, a YAML list)
+    if counts.get("R_rect_00") == 9 and any(counts.get(f"P_rect_0{i}") == 12 for i in range(4)):
+        return "cam_to_cam"
+    if counts.get("R") == 9 and counts.get("T") == 3 and not set(counts) & set(P_KEYS):
+        return "velo_to_cam"
+    return None
+
+
+def parse_kitti_calib_text(text: str, path: str | Path = "calib",
+                           text_keys: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """``KEY: floats`` lines -> {KEY: (n,) float64}. Blank lines and ``text_keys`` (e.g. a date) are skipped;
+    anything else is an InputError."""
     out: dict[str, np.ndarray] = {}
     for i, line in enumerate(text.splitlines(), 1):
         if not line.strip():
             continue
         key, sep, rest = line.partition(":")
+        if key.strip() in text_keys:
+            continue
         if not sep:
             raise InputError(path, f"line {i} is not 'KEY: numbers': {line.strip()[:40]!r}")
         try:
@@ -121,14 +152,75 @@ def read_kitti_calib(path: str | Path, camera: int = 2) -> KittiCalib:
     key = f"P{camera}"
     if key not in P:
         raise InputError(path, f"KITTI calib file has no {key} (camera {camera})")
-    K = P[key][:, :3].copy()
+    K, offset = _camera_of(path, key, P[key])
+    return KittiCalib(str(path), layout, camera, P, K, offset @ T_rect0_lidar, T_rect0_lidar, R0)
+
+
+def _camera_of(path: str | Path, key: str, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """K (3, 3) of a rectified projection P (3, 4) and the (4, 4) offset [I | K^-1 P[:, 3]] of its camera."""
+    K = P[:, :3].copy()
     if K[0, 0] <= 0 or K[1, 1] <= 0:
         raise InputError(path, f"{key} has fx or fy <= 0 (fx={K[0, 0]:g}, fy={K[1, 1]:g})")
     if abs(K[2, 2] - 1.0) > 1e-9 or abs(K[1, 0]) > 1e-9 or abs(K[2, 0]) > 1e-9 or abs(K[2, 1]) > 1e-9:
         raise InputError(path, f"{key}[:, :3] is not an upper-triangular camera matrix with K[2, 2] = 1")
     offset = np.eye(4)
-    offset[:3, 3] = np.linalg.solve(K, P[key][:, 3])  # camera i's position seen from rectified camera 0
-    return KittiCalib(str(path), layout, camera, P, K, offset @ T_rect0_lidar, T_rect0_lidar, R0)
+    offset[:3, 3] = np.linalg.solve(K, P[:, 3])  # camera i's position seen from rectified camera 0
+    return K, offset
+
+
+def read_kitti_raw(path: str | Path, camera: int = 2, need_extrinsic: bool = True) -> KittiCalib:
+    """Read a raw recording's calibration for rectified ``camera`` (0..3) from ``path`` (either of its two files)
+    and, when ``need_extrinsic``, the sibling file in the same folder; ``T_cam_lidar`` is then
+    ``[I | K^-1 P_rect_0i[:, 3]] @ R_rect_00 @ [R | T]`` (the identity when not ``need_extrinsic``).
+
+    InputError when a file or key is missing; ``size`` is ``S_rect_0i`` (width, height).
+    """
+    path = Path(path)
+    if camera not in (0, 1, 2, 3):
+        raise ValueError(f"camera must be 0..3, got {camera!r}")
+    kind = kitti_raw_kind(read_text_file(path, "a KITTI raw calib file"))
+    if kind is None:
+        raise InputError(path, f"not a KITTI raw calib file ({RAW_CAM_TO_CAM} or {RAW_VELO_TO_CAM})")
+    folder = path.parent
+    cam_path = path if kind == "cam_to_cam" else folder / RAW_CAM_TO_CAM
+    if not cam_path.is_file():
+        raise InputError(path, f"a KITTI raw {RAW_VELO_TO_CAM} needs {RAW_CAM_TO_CAM} beside it (camera "
+                               f"{camera}'s rectification and intrinsics), not found in {folder}")
+    cams = parse_kitti_calib_text(read_text_file(cam_path, "a KITTI raw calib file"), cam_path, RAW_TEXT_KEYS)
+    key = f"P_rect_0{camera}"
+    P_rect = _matrix(cam_path, cams, key, 3, 4)
+    K, offset = _camera_of(cam_path, key, P_rect)
+    R0 = _matrix(cam_path, cams, "R_rect_00", 3, 3)
+    size_key = f"S_rect_0{camera}"
+    w, h = _matrix(cam_path, cams, size_key, 1, 2)[0]
+    if w < 1 or h < 1 or w != int(w) or h != int(h):
+        raise InputError(cam_path, f"{size_key} is not a positive image size in pixels: {w:g} x {h:g}")
+    P = {f"P{i}": _matrix(cam_path, cams, f"P_rect_0{i}", 3, 4) for i in range(4) if f"P_rect_0{i}" in cams}
+    R0_4 = np.eye(4)
+    R0_4[:3, :3] = R0
+    T_rect0_lidar = np.eye(4)
+    if need_extrinsic:
+        velo_path = path if kind == "velo_to_cam" else folder / RAW_VELO_TO_CAM
+        if not velo_path.is_file():
+            raise InputError(path, f"the LiDAR extrinsic of a KITTI raw recording is in {RAW_VELO_TO_CAM}, not found "
+                                   f"in {folder}")
+        velo = parse_kitti_calib_text(read_text_file(velo_path, "a KITTI raw calib file"), velo_path, RAW_TEXT_KEYS)
+        Tr = np.eye(4)
+        Tr[:3, :3] = _matrix(velo_path, velo, "R", 3, 3)
+        Tr[:3, 3] = _matrix(velo_path, velo, "T", 3, 1)[:, 0]
+        err = rigidity_error(Tr)
+        if err > RIGID_TOL:
+            raise InputError(velo_path, f"R is not a rotation (rigidity error {err:.2e})")
+        T_rect0_lidar = R0_4 @ Tr
+    T_cam_lidar = offset @ T_rect0_lidar if need_extrinsic else np.eye(4)
+    return KittiCalib(str(path), "raw", camera, P, K, T_cam_lidar, T_rect0_lidar, R0, (int(w), int(h)))
+
+
+def raw_unrectified_size(path: str | Path, camera: int = 2) -> tuple[int, int] | None:
+    """``S_0i`` (width, height) of a raw ``calib_cam_to_cam.txt``: the size of the unrectified images, or None."""
+    cams = parse_kitti_calib_text(read_text_file(path, "a KITTI raw calib file"), path, RAW_TEXT_KEYS)
+    s = cams.get(f"S_0{camera}")
+    return None if s is None or s.size != 2 else (int(s[0]), int(s[1]))
 
 
 def _line(key: str, M: np.ndarray) -> str:

@@ -11,6 +11,7 @@ from calib_app.geometry.se3 import T_from_xyz_rpy, invert, rigidity_error
 from calib_app.io.calibration import Calibration, write_calibration
 from calib_app.io.extrinsics import read_extrinsic
 from calib_app.io.kitti import read_kitti_calib
+from kitti_data import write_raw_calib
 
 T = T_from_xyz_rpy([0.05, -0.08, -0.27], np.radians([-90.3, 0.4, -89.6]))
 
@@ -83,3 +84,9 @@ def test_malformed_files(tmp_path, text, match):
 def test_missing_file(tmp_path):
     with pytest.raises(InputError, match="no such file"):
         read_extrinsic(tmp_path / "nope.yaml")
+
+
+def test_from_kitti_raw_recording(kitti_frame, tmp_path):
+    folder = write_raw_calib(tmp_path / "2011_09_26", kitti_frame.calib.read_text())
+    for name in ("calib_velo_to_cam.txt", "calib_cam_to_cam.txt"):
+        assert np.allclose(read_extrinsic(folder / name), read_extrinsic(kitti_frame.calib), atol=1e-9)

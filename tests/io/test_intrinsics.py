@@ -10,6 +10,7 @@ import pytest
 
 from calib_app.errors import InputError
 from calib_app.io.intrinsics import check_image_matches, read_intrinsics
+from kitti_data import write_raw_calib
 
 K = np.array([[612.3, 0.0, 318.7], [0.0, 611.9, 241.2], [0.0, 0.0, 1.0]])
 D5 = [-0.291, 0.083, 0.0011, -0.0007, -0.009]
@@ -201,3 +202,18 @@ def test_check_image_matches(tmp_path):
     check_image_matches(cam, np.zeros((480, 640, 3), np.uint8), "img.png", "cam.yaml")
     with pytest.raises(InputError, match=r"img.png: image is 320x240 but the intrinsics cam.yaml are for 640x480"):
         check_image_matches(cam, np.zeros((240, 320, 3), np.uint8), "img.png", "cam.yaml")
+
+
+def test_kitti_raw_cam_to_cam(tmp_path, kitti_frame):
+    """A raw recording's calib_cam_to_cam.txt: rectified camera 2 at S_rect_02; its velo file is refused as
+    intrinsics, and an unrectified image size gets a message that says so."""
+    folder = write_raw_calib(tmp_path / "2011_09_26", kitti_frame.calib.read_text(), size=(1224, 370))
+    cam = read_intrinsics(folder / "calib_cam_to_cam.txt")
+    assert cam.size == (1224, 370) and not cam.is_distorted
+    assert np.allclose(cam.K, read_intrinsics(kitti_frame.calib, image_size=(1224, 370)).K, atol=1e-12)
+    assert read_intrinsics(folder / "calib_cam_to_cam.txt", image_size=(1224, 370)).size == (1224, 370)
+    with pytest.raises(InputError, match="unrectified size of camera 2") as e:
+        read_intrinsics(folder / "calib_cam_to_cam.txt", image_size=(1392, 512))
+    assert str(e.value).startswith(str(folder / "calib_cam_to_cam.txt"))
+    with pytest.raises(InputError, match="holds no intrinsics: pass calib_cam_to_cam.txt"):
+        read_intrinsics(folder / "calib_velo_to_cam.txt")

@@ -1,13 +1,16 @@
-"""KITTI calib files: both layouts, camera 2's true extrinsic (P2's baseline offset included), the writer."""
+"""KITTI calib files: object, odometry and raw layouts, camera 2's true extrinsic (P2's baseline offset included),
+the writer."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from kitti_data import write_raw_calib
 
 from calib_app.errors import InputError
 from calib_app.geometry.se3 import T_from_xyz_rpy, apply, rot_x, rot_y
-from calib_app.io.kitti import format_kitti_line, read_kitti_calib, write_kitti_odometry_calib
+from calib_app.io.kitti import (format_kitti_line, kitti_raw_kind, read_kitti_calib, read_kitti_raw,
+                                write_kitti_odometry_calib)
 
 K = np.array([[721.5, 0.0, 609.6], [0.0, 721.5, 172.9], [0.0, 0.0, 1.0]])
 # Camera i of KITTI's rig sits at t_i in the rectified camera-0 frame: P_i = K [I | t_i].
@@ -151,3 +154,62 @@ def test_format_line_and_writer_validation(tmp_path):
     with pytest.raises(ValueError, match=r"\(3, 4\)"):
         write_kitti_odometry_calib(tmp_path / "x.txt", {"P0": np.eye(3)}, T)
     assert not (tmp_path / "x.txt").exists()
+
+
+# -------------------------------------------------------------------------------------------------- raw recordings
+def test_raw_recording_gives_the_object_layouts_extrinsic_from_either_file(tmp_path):
+    obj = read_kitti_calib(_write_object(tmp_path / "000000.txt"))
+    folder = write_raw_calib(tmp_path / "2011_09_26", (tmp_path / "000000.txt").read_text())
+    for name in ("calib_velo_to_cam.txt", "calib_cam_to_cam.txt"):
+        raw = read_kitti_raw(folder / name)
+        assert raw.layout == "raw" and raw.camera == 2 and raw.size == (1242, 375)
+        assert np.allclose(raw.K, K, atol=1e-12)
+        assert np.allclose(raw.T_cam_lidar, obj.T_cam_lidar, atol=1e-12)
+        assert np.allclose(raw.T_rect0_lidar, obj.T_rect0_lidar, atol=1e-12)
+    assert np.allclose(read_kitti_raw(folder / "calib_velo_to_cam.txt", camera=3).T_cam_lidar,
+                       read_kitti_calib(tmp_path / "000000.txt", camera=3).T_cam_lidar, atol=1e-12)
+
+
+def test_real_frame_through_the_raw_layout_projects_like_the_devkit(kitti_frame, tmp_path):
+    """The devkit's raw formula, P_rect_02 @ R_rect_00 @ [R | T], on the real frame's numbers."""
+    folder = write_raw_calib(tmp_path / "rec", kitti_frame.calib.read_text())
+    raw = read_kitti_raw(folder / "calib_velo_to_cam.txt")
+    cams = {ln.split(":")[0]: ln.split()[1:] for ln in (folder / "calib_cam_to_cam.txt").read_text().splitlines()}
+    velo = {ln.split(":")[0]: ln.split()[1:] for ln in (folder / "calib_velo_to_cam.txt").read_text().splitlines()}
+    R0_4 = np.eye(4)
+    R0_4[:3, :3] = np.array(cams["R_rect_00"], float).reshape(3, 3)
+    RT = np.eye(4)
+    RT[:3, :3], RT[:3, 3] = np.array(velo["R"], float).reshape(3, 3), np.array(velo["T"], float)
+    pts = np.array([[10.0, 0.5, -1.0], [30.0, -4.0, 0.5], [6.0, 2.0, -1.6]])
+    devkit = np.array(cams["P_rect_02"], float).reshape(3, 4) @ R0_4 @ RT @ np.c_[pts, np.ones(3)].T
+    p_cam = apply(raw.T_cam_lidar, pts)
+    assert np.abs((p_cam @ raw.K.T)[:, :2] / p_cam[:, 2:3] - (devkit[:2] / devkit[2]).T).max() < 1e-9
+
+
+def test_raw_recording_errors(tmp_path):
+    text = _write_object(tmp_path / "o.txt").read_text()
+    lone = write_raw_calib(tmp_path / "lone", text, cams=False)
+    with pytest.raises(InputError, match="needs calib_cam_to_cam.txt beside it") as e:
+        read_kitti_raw(lone / "calib_velo_to_cam.txt")
+    assert str(e.value).startswith(str(lone / "calib_velo_to_cam.txt"))
+    cams_only = write_raw_calib(tmp_path / "cams", text, velo=False)
+    with pytest.raises(InputError, match="calib_velo_to_cam.txt, not found"):
+        read_kitti_raw(cams_only / "calib_cam_to_cam.txt")
+    assert read_kitti_raw(cams_only / "calib_cam_to_cam.txt", need_extrinsic=False).size == (1242, 375)
+    bad = write_raw_calib(tmp_path / "bad", text)
+    (bad / "calib_cam_to_cam.txt").write_text((bad / "calib_cam_to_cam.txt").read_text().replace("P_rect_02", "Px"))
+    with pytest.raises(InputError, match="no P_rect_02"):
+        read_kitti_raw(bad / "calib_velo_to_cam.txt")
+    bent = write_raw_calib(tmp_path / "bent", text)
+    velo = (bent / "calib_velo_to_cam.txt").read_text().splitlines()
+    velo[1] = _fmt("R", 2 * np.eye(3))
+    (bent / "calib_velo_to_cam.txt").write_text("\n".join(velo) + "\n")
+    with pytest.raises(InputError, match="R is not a rotation"):
+        read_kitti_raw(bent / "calib_cam_to_cam.txt")
+
+
+def test_raw_kind_is_not_fooled_by_yaml_with_r_and_t(tmp_path):
+    assert kitti_raw_kind("R: [1, 0, 0, 0, 1, 0, 0, 0, 1]\nT: [0, 0, 0]\n") is None
+    assert kitti_raw_kind(_write_object(tmp_path / "o.txt").read_text()) is None
+    text = (write_raw_calib(tmp_path / "r", (tmp_path / "o.txt").read_text()) / "calib_velo_to_cam.txt").read_text()
+    assert kitti_raw_kind(text) == "velo_to_cam"
