@@ -315,6 +315,33 @@ def export_checkpoint(src: str | Path, dst: str | Path) -> Path:
     return Path(dst)
 
 
+def average_checkpoints(srcs: list[str | Path], dst: str | Path) -> Path:
+    """Write the element-wise mean of checkpoints' floating-point weights (a model soup: fine-tunes of one starting
+    point averaged) atomically, without optimiser state; everything else comes from the first. InputError unless
+    all share one model config and one set of weight names and shapes."""
+    if len(srcs) < 2:
+        raise ValueError("average_checkpoints needs at least two checkpoints")
+    ckpts = [read_checkpoint(p) for p in srcs]
+    first = ckpts[0]
+    for path, ck in zip(srcs[1:], ckpts[1:]):
+        if ck["model_config"] != first["model_config"]:
+            raise InputError(path, f"its model config differs from {srcs[0]}'s: weights of different networks "
+                                   "cannot be averaged")
+        shapes = {k: tuple(v.shape) for k, v in ck["model"].items()}
+        if shapes != {k: tuple(v.shape) for k, v in first["model"].items()}:
+            raise InputError(path, f"its weight names or shapes differ from {srcs[0]}'s")
+    out = dict(first, optimizer={}, model={})
+    for k, v in first["model"].items():
+        if v.is_floating_point():  # weights and BatchNorm statistics; integer counters stay the first's
+            out["model"][k] = torch.stack([ck["model"][k].double() for ck in ckpts]).mean(0).to(v.dtype)
+        else:
+            out["model"][k] = v.clone()
+    out["history"] = list(first.get("history", [])) + [{"averaged": [str(p) for p in srcs]}]
+    with atomic_path(dst) as tmp:
+        torch.save(out, tmp)
+    return Path(dst)
+
+
 def _lr_at(cfg: TrainConfig, epoch: int) -> float:
     return cfg.lr * cfg.lr_decay ** (epoch // max(1, cfg.lr_step_epochs))
 

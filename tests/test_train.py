@@ -9,8 +9,8 @@ from calib_app.errors import InputError
 from calib_app.data import make_dataset, protocol_config
 from calib_app.data.kitti import write_toy_dataset
 from calib_app.model import MaFreeI2P, ModelConfig, load_model
-from calib_app.train import (TrainConfig, collate, export_checkpoint, load_init, stage1_losses, stage2_candidates,
-                             stage2_losses, train)
+from calib_app.train import (TrainConfig, average_checkpoints, collate, export_checkpoint, load_init,
+                             save_checkpoint, stage1_losses, stage2_candidates, stage2_losses, train)
 
 TINY = ModelConfig(feat_dim=8, image_channels=(8, 8, 16, 16), point_channels=(8, 16, 16), knn=8, attn_dim=16,
                    attn_heads=2, attn_layers=1)
@@ -292,3 +292,28 @@ def test_init_stride_4_into_stride_2_and_the_stride_must_match_the_data(toy, tmp
 
 def test_stage2_step_with_the_correlation_input_lowers_ce(toy):
     assert_one_stage2_step_lowers_ce(toy, tiny_cfg(model=TINY.replace(fs_correlation=True)))
+
+
+def test_average_checkpoints_is_the_elementwise_mean_and_refuses_other_networks(tmp_path):
+    cfg = tiny_cfg()
+    paths, states = [], []
+    for seed in (0, 1, 2):
+        torch.manual_seed(seed)
+        m = MaFreeI2P(TINY)
+        states.append({k: v.clone() for k, v in m.state_dict().items()})
+        paths.append(save_checkpoint(tmp_path / f"{seed}.pt", m, cfg, None, 2, 1, 0, 10 + seed, []))
+    out = average_checkpoints(paths, tmp_path / "soup.pt")
+    ck = torch.load(out, weights_only=True)
+    assert ck["optimizer"] == {} and ck["history"][-1] == {"averaged": [str(p) for p in paths]}
+    for k, v in ck["model"].items():
+        if v.is_floating_point():
+            assert torch.allclose(v, sum(s[k] for s in states) / 3, atol=1e-6), k
+        else:
+            assert torch.equal(v, states[0][k]), k
+    soup = load_model(out).state_dict()  # loads with weights_only into the stored config
+    assert all(torch.equal(soup[k], v) for k, v in ck["model"].items())
+    other = MaFreeI2P(TINY.replace(feat_dim=16))
+    bad = save_checkpoint(tmp_path / "other.pt", other, cfg, None, 2, 1, 0, 1, [])
+    with pytest.raises(InputError, match="model config differs"):
+        average_checkpoints([paths[0], bad], tmp_path / "no.pt")
+    assert not (tmp_path / "no.pt").exists()
