@@ -70,7 +70,7 @@ def is_kitti_calib_text(text: str) -> bool:
 
 
 def kitti_raw_kind(text: str) -> str | None:
-    """``"cam_to_cam"`` or ``"velo_to_cam"`` when ``text`` looks like one of a raw recording's calib files, else None."""
+    """``"cam_to_cam"`` or ``"velo_to_cam"`` when ``text`` looks like a raw recording's calib file, else None."""
     counts = {}
     for line in text.splitlines():
         key, sep, rest = line.partition(":")
