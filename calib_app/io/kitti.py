@@ -198,6 +198,8 @@ def read_kitti_raw(path: str | Path, camera: int = 2, need_extrinsic: bool = Tru
     P = {f"P{i}": _matrix(cam_path, cams, f"P_rect_0{i}", 3, 4) for i in range(4) if f"P_rect_0{i}" in cams}
     R0_4 = np.eye(4)
     R0_4[:3, :3] = R0
+    if rigidity_error(R0_4) > RIGID_TOL:
+        raise InputError(cam_path, f"R_rect_00 is not a rotation (rigidity error {rigidity_error(R0_4):.2e})")
     T_rect0_lidar = np.eye(4)
     if need_extrinsic:
         velo_path = path if kind == "velo_to_cam" else folder / RAW_VELO_TO_CAM

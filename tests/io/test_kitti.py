@@ -206,6 +206,12 @@ def test_raw_recording_errors(tmp_path):
     (bent / "calib_velo_to_cam.txt").write_text("\n".join(velo) + "\n")
     with pytest.raises(InputError, match="R is not a rotation"):
         read_kitti_raw(bent / "calib_cam_to_cam.txt")
+    tilted = write_raw_calib(tmp_path / "tilted", text)
+    cams = (tilted / "calib_cam_to_cam.txt").read_text().splitlines()
+    cams = [_fmt("R_rect_00", 3 * np.eye(3)) if ln.startswith("R_rect_00:") else ln for ln in cams]
+    (tilted / "calib_cam_to_cam.txt").write_text("\n".join(cams) + "\n")
+    with pytest.raises(InputError, match="R_rect_00 is not a rotation"):
+        read_kitti_raw(tilted / "calib_velo_to_cam.txt")
 
 
 def test_raw_kind_is_not_fooled_by_yaml_with_r_and_t(tmp_path):
