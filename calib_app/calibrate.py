@@ -235,23 +235,34 @@ def learned_frame(frame, data, seed: int = 0):
 
 class PointsInStartFrame:
     """Backbone adapter: the engine passes LiDAR-frame points, the network gets ``T_start @ p`` (the camera frame of
-    the stage's start pose, the frame it was trained in). F3d keeps the point order, so nothing else changes."""
+    the stage's start pose, the frame it was trained in). F3d keeps the point order, so nothing else changes.
 
-    def __init__(self, features: Callable, T_start_lidar: np.ndarray):
+    ``level``: also turn the points so that their fitted ground is level (``geometry.ground.level_rotation``). The
+    network saw only clouds turned about camera y; a start guess tilted by a few degrees (a calibration ``--init``)
+    moves heights by metres at range and its features with them (README section model, learned refinement). The
+    rotation changes what the network reads, not where the engine projects the points."""
+
+    def __init__(self, features: Callable, T_start_lidar: np.ndarray, level: bool = False):
         self.features = features
         self.T = np.asarray(T_start_lidar, dtype=np.float64)
+        self.level = bool(level)
 
     def __call__(self, image, points):
         import torch
 
         T = torch.as_tensor(self.T)
-        p = (points.to(torch.float64) @ T[:3, :3].T + T[:3, 3]).to(torch.float32)  # (N, 3)
-        return self.features(image, p)
+        p = points.to(torch.float64) @ T[:3, :3].T + T[:3, 3]  # (N, 3) in the start camera frame
+        if self.level:
+            from calib_app.geometry.ground import level_rotation
+
+            p = p @ torch.as_tensor(level_rotation(p.numpy())).T
+        return self.features(image, p.to(torch.float32))
 
 
 def make_scorer(name: str, model: LearnedModel | None, T_start: np.ndarray, cost_volume: Any = None,
-                features: dict | None = None):
-    """A scorer for one stage. ``features`` (precomputed F2d/F3d/y2d/y3d) skips the network (used by ablations)."""
+                features: dict | None = None, level: bool = False):
+    """A scorer for one stage. ``features`` (precomputed F2d/F3d/y2d/y3d) skips the network (used by ablations);
+    ``level``: the network reads the start-frame points levelled (``PointsInStartFrame``; fine stages)."""
     from calib_app.retrieval.scorers import FixedFeatures, build_scorer
     from calib_app.retrieval.cost_volume import CostVolumeConfig
 
@@ -259,7 +270,8 @@ def make_scorer(name: str, model: LearnedModel | None, T_start: np.ndarray, cost
         return build_scorer(name)
     if model is None and features is None:
         raise InputError(None, f"the {name} scorer needs a model checkpoint")
-    backbone = FixedFeatures(**features) if features is not None else PointsInStartFrame(model.model.features, T_start)
+    backbone = (FixedFeatures(**features) if features is not None
+                else PointsInStartFrame(model.model.features, T_start, level=level))
     config = cost_volume or CostVolumeConfig()
     if name == "learned":
         return build_scorer("learned", backbone=backbone, similarity=model.model.similarity, config=config)
@@ -538,7 +550,7 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
             scorer, prepared = edge_state  # the same scorer and frame: edge detection already done
         else:
             scorer = (edge_scorer_for(frame) if isinstance(frame, MultiFrame)
-                      else make_scorer(stage.scorer, model, T, cost_volume, features))
+                      else make_scorer(stage.scorer, model, T, cost_volume, features, level=stage.role == "fine"))
             prepared = scorer.prepare(view)
         t_prepare = time.perf_counter() - t0
         timings["prepare_s"] += t_prepare

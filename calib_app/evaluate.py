@@ -209,7 +209,7 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
         net = _item_frame(item) if uses_features else None
         feats = None
         if ablation:
-            feats = run_backbone(PointsInStartFrame(model.model.features, T_cloud_lidar), net)
+            feats = run_backbone(PointsInStartFrame(model.model.features, T_cloud_lidar, level=has_init), net)
         gts.append(T_gt_cloud)
         inits.append(np.eye(4))
         for name, switches in variants:

@@ -182,6 +182,32 @@ def test_points_reach_the_network_in_the_start_camera_frame():
     assert seen["points"].dtype == torch.float32
 
 
+def test_fine_stages_level_the_points_the_network_reads():
+    """A start guess tilted 8 deg: with ``level`` the network reads a level ground (its height along camera y the
+    same everywhere), and the distances between points are kept; without it the ground slopes by metres."""
+    seen = {}
+
+    def features(image, points):
+        seen["points"] = points.numpy().astype(np.float64)
+        return {}
+
+    rng = np.random.default_rng(0)
+    # LiDAR frame (x forward, z up): ground 1.7 m below the sensor and a wall
+    ground = np.column_stack([rng.uniform(2, 40, 3000), rng.uniform(-15, 15, 3000), np.full(3000, -1.7)])
+    wall = np.column_stack([rng.uniform(2, 40, 2000), np.full(2000, 6.0), rng.uniform(-1.7, 4, 2000)])
+    p = torch.tensor(np.vstack([ground, wall]), dtype=torch.float32)
+    T_tilted = T_from_xyz_rpy(np.array([0.1, -0.2, 0.3]), np.radians([8.0, 0.0, 0.0])) @ T_CAM_LIDAR_AXES
+    image = torch.zeros(1, 3, 16, 16)
+    PointsInStartFrame(features, T_tilted)(image, p)
+    assert np.ptp(seen["points"][:3000, 1]) > 4.0  # 8 deg over 38 m of ground
+    PointsInStartFrame(features, T_tilted, level=True)(image, p)
+    q = seen["points"]
+    assert np.ptp(q[:3000, 1]) < 0.05
+    start = apply(T_tilted, p.numpy().astype(np.float64))
+    np.testing.assert_allclose(np.linalg.norm(q[:50] - q[50:100], axis=1),
+                               np.linalg.norm(start[:50] - start[50:100], axis=1), atol=1e-3)
+
+
 # --------------------------------------------------------------------------------------------------- end to end
 def test_fine_retrieval_recovers_a_small_perturbation(synth, truth_scorer, tmp_path, capsys):
     out = tmp_path / "new" / "dir" / "calib.yaml"  # parent folders are created

@@ -173,7 +173,7 @@ class _LiveScorer:
                 level = search_level(fine, fine.n_iterations - 1)
                 if method in FEATURE_METHODS:
                     model = learned_model()
-                    self._scorer = make_scorer(method, model, T_ref)
+                    self._scorer = make_scorer(method, model, T_ref, level=True)  # a fine-stage view
                     view = learned_frame(make_frame(scene), model.data)
                     self._prepared, self._level = self._scorer.prepare(view), level
                 else:
