@@ -23,7 +23,8 @@ Inputs per scorer (one Frame each, all in the LiDAR frame so that every stage se
     learned,   the checkpoint's protocol view: the image undistorted with cv2 (same K), resized and centre-cropped
     distance   as the network was trained (train_config.data: e.g. x0.25 and 80x256), the scan voxelised and sampled
                to ``num_points``. The network sees the points in the stage's start camera frame (``p = T_start @
-               p_lidar``, as in the ``paper``/``calib`` protocols), the engine projects the LiDAR-frame points.
+               p_lidar``, as in the ``paper``/``calib`` protocols; a fine stage also levels them on their fitted
+               ground), the engine projects the LiDAR-frame points.
 The guard: after the last stage the result is scored against its reference pose with the last stage's scorer at its
 last level; the reference is kept (and ``reverted`` set) if it scores better, so a run never ends worse, in the
 scorer's terms, than it started. The reference is the starting pose, except after a global stage: there it is the

@@ -1,4 +1,5 @@
-"""Geometry: SO(3)/SE(3) (se3), the pinhole camera (camera) and registration metrics (metrics).
+"""Geometry: SO(3)/SE(3) (se3), the pinhole camera (camera), registration metrics (metrics) and a scan's ground
+plane (ground).
 
 Frame convention: ``p_cam = T_cam_lidar @ p_lidar``; camera frame is OpenCV's (x right, y down, z forward).
 """
