@@ -256,7 +256,8 @@ class PointsInStartFrame:
         if self.level:
             from calib_app.geometry.ground import level_rotation
 
-            p = p @ torch.as_tensor(level_rotation(p.numpy())).T
+            R = level_rotation(p.detach().cpu().numpy())  # (3, 3)
+            p = p @ torch.as_tensor(R, dtype=p.dtype, device=p.device).T
         return self.features(image, p.to(torch.float32))
 
 
