@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from calib_app.geometry.se3 import axis_angle_to_matrix
+
 UP_CAMERA = np.array([0.0, -1.0, 0.0])  # up in the OpenCV camera frame (y points down)
 
 
@@ -53,14 +55,14 @@ def fit_ground(points: np.ndarray, up: np.ndarray = UP_CAMERA, max_tilt_deg: flo
 
 
 def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """R (3, 3): the smallest rotation with R @ â = b̂ (a, b not opposite)."""
+    """R (3, 3): the smallest rotation with R @ â = b̂ (a, b not opposite): about a x b by the angle between them."""
     a = np.asarray(a, dtype=np.float64) / np.linalg.norm(a)
     b = np.asarray(b, dtype=np.float64) / np.linalg.norm(b)
     v, c = np.cross(a, b), float(a @ b)
+    s = float(np.linalg.norm(v))
     if c <= -1.0 + 1e-12:
         raise ValueError("rotation_between: the vectors are opposite")
-    vx = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-    return np.eye(3) + vx + vx @ vx / (1.0 + c)
+    return np.eye(3) if s == 0.0 else axis_angle_to_matrix(v / s * np.arctan2(s, c))
 
 
 def level_rotation(points: np.ndarray, up: np.ndarray = UP_CAMERA, **fit) -> np.ndarray:
