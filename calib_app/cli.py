@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import sys
 
 from calib_app import __version__
@@ -39,6 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
+    _log_notes(args.command)
     try:
         return int(args._run(args) or 0)
     except InputError as e:
@@ -47,6 +49,18 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"calib-app {args.command}: interrupted", file=sys.stderr)
         return 130
+
+
+def _log_notes(command: str) -> None:
+    """The package's logged warnings (e.g. dropped no-return points) as one stderr line each, once per process."""
+    logger = logging.getLogger("calib_app")
+    for h in [h for h in logger.handlers if getattr(h, "calib_app_cli", False)]:
+        logger.removeHandler(h)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter(f"calib-app {command}: note: %(message)s"))
+    handler.setLevel(logging.WARNING)
+    handler.calib_app_cli = True
+    logger.addHandler(handler)
 
 
 def entry() -> None:

@@ -117,12 +117,26 @@ def test_overlay_with_valid_inputs_writes_the_png(inputs, capsys):
     assert [p.name for p in inputs["out"].parent.iterdir()] == ["overlay.png"]  # no temp file left
 
 
+def test_overlay_notes_dropped_no_return_points_in_one_line(inputs):
+    """NaN rows of an organised scan are dropped, not refused: the run succeeds and says how many, once."""
+    pts = np.fromfile(inputs["cloud"], "<f4").reshape(-1, 4)
+    pts[::10, :3] = np.nan
+    pts.tofile(inputs["cloud"])
+    r = subprocess.run([sys.executable, "-m", "calib_app", *_argv(inputs)], capture_output=True, text=True,
+                       cwd=REPO, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.strip().splitlines() == [
+        f"calib-app overlay: note: {inputs['cloud']}: dropped 50 of 500 points with no return (NaN/inf coordinates "
+        "or at the sensor origin)"]
+    assert inputs["out"].is_file()
+
+
 def _nan_cloud(p: Path) -> None:
-    p.write_bytes(np.array([[5, 0, 0, 0.1], [np.nan, 1, 1, 0.2]], "<f4").tobytes())
+    p.write_bytes(np.array([[np.nan, 0, 0, 0.1], [np.nan, 1, 1, 0.2]], "<f4").tobytes())
 
 
 def _inf_cloud(p: Path) -> None:
-    p.write_bytes(np.array([[5, 0, 0, 0.1], [1, np.inf, 1, 0.2]], "<f4").tobytes())
+    p.write_bytes(np.array([[0, 0, 0, 0.1], [1, np.inf, 1, 0.2]], "<f4").tobytes())
 
 
 def _resize_image(p: Path) -> None:
@@ -142,8 +156,8 @@ BAD_INPUTS = {
     "missing extrinsic": ("extrinsic", lambda p: p.unlink(), "no such file"),
     "truncated bin": ("cloud", lambda p: p.write_bytes(p.read_bytes()[:-6]), "size 7994 bytes is not a multiple of 16"),
     "odd-sized bin": ("cloud", lambda p: p.write_bytes(b"\0" * 21), "size 21 bytes is not a multiple of 16"),
-    "NaN points": ("cloud", _nan_cloud, "1 of 2 points have NaN/inf coordinates"),
-    "inf points": ("cloud", _inf_cloud, "1 of 2 points have NaN/inf coordinates"),
+    "NaN points": ("cloud", _nan_cloud, "no valid points: all 2 are NaN/inf or at the sensor origin"),
+    "inf points": ("cloud", _inf_cloud, "no valid points: all 2 are NaN/inf or at the sensor origin"),
     "empty cloud": ("cloud", lambda p: p.write_bytes(b""), "empty cloud"),
     "unreadable image": ("image", lambda p: p.write_bytes(b"\x89PNG broken"), "not a readable image"),
     "fx <= 0": ("intrinsics", lambda p: p.write_text(_camera_info(fx=0.0)), "fx and fy must be > 0"),

@@ -1,12 +1,16 @@
 """Point-cloud files: KITTI ``.bin``, ``.pcd``/``.ply`` (open3d, intensity kept), ``.npy``/``.npz``.
 
 Every reader returns a ``Cloud`` of finite float32 points in the LiDAR frame, or raises ``InputError`` naming the file
-(missing, truncated, non-finite, empty, unknown format). Writers are atomic.
+(missing, truncated, empty, unknown format, non-finite intensity). Points that mark a missing return are dropped with
+a logged note: NaN/inf coordinates (ROS REP 117; organised PCL clouds with ``is_dense`` false) and points exactly at
+the sensor origin (the no-return value of Ouster, Hesai and Livox drivers); left in, they would break the scan rings
+and the range jumps the edge scorer reads. Writers are atomic.
 """
 
 from __future__ import annotations
 
 import io
+import logging
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +21,7 @@ from calib_app.errors import InputError
 from calib_app.io.atomic import atomic_path, atomic_write_bytes
 
 CLOUD_SUFFIXES = (".bin", ".pcd", ".ply", ".npy", ".npz")
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, eq=False)
@@ -26,11 +31,13 @@ class Cloud:
     points: (N, 3) float32 x, y, z in the LiDAR frame (metres).
     intensity: (N,) float32 reflectance as the file stores it (KITTI: 0..1, many drivers: 0..255), or None.
     path: the file it came from ("" when built in memory).
+    dropped: how many no-return points (NaN/inf, or at the origin) the reader removed.
     """
 
     points: np.ndarray
     intensity: np.ndarray | None = None
     path: str = ""
+    dropped: int = 0
 
     def __post_init__(self) -> None:
         points = np.ascontiguousarray(self.points, dtype=np.float32)
@@ -138,18 +145,26 @@ def _split_array(path: Path, a: np.ndarray) -> tuple[np.ndarray, np.ndarray | No
 
 def _validated(path: Path, points: np.ndarray, intensity: np.ndarray | None) -> Cloud:
     points = np.asarray(points, dtype=np.float32)
-    if points.shape[0] == 0:
+    n = points.shape[0]
+    if n == 0:
         raise InputError(path, "empty cloud (0 points)")
-    bad = ~np.isfinite(points).all(axis=1)
-    if bad.any():
-        raise InputError(path, f"{int(bad.sum())} of {points.shape[0]} points have NaN/inf coordinates "
-                               f"(first at index {int(np.argmax(bad))})")
+    # no-return markers: non-finite coordinates, or exactly the sensor origin (no real return has range 0)
+    returned = np.isfinite(points).all(axis=1) & (points != 0).any(axis=1)  # (N,)
+    kept = int(returned.sum())
+    if kept == 0:
+        raise InputError(path, f"no valid points: all {n} are NaN/inf or at the sensor origin (no returns)")
     if intensity is not None:
         intensity = np.asarray(intensity, dtype=np.float32)
-        bad = ~np.isfinite(intensity)
+        bad = returned & ~np.isfinite(intensity)
         if bad.any():
-            raise InputError(path, f"{int(bad.sum())} of {points.shape[0]} intensity values are NaN/inf")
-    return Cloud(points, intensity, str(path))
+            raise InputError(path, f"{int(bad.sum())} of {n} intensity values are NaN/inf "
+                                   f"(first at point {int(np.argmax(bad))})")
+    if kept < n:
+        log.warning("%s: dropped %d of %d points with no return (NaN/inf coordinates or at the sensor origin)",
+                    path, n - kept, n)
+        points = points[returned]
+        intensity = None if intensity is None else intensity[returned]
+    return Cloud(points, intensity, str(path), dropped=n - kept)
 
 
 # ------------------------------------------------------------------------------------------------------------ writing

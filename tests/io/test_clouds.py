@@ -65,9 +65,10 @@ def _bad(tmp_path, name: str, data: bytes) -> str:
     ("odd.bin", b"\0" * 13, "size 13 bytes is not a multiple of 16"),
     ("truncated.bin", np.ones((10, 4), "<f4").tobytes()[:-4], "156 bytes is not a multiple of 16"),
     ("empty.bin", b"", "empty cloud"),
-    ("nan.bin", np.array([[1, 2, 3, 0], [np.nan, 0, 0, 0]], "<f4").tobytes(), "1 of 2 points have NaN/inf"),
-    ("inf.bin", np.array([[np.inf, 2, 3, 0]], "<f4").tobytes(), "NaN/inf"),
-    ("nan_intensity.bin", np.array([[1, 2, 3, np.nan]], "<f4").tobytes(), "intensity values are NaN/inf"),
+    ("nan.bin", np.array([[np.nan, 2, 3, 0], [np.nan, 0, 0, 0]], "<f4").tobytes(), "no valid points: all 2 are NaN"),
+    ("inf.bin", np.array([[np.inf, 2, 3, 0]], "<f4").tobytes(), "no valid points: all 1"),
+    ("origin.bin", np.zeros((3, 4), "<f4").tobytes(), "no valid points: all 3 are NaN/inf or at the sensor origin"),
+    ("nan_intensity.bin", np.array([[1, 2, 3, np.nan]], "<f4").tobytes(), "1 of 1 intensity values are NaN/inf"),
     ("garbage.pcd", b"not a pcd file\n", "no points"),
     ("garbage.ply", b"ply\nformat nonsense\n", "no points"),
     ("garbage.npy", b"\x93NUMPYgarbage", "not a readable .npy"),
@@ -89,7 +90,7 @@ def test_bad_arrays(tmp_path):
     with pytest.raises(InputError, match="empty cloud"):
         read_cloud(tmp_path / "empty.npy")
     np.save(tmp_path / "nan.npy", np.array([[0, 0, np.nan]]))
-    with pytest.raises(InputError, match="NaN/inf"):
+    with pytest.raises(InputError, match="no valid points"):
         read_cloud(tmp_path / "nan.npy")
     np.savez(tmp_path / "mismatch.npz", points=np.zeros((3, 3)), intensity=np.zeros(2))
     with pytest.raises(InputError, match="'intensity' has 2 values for 3 points"):
@@ -97,6 +98,43 @@ def test_bad_arrays(tmp_path):
     np.savez(tmp_path / "none.npz")
     with pytest.raises(InputError, match="no arrays"):
         read_cloud(tmp_path / "none.npz")
+
+
+def test_no_return_points_are_dropped_and_intensity_stays_aligned(tmp_path, caplog):
+    """An organised scan (rows = rings) marks missing returns with NaN (PCL, REP 117: also +-inf) or with the origin
+    (Ouster, Hesai); the reader drops them, keeps the order of the rest and says so once."""
+    rng = np.random.default_rng(0)
+    grid = rng.uniform(1, 30, (4, 50, 3)).astype(np.float32)  # (rings, columns, 3)
+    inten = rng.uniform(0, 1, (4, 50)).astype(np.float32)
+    grid[0, 3] = np.nan
+    grid[1, 7] = (np.inf, 0, 0)
+    grid[2, :5] = 0.0
+    grid[3, 9, 2] = -np.inf
+    inten[0, 3] = np.nan  # a missing return's intensity does not matter
+    points, inten = grid.reshape(-1, 3), inten.reshape(-1)
+    good = np.isfinite(points).all(axis=1) & (points != 0).any(axis=1)
+    assert good.sum() == 200 - 8
+    for name in ("organised.pcd", "organised.npy"):
+        path = tmp_path / name
+        if name.endswith(".npy"):
+            np.save(path, np.c_[points, inten])
+        else:
+            import open3d as o3d
+
+            pcd = o3d.t.geometry.PointCloud()
+            pcd.point["positions"] = o3d.core.Tensor(points)
+            pcd.point["intensity"] = o3d.core.Tensor(inten[:, None].copy())
+            assert o3d.t.io.write_point_cloud(str(path), pcd)
+        caplog.clear()
+        with caplog.at_level("WARNING", logger="calib_app"):
+            c = read_cloud(path)
+        assert len(c) == 192 and c.dropped == 8
+        np.testing.assert_array_equal(c.points, points[good])
+        np.testing.assert_array_equal(c.intensity, inten[good])
+        assert [r.getMessage() for r in caplog.records] == [
+            f"{path}: dropped 8 of 200 points with no return (NaN/inf coordinates or at the sensor origin)"]
+    write_cloud(tmp_path / "clean.bin", Cloud(points[good], inten[good]))
+    assert read_cloud(tmp_path / "clean.bin").dropped == 0
 
 
 def test_missing_file(tmp_path):
