@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -9,18 +10,30 @@ import numpy as np
 from calib_app.errors import InputError
 from calib_app.io.atomic import atomic_write_bytes
 
+log = logging.getLogger(__name__)
+
 
 def read_image(path: str | Path) -> np.ndarray:
-    """Read an image file -> (H, W, 3) uint8 RGB. Grey images are expanded to 3 channels, alpha is dropped."""
+    """Read an image file -> (H, W, 3) uint8 RGB. Grey images are expanded to 3 channels, alpha is dropped.
+
+    16-bit images (machine-vision cameras often store 10-12 bit data in them) are stretched so that their brightest
+    value becomes 255, with a logged note: cv2's plain 8-bit conversion would keep only the top 8 bits (a 12-bit
+    image would come out nearly black)."""
     import cv2
 
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "no such file")
     data = np.fromfile(path, dtype=np.uint8)
-    bgr = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None  # always 8-bit, 3 channels
+    bgr = cv2.imdecode(data, cv2.IMREAD_COLOR | cv2.IMREAD_ANYDEPTH) if data.size else None  # 3 channels
     if bgr is None or bgr.size == 0:
         raise InputError(path, f"not a readable image ({data.size} bytes; expected PNG or JPEG)")
+    if bgr.dtype != np.uint8:
+        if not np.issubdtype(bgr.dtype, np.integer):
+            raise InputError(path, f"{bgr.dtype} pixels are not supported; expected 8- or 16-bit integer images")
+        top = int(bgr.max())
+        log.warning("%s: %d-bit image with brightest value %d, stretched to 8 bits", path, 8 * bgr.itemsize, top)
+        bgr = np.clip(np.round(bgr.astype(np.float32) * (255.0 / max(top, 1))), 0, 255).astype(np.uint8)
     return np.ascontiguousarray(bgr[:, :, ::-1])  # (H, W, 3) RGB
 
 

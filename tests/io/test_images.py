@@ -44,6 +44,20 @@ def test_grey_and_alpha_become_rgb(tmp_path):
     assert tuple(read_image(tmp_path / "a.png")[0, 0]) == (0, 0, 200)
 
 
+def test_16_bit_images_are_stretched_to_8_bits(tmp_path, rgb, caplog):
+    """12-bit data in a 16-bit PNG (grey and colour) comes back at full 8-bit contrast, not cv2's top byte."""
+    twelve = rgb.astype(np.uint16) * 16  # (37, 53, 3) 0..4080
+    cv2.imwrite(str(tmp_path / "c16.png"), np.ascontiguousarray(twelve[:, :, ::-1]))
+    cv2.imwrite(str(tmp_path / "g16.png"), twelve[:, :, 1])
+    with caplog.at_level("WARNING", logger="calib_app"):
+        c = read_image(tmp_path / "c16.png")
+        g = read_image(tmp_path / "g16.png")
+    assert c.dtype == np.uint8 and np.abs(c.astype(int) - rgb).max() <= 1  # 255 / max: the same picture
+    assert g.shape == (37, 53, 3) and np.abs(g[..., 0].astype(int) - rgb[..., 1]).max() <= 1
+    assert any("16-bit image with brightest value 4080, stretched to 8 bits" in r.getMessage() for r in caplog.records)
+    assert cv2.imread(str(tmp_path / "c16.png")).max() < 16  # what a plain 8-bit read would have given
+
+
 def test_real_kitti_image(kitti_frame):
     img = read_image(kitti_frame.image)
     assert img.dtype == np.uint8 and img.shape == (370, 1224, 3)
