@@ -45,6 +45,7 @@ import torch
 
 from calib_app.config import Config
 from calib_app.geometry.camera import PinholeCamera
+from calib_app.retrieval import native
 
 _BYTES_PER_PROJECTED = 48  # temporaries per (candidate, point) pair in the projection: ~10 float32/bool arrays
 
@@ -149,10 +150,13 @@ def cull_points(q: torch.Tensor, t_lo: np.ndarray, t_hi: np.ndarray, camera: Pin
     of the z interval and x_hi - xa z >= 0 at an end (a linear function peaks at an end); the same for y. A slack
     far above the rounding error of q's dtype keeps the test conservative in float32 too.
     """
+    exact_box = not camera.is_distorted and camera.K[0, 1] == 0.0
+    if exact_box and q.dtype == torch.float32 and not q.requires_grad and native.library() is not None:
+        return native.cull_box(q, t_lo, t_hi, min_depth, _normalised_bounds(camera))  # the same test, in C
     z_lo = q[:, 2] + float(t_lo[2])
     z_hi = q[:, 2] + float(t_hi[2])
     keep = z_hi > min_depth
-    if not camera.is_distorted and camera.K[0, 1] == 0.0:
+    if exact_box:
         z0 = torch.clamp(z_lo, min=min_depth)
         z1 = torch.clamp(z_hi, min=min_depth)
         xa, xb, ya, yb = _normalised_bounds(camera)
@@ -332,6 +336,19 @@ def run_chunks(tasks: list, fn: Callable, workers: int = 1) -> list:
         return list(pool.map(in_mode, tasks))
 
 
+@dataclass
+class CorrelationHook:
+    """``hook(hits, rows)``: adds ``direction`` (k,) x F2d[pixel] . F3d_used[point] to the first k columns of each
+    hit's row (the correlation channel; the fused kernel computes the same from ``volume`` and ``direction``)."""
+
+    volume: "PoseCostVolume"
+    direction: torch.Tensor
+
+    def __call__(self, hits: HitChunk, rows: torch.Tensor) -> None:
+        d = self.direction
+        rows[:, :len(d)].addcmul_(self.volume.hit_dots(hits).unsqueeze(1), d.unsqueeze(0))
+
+
 class PoseCostVolume:
     """The cost volume of one frame: features and cloud fixed, candidates given per call.
 
@@ -379,6 +396,10 @@ class PoseCostVolume:
         self._dot_table = None
         if self.correlation and n * self.HW * self.F2d.element_size() <= config.memory_cap_bytes // 2:
             self._dot_table = (self.F3d_used @ self.F2d_hw.T).reshape(-1)  # (N * HW,) every point . every pixel
+        # the fused C kernel (retrieval/native.py) does the torch path's float32 arithmetic for an undistorted,
+        # unskewed camera; it keeps no autograd graph, so training's differentiable volume stays on torch
+        self.native = (not graph and dt == torch.float32 and not camera.is_distorted and camera.K[0, 1] == 0.0
+                       and native.library() is not None)
         self.timings = Timings()
 
     def hit_dots(self, hits: HitChunk) -> torch.Tensor:
@@ -392,11 +413,9 @@ class PoseCostVolume:
             out[a:a + block] = (self.F3d_used.index_select(0, p) * self.F2d_hw.index_select(0, q)).sum(1)
         return out
 
-    def correlation_rows(self, direction: torch.Tensor) -> Callable[[HitChunk, torch.Tensor], None]:
+    def correlation_rows(self, direction: torch.Tensor) -> "CorrelationHook":
         """A ``scatter_sum`` hook adding ``direction`` (k,) x each hit's dot product to the first k columns of its row."""
-        def add(hits: HitChunk, rows: torch.Tensor) -> None:
-            rows[:, :len(direction)].addcmul_(self.hit_dots(hits).unsqueeze(1), direction.unsqueeze(0))
-        return add
+        return CorrelationHook(self, direction)
 
     def unit_values(self) -> tuple[torch.Tensor, Callable | None]:
         """The per-point values the materialised units scatter: F3d_used (N, f), plus a zero column (N, f + 1) that
@@ -434,6 +453,8 @@ class PoseCostVolume:
     def _mean_sum(self, task: ChunkTask, rows: torch.Tensor, k: int, has_weights: bool, base: torch.Tensor | None,
                   timings: Timings, hit_values: Callable | None = None
                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        if self.native and (hit_values is None or isinstance(hit_values, CorrelationHook)):
+            return self._native_mean_sum(task, rows, k, has_weights, base, hit_values, timings)
         hits = project_chunk(task, self.camera, self.config.min_depth, timings)
         t0 = time.perf_counter()
         s = scatter_sum(hits, rows, self.HW, hit_values)  # (Mc, HW, k + extra)
@@ -445,6 +466,26 @@ class PoseCostVolume:
         wsum = s[..., k + 1] if has_weights else None
         timings.scatter_s += time.perf_counter() - t0
         return hits.candidates, mean, count, wsum
+
+    def _native_mean_sum(self, task: ChunkTask, rows: torch.Tensor, k: int, has_weights: bool,
+                         base: torch.Tensor | None, hook: "CorrelationHook | None", timings: Timings
+                         ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """``_mean_sum`` of one chunk through the fused kernel (the same hits, sums and means)."""
+        t0 = time.perf_counter()
+        q, keep, cam = task.q, task.keep, self.camera
+        if task.subcull and len(q):
+            sub = cull_points(q, task.t.min(axis=0), task.t.max(axis=0), cam, self.config.min_depth)
+            q, keep = q.index_select(0, sub), keep.index_select(0, sub)  # (Nv, 3), (Nv,)
+        extra = {}
+        if hook is not None:
+            extra = dict(f3d=self.F3d_used, f2d=self.F2d_hw, direction=hook.direction)
+        mean, count, wsum, n_hits = native.project_scatter_mean(
+            q, keep, task.t, cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height, self.config.min_depth, rows, k,
+            has_weights, base, **extra)
+        timings.points_considered += len(task.candidates) * int(q.shape[0])
+        timings.hits += n_hits
+        timings.project_s += time.perf_counter() - t0  # projection, scatter and mean are one loop here
+        return torch.as_tensor(task.candidates), mean, count, wsum
 
     def map_mean_sum(self, T_cand: np.ndarray, values: torch.Tensor, weights: torch.Tensor | None,
                      fn: Callable, max_candidates: int | None = None, base: torch.Tensor | None = None,
