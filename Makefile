@@ -17,11 +17,15 @@ test: setup-test
 test-fast: setup-test
 	$(BIN)/python -m pytest -q -m "not slow and not browser"
 
-# open3d 0.20 needs libusb-1.0 to import.
+# open3d 0.20 needs libusb-1.0 to import; a C compiler builds the cost volume's fused kernel (optional at run time:
+# without one the engine uses its torch path, but the tests of the kernel need it).
 system-deps:
 	@if ! ldconfig -p | grep -q 'libusb-1.0.so.0'; then \
 	  echo "installing libusb-1.0-0 (needed by open3d)"; \
 	  $(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq libusb-1.0-0; fi
+	@if ! command -v cc >/dev/null 2>&1; then \
+	  echo "installing gcc (builds the fused projection kernel)"; \
+	  $(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq gcc libc6-dev; fi
 
 # The browser tests drive Debian's Chromium through Python's playwright (never `playwright install`).
 browser-deps:

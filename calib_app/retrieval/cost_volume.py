@@ -28,6 +28,8 @@ Structure that is exploited (all exact, tested against ``reference_cost_volume``
     A3 F3d_j once per point (c channels instead of f), and only c + 2 channels are scattered per candidate.
     The correlation channel adds a_c * mean_{j in G}(F2d[u~] . F3d_j): each hit's row gets a_c times its dot product
     (looked up in a (N, HW) table of all point-pixel dot products when it fits the memory cap) before the scatter.
+  * The fused kernel (``native.py``): where its float32 arithmetic is this path's (undistorted, unskewed camera, no
+    autograd graph), one C loop per chunk does the projection, the scatter and the mean, and the cull is C too.
 """
 
 from __future__ import annotations
@@ -451,10 +453,10 @@ class PoseCostVolume:
         return torch.cat([values, ones] + extra, dim=1).contiguous()
 
     def _mean_sum(self, task: ChunkTask, rows: torch.Tensor, k: int, has_weights: bool, base: torch.Tensor | None,
-                  timings: Timings, hit_values: Callable | None = None
+                  timings: Timings, hit_values: Callable | None = None, weight_direction: torch.Tensor | None = None
                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
         if self.native and (hit_values is None or isinstance(hit_values, CorrelationHook)):
-            return self._native_mean_sum(task, rows, k, has_weights, base, hit_values, timings)
+            return self._native_mean_sum(task, rows, k, has_weights, base, hit_values, weight_direction, timings)
         hits = project_chunk(task, self.camera, self.config.min_depth, timings)
         t0 = time.perf_counter()
         s = scatter_sum(hits, rows, self.HW, hit_values)  # (Mc, HW, k + extra)
@@ -464,11 +466,14 @@ class PoseCostVolume:
         else:  # base + mean in one pass
             mean = torch.addcmul(base, s[..., :k], torch.reciprocal(count.clamp(min=1)).unsqueeze(-1))
         wsum = s[..., k + 1] if has_weights else None
+        if weight_direction is not None:
+            mean.addcmul_(wsum.unsqueeze(-1), weight_direction)
         timings.scatter_s += time.perf_counter() - t0
         return hits.candidates, mean, count, wsum
 
     def _native_mean_sum(self, task: ChunkTask, rows: torch.Tensor, k: int, has_weights: bool,
-                         base: torch.Tensor | None, hook: "CorrelationHook | None", timings: Timings
+                         base: torch.Tensor | None, hook: "CorrelationHook | None",
+                         weight_direction: torch.Tensor | None, timings: Timings
                          ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """``_mean_sum`` of one chunk through the fused kernel (the same hits, sums and means)."""
         t0 = time.perf_counter()
@@ -481,7 +486,7 @@ class PoseCostVolume:
             extra = dict(f3d=self.F3d_used, f2d=self.F2d_hw, direction=hook.direction)
         mean, count, wsum, n_hits = native.project_scatter_mean(
             q, keep, task.t, cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height, self.config.min_depth, rows, k,
-            has_weights, base, **extra)
+            has_weights, base, weight_direction=weight_direction, **extra)
         timings.points_considered += len(task.candidates) * int(q.shape[0])
         timings.hits += n_hits
         timings.project_s += time.perf_counter() - t0  # projection, scatter and mean are one loop here
@@ -489,16 +494,19 @@ class PoseCostVolume:
 
     def map_mean_sum(self, T_cand: np.ndarray, values: torch.Tensor, weights: torch.Tensor | None,
                      fn: Callable, max_candidates: int | None = None, base: torch.Tensor | None = None,
-                     workers: int = 1, hit_values: Callable | None = None) -> list:
+                     workers: int = 1, hit_values: Callable | None = None,
+                     weight_direction: torch.Tensor | None = None) -> list:
         """``fn(candidates (Mc,), mean (Mc, HW, k), count (Mc, HW), wsum (Mc, HW) or None, timings)`` for every
         chunk, on ``workers`` threads; returns the results in chunk order and adds the chunks' timings to
-        ``self.timings`` (thread-seconds). ``mean`` is zero where no point lands (plus ``base`` (HW, k) if given).
+        ``self.timings`` (thread-seconds). ``mean`` is zero where no point lands (plus ``base`` (HW, k) if given,
+        plus wsum x ``weight_direction`` (k,) if given: the factored first layer's a_w3 W~3d term).
         ``hit_values``: a ``scatter_sum`` hook for per-hit terms (the correlation channel)."""
         k = values.shape[1]
 
         def work(task: ChunkTask):
             tim = Timings()
-            out = fn(*self._mean_sum(task, rows, k, weights is not None, base, tim, hit_values), tim)
+            out = fn(*self._mean_sum(task, rows, k, weights is not None, base, tim, hit_values, weight_direction),
+                     tim)
             return out, tim
 
         with torch_threads(1 if workers > 1 else torch.get_num_threads()):  # planning too: no idle team spinning
@@ -513,14 +521,14 @@ class PoseCostVolume:
 
     def scatter_mean_sum(self, T_cand: np.ndarray, values: torch.Tensor, weights: torch.Tensor | None = None,
                          max_candidates: int | None = None, base: torch.Tensor | None = None,
-                         hit_values: Callable | None = None
+                         hit_values: Callable | None = None, weight_direction: torch.Tensor | None = None
                          ) -> Iterator[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]]:
         """Sequential form of ``map_mean_sum``: yield (candidates, mean, count, wsum) chunk by chunk."""
         k = values.shape[1]
         rows = self._rows(values, weights)
         bpc = self.HW * rows.shape[1] * rows.element_size() * 2
         for task in self.tasks(T_cand, max_candidates, bpc):
-            yield self._mean_sum(task, rows, k, weights is not None, base, self.timings, hit_values)
+            yield self._mean_sum(task, rows, k, weights is not None, base, self.timings, hit_values, weight_direction)
 
     # ---------------------------------------------------------------------------------------------- the volume
     def assemble_units(self, mean: torch.Tensor, wsum: torch.Tensor) -> torch.Tensor:
@@ -598,9 +606,7 @@ class FactoredFirstLayer:
         self.point_values = (v.F3d_used @ A3.T).contiguous()  # (N, c): A3 F3d_j once per point
         self.hit_values = v.correlation_rows(weight[:, 2 * f + 2].contiguous()) if v.correlation else None
 
-    def _finish(self, cand: torch.Tensor, z: torch.Tensor, wsum: torch.Tensor | None) -> torch.Tensor:
-        if wsum is not None:
-            z.addcmul_(wsum.unsqueeze(-1), self.a_w3)
+    def _finish(self, cand: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         v = self.volume
         return z.view(len(cand), v.H, v.W, self.c).permute(0, 3, 1, 2)  # (Mc, c, H, W), channels-last memory
 
@@ -609,26 +615,20 @@ class FactoredFirstLayer:
         v = self.volume
         weights = v.y3d if self.a_w3 is not None else None
 
-        def per_chunk(cand, z, _count, wsum, tim: Timings):
-            t0 = time.perf_counter()
-            z = self._finish(cand, z, wsum)
-            tim.scatter_s += time.perf_counter() - t0
-            return fn(cand, z, tim)
+        def per_chunk(cand, z, _count, _wsum, tim: Timings):  # z already holds a_w3 W~3d (weight_direction)
+            return fn(cand, self._finish(cand, z), tim)
 
         return v.map_mean_sum(T_cand, self.point_values, weights, per_chunk, max_candidates, self.shared, workers,
-                              self.hit_values)
+                              self.hit_values, weight_direction=self.a_w3)
 
     def __call__(self, T_cand: np.ndarray, max_candidates: int | None = None
                  ) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
         """Yield (candidates (Mc,), z (Mc, c, H, W) channels-last memory), the first layer's output, sequentially."""
         v = self.volume
         weights = v.y3d if self.a_w3 is not None else None
-        for cand, z, _, wsum in v.scatter_mean_sum(T_cand, self.point_values, weights, max_candidates, self.shared,
-                                                   self.hit_values):
-            t0 = time.perf_counter()
-            z = self._finish(cand, z, wsum)
-            v.timings.scatter_s += time.perf_counter() - t0
-            yield cand, z
+        for cand, z, _, _ in v.scatter_mean_sum(T_cand, self.point_values, weights, max_candidates, self.shared,
+                                                self.hit_values, weight_direction=self.a_w3):
+            yield cand, self._finish(cand, z)
 
 
 def reference_cost_volume(points: np.ndarray, camera: PinholeCamera, F2d: np.ndarray, F3d: np.ndarray,

@@ -76,7 +76,7 @@ def library() -> ctypes.CDLL | None:
             lib = ctypes.CDLL(str(target))
             fn = lib.project_scatter_mean
             p, i64, f32 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_float
-            fn.argtypes = [p, p, p, p, i64, p, i64, f32, f32, f32, f32, i64, i64, f32, p, i64, i64, i64,
+            fn.argtypes = [p, p, p, p, i64, p, i64, f32, f32, f32, f32, i64, i64, f32, p, i64, i64, i64, p,
                            p, p, p, p, p, p, p, i64, p, i64]
             fn.restype = i64
             lib.cull_box.argtypes = [p, i64, p, p, f32, f32, f32, f32, f32, f32, f32, p]
@@ -95,14 +95,16 @@ def _ptr(x: torch.Tensor | None) -> int | None:
 def project_scatter_mean(q: torch.Tensor, keep: torch.Tensor, t: np.ndarray, fx: float, fy: float, cx: float,
                          cy: float, width: int, height: int, min_depth: float, rows: torch.Tensor, k: int,
                          has_weights: bool, base: torch.Tensor | None = None, f3d: torch.Tensor | None = None,
-                         f2d: torch.Tensor | None = None, direction: torch.Tensor | None = None
+                         f2d: torch.Tensor | None = None, direction: torch.Tensor | None = None,
+                         weight_direction: torch.Tensor | None = None
                          ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, int]:
     """One chunk's scatter-mean: -> mean (Mc, HW, k), count (Mc, HW), wsum (Mc, HW) or None, number of hits.
 
     q: (Nv, 3) float32 rotated points; keep: (Nv,) int64 rows of ``rows`` (N, kt) float32: k values, the count's 1,
     then the weight when ``has_weights``; t: (Mc, 3) translations; base: (HW, k) added to every mean (None: 0).
     With ``direction`` (kc,): each row's first kc columns also get dot(f3d[row], f2d[pixel]) x direction
-    (f3d (N, f), f2d (HW, f)). Float32 CPU tensors (keep int64), made contiguous here.
+    (f3d (N, f), f2d (HW, f)). With ``weight_direction`` (k,) (needs the weights) every mean also gets
+    wsum x weight_direction. Float32 CPU tensors (keep int64), made contiguous here.
     """
     lib = library()
     if lib is None:
@@ -119,20 +121,24 @@ def project_scatter_mean(q: torch.Tensor, keep: torch.Tensor, t: np.ndarray, fx:
         base = base.to(torch.float32).contiguous()
         if base.shape != (hw, k):
             raise ValueError(f"base must be ({hw}, {k}), got {tuple(base.shape)}")
-    extra = [x.to(torch.float32).contiguous() if x is not None else None for x in (f3d, f2d, direction)]
-    f3d, f2d, direction = extra
+    if weight_direction is not None and (not has_weights or weight_direction.numel() != k):
+        raise ValueError(f"weight_direction must be ({k},) and needs the weights column")
+    extra = [x.to(torch.float32).contiguous() if x is not None else None
+             for x in (f3d, f2d, direction, weight_direction)]
+    f3d, f2d, direction, weight_direction = extra
     mean = torch.empty(mc, hw, k)
     count = torch.empty(mc, hw)
     wsum = torch.empty(mc, hw) if has_weights else None
     acc = torch.empty(hw * kt)  # one candidate's sums: small enough to stay in cache
-    for x in (qt, keep, rows, t32, base, f3d, f2d, direction):
+    for x in (qt, keep, rows, t32, base, f3d, f2d, direction, weight_direction):
         if x is not None and x.device.type != "cpu":
             raise ValueError("project_scatter_mean needs CPU tensors")
     f = 0 if f3d is None else int(f3d.shape[1])
     kc = 0 if direction is None else int(direction.numel())
     hits = lib.project_scatter_mean(_ptr(qt[0]), _ptr(qt[1]), _ptr(qt[2]), _ptr(keep), int(q.shape[0]), _ptr(t32),
                                     mc, fx, fy, cx, cy, int(width), int(height), min_depth, _ptr(rows), kt, int(k),
-                                    int(has_weights), _ptr(base), _ptr(mean), _ptr(count), _ptr(wsum), _ptr(acc),
+                                    int(has_weights), _ptr(weight_direction), _ptr(base), _ptr(mean), _ptr(count),
+                                    _ptr(wsum), _ptr(acc),
                                     _ptr(f3d), _ptr(f2d), f, _ptr(direction), kc)
     return mean, count, wsum, int(hits)
 

@@ -18,7 +18,8 @@
 /* qx, qy, qz: (nv,) rotated points (camera axes, translation not added); keep: (nv,) their rows in `rows`;
  * t: (mc, 3) candidate translations; rows: (n, kt) per point: k values, then 1 (the count), then the weight when
  * has_w. acc: (w * h * kt) scratch. Outputs per candidate m and pixel x: mean[m, x, :k] = base[x] + sum / count
- * (sum / max(count, 1) without base; base alone where no point lands), count[m, x], wsum[m, x] (when has_w).
+ * (sum / max(count, 1) without base; base alone where no point lands), count[m, x], wsum[m, x] (when has_w);
+ * with wdir (k,) (needs has_w) every mean also gets wsum * wdir (the factored first layer's a_w3 W~3d term).
  * With dir != NULL (the correlation channel): each hit's row is rows[keep] + dot * dir in its first kc columns,
  * dot = f3d[keep] . f2d[pixel] over f channels (f3d: (n, f), f2d: (w * h, f)).
  * Returns the number of hits. */
@@ -26,7 +27,7 @@ int64_t project_scatter_mean(const float *restrict qx, const float *restrict qy,
                              const int64_t *restrict keep, int64_t nv, const float *restrict t, int64_t mc,
                              float fx, float fy, float cx, float cy, int64_t w, int64_t h, float min_depth,
                              const float *restrict rows, int64_t kt, int64_t k, int64_t has_w,
-                             const float *restrict base, float *restrict mean, float *restrict count,
+                             const float *restrict wdir, const float *restrict base, float *restrict mean, float *restrict count,
                              float *restrict wsum, float *restrict acc,
                              const float *restrict f3d, const float *restrict f2d, int64_t f,
                              const float *restrict dir, int64_t kc)
@@ -104,6 +105,10 @@ int64_t project_scatter_mean(const float *restrict qx, const float *restrict qy,
             float *restrict wo = wsum + m * hw;
             for (int64_t x = 0; x < hw; ++x)
                 wo[x] = acc[x * kt + k + 1];
+            if (wdir != 0)
+                for (int64_t x = 0; x < hw; ++x)
+                    for (int64_t c = 0; c < k; ++c)
+                        mo[x * k + c] += wo[x] * wdir[c];
         }
     }
     return hits;
