@@ -28,6 +28,7 @@ from torch import nn
 
 from calib_app.geometry.camera import PinholeCamera
 from calib_app.geometry.se3 import make_T, rot_y
+from calib_app.retrieval import native
 from calib_app.retrieval.cost_volume import CostVolumeConfig
 from calib_app.retrieval.schedule import Level, Schedule, paper_schedule
 from calib_app.retrieval.scorers import CostVolumeScorer, FixedFeatures, Frame
@@ -242,7 +243,8 @@ def run_bench(*, n_points: int = 40960, f: int = 32, image_size: tuple[int, int]
                            "schedule": schedule.name, "iterations": schedule.n_iterations,
                            "candidates_per_iteration": [lv.n_candidates for lv in schedule.levels],
                            "factored": scorer.factored, "frame": "synthetic 64-beam scan, random features",
-                           "correlation": bool(getattr(sim, "correlation", False))}}
+                           "correlation": bool(getattr(sim, "correlation", False)),
+                           "fused_kernel": native.library() is not None}}
     log("gemm ...")
     gemm = gemm_gflops(gemm_n)
     out["gemm_before"] = gemm
@@ -350,7 +352,8 @@ def format_report(res: dict) -> str:
     """A short human-readable summary of ``run_bench``'s result."""
     r, s = res["retrieval"], res["setup"]
     lines = [f"calib-app bench: {s['points']} points, image {s['image'][0]}x{s['image'][1]}, f={s['f']}, "
-             f"model: {s['model']}, torch threads {res['machine']['torch_threads']}",
+             f"model: {s['model']}, torch threads {res['machine']['torch_threads']}, "
+             f"projection: {'fused C kernel' if s.get('fused_kernel') else 'torch path'}",
              f"GEMM float32: {r['gemm_gflops']:.0f} GFLOP/s",
              f"retrieval ({s['schedule']}, {s['iterations']} it, {r['candidates']} candidates): {r['total_s']:.2f} s "
              f"(projection+scatter {r['project_scatter_s']:.2f} s, scoring {r['score_s']:.2f} s), "

@@ -6,6 +6,7 @@ import torch
 
 from calib_app.bench import BenchSimilarity, conv_flops, run_bench, synthetic_scan
 from calib_app.cli import main
+from calib_app.retrieval import native
 
 
 def test_bench_similarity_has_10_convs_and_factored_hooks_match_forward():
@@ -38,6 +39,7 @@ def test_bench_smoke_tiny_sizes(tmp_path):
     assert r["total_s"] > 0 and r["score_s"] > 0 and r["project_scatter_s"] > 0
     assert 0 < r["scoring_fraction_of_gemm"] and r["peak_rss_mb"] > 0
     assert res["model"]["scored_flops_per_unit"] > 0
+    assert res["setup"]["fused_kernel"] == (native.library() is not None)  # which projection path was timed
     assert [row["points"] for row in res["scaling"]["points"]] == [1000, 2000]
     assert res["scaling"]["candidates"][0]["candidates"] == 81
     # the steered trajectory converges, so per-iteration costs are those of a real run
