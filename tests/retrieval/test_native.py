@@ -62,14 +62,33 @@ def test_same_hits_and_means_as_the_torch_path(monkeypatch, level, correlation):
         values, hook = v.unit_values()
         return v.map_mean_sum(T, values, v.y3d, lambda c, m, n, w, tim: (c, m, n, w), hit_values=hook)
 
-    for fn in (factored, sums):
+    def unweighted(v):  # the distance scorer's call: no weights column, no base
+        return v.map_mean_sum(T, v.F3d_used, None, lambda c, m, n, w, tim: (c, m, n, w))
+
+    for fn in (factored, sums, unweighted):
         (a, ta), (b, tb) = run_both(monkeypatch, make, fn)
         assert ta.hits == tb.hits > 30_000  # the same (candidate, point) pairs land
         for x, y in zip(by_candidate(a), by_candidate(b)):
             if x is not None:
                 torch.testing.assert_close(x, y, rtol=1e-5, atol=2e-5)
-        if fn is sums:
+        if fn is not factored:
             assert torch.equal(by_candidate(a)[1], by_candidate(b)[1])  # counts: exactly the same pixels
+
+
+def test_candidates_that_see_nothing_get_the_base_alone(monkeypatch):
+    cam, pts, F2d, F3d, y2d, y3d = bench_case(n=500)
+    T_away = sample_candidates(T_CAM_LIDAR_BENCH, paper_schedule().levels[8]).T[:4].copy()
+    T_away[:, :3, 3] += (0.0, 0.0, -500.0)  # every point far behind the camera
+    base = torch.randn(cam.width * cam.height, 8)
+
+    def run(v):
+        return v.map_mean_sum(T_away, torch.randn(500, 8), v.y3d, lambda c, m, n, w, tim: (c, m, n, w), base=base)
+
+    (a, ta), (b, tb) = run_both(monkeypatch, lambda: PoseCostVolume(pts, cam, F2d, F3d, y2d, y3d), run)
+    assert ta.hits == tb.hits == 0
+    for x, y in zip(by_candidate(a), by_candidate(b)):
+        assert torch.equal(x, y)
+    assert torch.equal(by_candidate(a)[0], base.expand(4, -1, -1))
 
 
 def test_volume_and_reference_agree_with_the_kernel():
