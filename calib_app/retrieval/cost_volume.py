@@ -401,6 +401,7 @@ class PoseCostVolume:
         # the fused C kernel (retrieval/native.py) does the torch path's float32 arithmetic for an undistorted,
         # unskewed camera; it keeps no autograd graph, so training's differentiable volume stays on torch
         self.native = (not graph and dt == torch.float32 and not camera.is_distorted and camera.K[0, 1] == 0.0
+                       and self.F2d.device.type == "cpu" and self.F3d.device.type == "cpu"
                        and native.library() is not None)
         self.timings = Timings()
 

@@ -16,6 +16,7 @@ import ctypes
 import hashlib
 import logging
 import os
+import shlex
 import shutil
 import subprocess
 import tempfile
@@ -43,17 +44,18 @@ def enabled() -> bool:
 
 
 def _build(target: Path) -> None:
-    compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
-    if compiler is None:
+    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    if not cc:
         raise RuntimeError("no C compiler (cc) on PATH")
+    compiler = shlex.split(cc)  # $CC may carry a wrapper or flags ("ccache gcc")
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=target.name + ".", suffix=".tmp", dir=target.parent)
     os.close(fd)
     try:
-        r = subprocess.run([compiler, *FLAGS, "-o", tmp, str(SOURCE), ], capture_output=True, text=True,
-                           timeout=120)
+        r = subprocess.run([*compiler, *FLAGS, "-o", tmp, str(SOURCE)], capture_output=True, text=True, timeout=120)
         if r.returncode != 0:
-            raise RuntimeError(f"{compiler} failed: {(r.stderr or r.stdout).strip().splitlines()[:1]}")
+            first = ((r.stderr or r.stdout).strip().splitlines() or ["no output"])[0]
+            raise RuntimeError(f"{cc} failed: {first}")
         os.replace(tmp, target)
     finally:
         if os.path.exists(tmp):
