@@ -317,6 +317,7 @@ class CalibrationResult:
     guard_note: str = ""  # why the reference was kept, when the scores were not the reason
     ego_speed_mps: float = 0.0  # the forward speed the cloud was de-skewed for (calib_app.retrieval.deskew)
     ego_speed_scores: dict | None = None  # with several speeds tried: {speed: edge score of its result}
+    start_choice: dict | None = None  # auto without a guess: which path was kept (``keep_better_start``)
     edge_state: tuple | None = field(default=None, repr=False)  # (EdgeScorer, prepared) of the last edge stage
 
     @property
@@ -381,6 +382,7 @@ class CalibrationResult:
                 "T_guard": None if self.T_guard is None else self.T_guard.tolist(), "guard_note": self.guard_note,
                 "stages": self.stage_summary(), "refine": self.refine, "timings": dict(self.timings),
                 "wide": self.wide, "ego_speed_mps": self.ego_speed_mps, "ego_speed_scores": self.ego_speed_scores,
+                "start_choice": self.start_choice,
                 "paths": {k: None if v is None else path_text(v) for k, v in (paths or {}).items()}}
 
 
@@ -468,7 +470,8 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
                     net_frame=None, cost_volume: Any = None, features: dict | None = None, seed: int = 0,
                     progress: Progress | None = None, refine: bool = True,
                     global_search: bool | None = None, search: str | None = None,
-                    hypotheses: int = GLOBAL_HYPOTHESES, wide_config: Any = None) -> CalibrationResult:
+                    hypotheses: int = GLOBAL_HYPOTHESES, wide_config: Any = None,
+                    start_hypothesis: bool = True) -> CalibrationResult:
     """Run the stages of ``method`` on one Frame (LiDAR-frame points, full image) and apply the guard.
 
     ``frame`` may also be a retrieval.multi_frame.MultiFrame (several frames of the rig, one extrinsic): only the
@@ -486,13 +489,26 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     refine: use calib_app.retrieval.refine after an edge fine stage when it exists; global_search: plan as
     without an initial guess but start at T_init (eval's ``paper`` protocol), default ``T_init is None``;
     hypotheses: paths a global stage follows from its first iteration (1 = the seed's single path; fine stages
-    always follow one).
+    always follow one). start_hypothesis: for ``auto`` without T_init and with the wide search, also run the edge
+    path from the default start as if it were a rough guess and keep the better of the two (``keep_better_start``).
     Raises CalibrationFailed when every stage's scores were flat.
     """
     from calib_app.geometry.metrics import rre_geodesic_deg
     from calib_app.retrieval.multi_frame import MultiFrame, edge_scorer_for
     from calib_app.retrieval.solver import iterations_run, retrieve
 
+    if (T_init is None and start_hypothesis and method == "auto" and not isinstance(frame, MultiFrame)
+            and global_search in (None, True) and check_search(search, False, method) == "wide"):
+        def half(k: int) -> Progress | None:  # each path fills its half of one bar (their totals differ)
+            return None if progress is None else (lambda d, n: progress(k * 1000 + (1000 * d) // max(n, 1), 2000))
+
+        common = dict(schedule=schedule, n_iterations=n_iterations, T_gt=T_gt, seed=seed, refine=refine)
+        via_global = calibrate_frame(frame, None, method, model, net_frame=net_frame, cost_volume=cost_volume,
+                                     features=features, search=search, hypotheses=hypotheses,
+                                     wide_config=wide_config, start_hypothesis=False, progress=half(0), **common)
+        via_start = calibrate_frame(frame, T_CAM_LIDAR_AXES, "edge", None, search="wide", progress=half(1),
+                                    start_hypothesis=False, **common)
+        return keep_better_start(frame, via_global, via_start)
     t_all = time.perf_counter()
     T_start = T_CAM_LIDAR_AXES.copy() if T_init is None else np.asarray(T_init, dtype=np.float64)
     global_search = T_init is None if global_search is None else bool(global_search)
@@ -614,6 +630,31 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
                              refine=refined, wide=wide, T_guard=None if T_guard is None else T_guard.copy(),
                              guard_note=note,
                              edge_state=(scorer, prepared) if _is_edge_scorer(scorer) else None)
+
+
+def keep_better_start(frame, via_global: CalibrationResult, via_start: CalibrationResult) -> CalibrationResult:
+    """Of ``auto``'s two paths without a guess, the one whose result the edge scorer rates best, each pose anchored
+    at itself (``deskew.pick_by_edge_score``: the fraction of its outline weight on image edges).
+
+    via_global: the learned (or edge) global stage, the wide search around its result, the edge plan; via_start:
+    the wide search and the edge plan around the default start T_CAM_LIDAR_AXES (camera along LiDAR +x), as for a
+    rough guess. On synthetic scenes the first finds the pose from anywhere; on the real KITTI frames the shipped
+    network, trained on synthetic scenes only, ends 12-81 deg off while their cameras do look along LiDAR +x
+    (README, calibrate section). The kept result says which it was in ``start_choice``."""
+    from calib_app.retrieval.deskew import pick_by_edge_score
+    from calib_app.retrieval.multi_frame import edge_scorer_for
+
+    state = via_start.edge_state or via_global.edge_state
+    scorer, prepared = state if state is not None else (edge_scorer_for(frame), None)
+    prepared = scorer.prepare(frame) if prepared is None else prepared
+    best, scores = pick_by_edge_score(scorer, [(prepared, via_global.T_cam_lidar), (prepared, via_start.T_cam_lidar)])
+    kept = (via_global, via_start)[best]
+    kept.start_choice = {"kept": ("global", "start")[best], "edge_self_scores": {"global": scores[0],
+                                                                                  "start": scores[1]},
+                         "other_T_cam_lidar": (via_start, via_global)[best].T_cam_lidar.tolist()}
+    kept.T_init = None  # the default start was not the user's guess
+    kept.timings["total_s"] = float(via_global.timings.get("total_s", 0.0) + via_start.timings.get("total_s", 0.0))
+    return kept
 
 
 def calibrate_moving(frame, T_init: np.ndarray | None = None, speeds: tuple[float, ...] = (0.0,),
@@ -753,6 +794,7 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
         command="calibrate", method_requested=method, stages=result.stage_summary(), reverted=result.reverted,
         start_score=result.start_score, T_start=result.T_start.tolist(), refine=result.refine,
         ego_speed_mps=result.ego_speed_mps, ego_speed_scores=result.ego_speed_scores, wide=result.wide,
+        start_choice=result.start_choice,
         T_guard=None if result.T_guard is None else result.T_guard.tolist(), guard_note=result.guard_note,
         seconds=time.perf_counter() - t0,
         trace=paths["trace"])

@@ -6,8 +6,10 @@ import argparse
 
 HELP = 'Estimate T_cam_lidar from a scan and an image (or several of one rig) with MaFreeI2P pose retrieval.'
 DESCRIPTION = '''Global retrieval (paper schedule) without --init; 6-DoF fine retrieval (fine schedule) around --init.
---method auto: without --init, learned global retrieval (edge when no checkpoint is found) then edge fine
-retrieval; with --init, edge fine retrieval only. The result never scores below the start: if it does, the start
+--method auto: without --init, learned global retrieval (edge when no checkpoint is found) then the wide edge
+search and edge fine retrieval, and beside it the same edge search from the default start (camera looking along
+LiDAR +x, LiDAR z up) as if it were a rough guess; the result the edge scorer rates best is kept (the shipped
+network is trained on synthetic scenes only). With --init, edge fine retrieval only. The result never scores below the start: if it does, the start
 is kept and the run says so. Writes the calibration YAML (parent folders are created); on bad input nothing is
 written and the exit code is 2; exit 1 when the scores carry no signal (nothing written). Several --cloud/--image
 pairs of one rig (same camera and extrinsic) are calibrated together: one extrinsic scored on all frames, which
@@ -95,6 +97,11 @@ def run(args: argparse.Namespace) -> int:
         kept = ref if result.T_guard is not None else "the starting T_cam_lidar"
         print(f'calib-app calibrate: warning: the result scored below {ref} ({result.found_score:.6g} vs '
               f'{result.start_score:.6g} by its own scorer); kept {kept}', file=sys.stderr)
+    if result.start_choice:
+        c, sc = result.start_choice, result.start_choice["edge_self_scores"]
+        kept = "the global stage's" if c["kept"] == "global" else "the default start's (camera along LiDAR +x)"
+        print(f'calib-app calibrate: note: without --init, kept {kept} path (edge self-scores: global stage '
+              f'{sc["global"]:.3f}, default start {sc["start"]:.3f})', file=sys.stderr)
     if args.json:
         print(json.dumps(result.to_json(paths), indent=1, allow_nan=True))
         return 0

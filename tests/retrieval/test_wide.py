@@ -88,6 +88,45 @@ def test_auto_without_an_init_runs_the_wide_search_after_the_global_stage_by_def
     assert plain.wide is None and plain.method == "mafreei2p-edge+edge+refine" and len(seen) == 2
 
 
+def test_auto_without_an_init_also_tries_the_default_start_and_keeps_the_better(rough, monkeypatch):
+    """No guess: besides the global stage's path, the wide search from T_CAM_LIDAR_AXES (camera along LiDAR +x); the
+    result the edge scorer rates best (self-score) is kept and says which it was."""
+    import calib_app.retrieval.wide as wide_module
+    from calib_app.calibrate import T_CAM_LIDAR_AXES, calibrate_frame
+    from calib_app.geometry.se3 import apply, invert
+    from calib_app.retrieval.scorers import Frame
+
+    frame, T_gt, scorer, _, _ = rough
+    # the same scene seen from a LiDAR mounted as the default start assumes, 5 deg / 25 cm off it
+    T_new = offsets_to_T(np.array([[np.radians(2), np.radians(-4), np.radians(3), 0.15, -0.1, 0.2]]))[0] @ T_CAM_LIDAR_AXES
+    points = apply(invert(T_new) @ T_gt, np.asarray(frame.points, dtype=np.float64)).astype(np.float32)
+    seen = Frame(points=points, image=frame.image, camera=frame.camera, intensity=frame.intensity)
+    starts = []
+
+    def spy(scorer, prepared, T_init, config=WideConfig(), progress=None):
+        starts.append(np.array(T_init))
+        return wide_search(scorer, prepared, T_init, SMALL, progress=progress)
+
+    monkeypatch.setattr(wide_module, "wide_search", spy)
+    ticks = []
+    res = calibrate_frame(seen, None, method="auto", n_iterations=1, hypotheses=1,
+                          progress=lambda d, n: ticks.append((d, n)))
+    assert len(starts) == 2 and np.array_equal(starts[1], T_CAM_LIDAR_AXES)  # the global path's, then the start's
+    choice = res.start_choice
+    s = choice["edge_self_scores"]
+    assert choice["kept"] == ("start" if s["start"] > s["global"] else "global")
+    # one coarse global level (n_iterations=1) is lost here; the start's path (its plan cut to one level too)
+    # moves from 5 deg / 28 cm towards the truth
+    assert rte_m(np.array(choice["other_T_cam_lidar"]), T_new) > 1.0 and choice["kept"] == "start"
+    assert rre_geodesic_deg(T_CAM_LIDAR_AXES, T_new) > 4.5 and rte_m(T_CAM_LIDAR_AXES, T_new) > 0.25
+    assert rre_geodesic_deg(res.T_cam_lidar, T_new) < 1.0 and rte_m(res.T_cam_lidar, T_new) < 0.15
+    assert res.T_init is None and np.array_equal(res.T_start, T_CAM_LIDAR_AXES)
+    done = [d for d, _ in ticks]
+    assert done == sorted(done) and ticks[-1][0] == ticks[-1][1]  # one progress bar through both paths
+    plain = calibrate_frame(seen, None, method="auto", n_iterations=1, hypotheses=1, start_hypothesis=False)
+    assert plain.start_choice is None and len(starts) == 3
+
+
 def test_the_default_grid_is_wider_after_a_global_stage(rough, monkeypatch):
     """Without wide_config, the search after a global stage gets after_global_config()'s 7^3 grid over +-0.825 m;
     around a user's rough guess the module default's 5^3 over +-0.55 m (the spy runs the small grid for speed)."""
