@@ -83,7 +83,7 @@ def library() -> ctypes.CDLL | None:
             fn.restype = i64
             lib.cull_box.argtypes = [p, i64, p, p, f32, f32, f32, f32, f32, f32, f32, p]
             lib.cull_box.restype = i64
-        except (OSError, RuntimeError, subprocess.SubprocessError, AttributeError) as e:
+        except (OSError, RuntimeError, ValueError, subprocess.SubprocessError, AttributeError) as e:
             log.warning("the fused projection kernel is unavailable (%s); using the torch path", e)
             lib = None
         _state["lib"] = lib
