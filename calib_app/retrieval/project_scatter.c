@@ -27,7 +27,8 @@ int64_t project_scatter_mean(const float *restrict qx, const float *restrict qy,
                              const int64_t *restrict keep, int64_t nv, const float *restrict t, int64_t mc,
                              float fx, float fy, float cx, float cy, int64_t w, int64_t h, float min_depth,
                              const float *restrict rows, int64_t kt, int64_t k, int64_t has_w,
-                             const float *restrict wdir, const float *restrict base, float *restrict mean, float *restrict count,
+                             const float *restrict wdir, const float *restrict base, float *restrict mean,
+                             float *restrict count,
                              float *restrict wsum, float *restrict acc,
                              const float *restrict f3d, const float *restrict f2d, int64_t f,
                              const float *restrict dir, int64_t kc)
@@ -71,7 +72,8 @@ int64_t project_scatter_mean(const float *restrict qx, const float *restrict qy,
                     for (; c + 8 <= f; c += 8)
                         for (int l = 0; l < 8; ++l)
                             part[l] += a[c + l] * b[c + l];
-                    float dot = ((part[0] + part[1]) + (part[2] + part[3])) + ((part[4] + part[5]) + (part[6] + part[7]));
+                    float dot = ((part[0] + part[1]) + (part[2] + part[3]))
+                                + ((part[4] + part[5]) + (part[6] + part[7]));
                     for (; c < f; ++c)
                         dot += a[c] * b[c];
                     for (c = 0; c < kc; ++c)

@@ -141,7 +141,8 @@ def test_switched_off_or_without_a_compiler_the_engine_falls_back(monkeypatch, t
     assert not list((tmp_path / "cache").glob("*"))  # nothing half-written
     cam, pts, F2d, F3d, y2d, y3d = bench_case(n=500)
     v = PoseCostVolume(pts, cam, F2d, F3d, y2d, y3d)
-    assert not v.native and v.volume(sample_candidates(T_CAM_LIDAR_BENCH, paper_schedule().levels[8]).T[:3]).shape[0] == 3
+    T = sample_candidates(T_CAM_LIDAR_BENCH, paper_schedule().levels[8]).T[:3]
+    assert not v.native and v.volume(T).shape[0] == 3
     monkeypatch.delenv("CC")
     monkeypatch.setattr(native, "_state", {})
     assert native.library() is not None  # built into the fresh cache

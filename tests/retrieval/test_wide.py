@@ -98,7 +98,8 @@ def test_auto_without_an_init_also_tries_the_default_start_and_keeps_the_better(
 
     frame, T_gt, scorer, _, _ = rough
     # the same scene seen from a LiDAR mounted as the default start assumes, 5 deg / 25 cm off it
-    T_new = offsets_to_T(np.array([[np.radians(2), np.radians(-4), np.radians(3), 0.15, -0.1, 0.2]]))[0] @ T_CAM_LIDAR_AXES
+    offset = np.array([[np.radians(2), np.radians(-4), np.radians(3), 0.15, -0.1, 0.2]])
+    T_new = offsets_to_T(offset)[0] @ T_CAM_LIDAR_AXES
     points = apply(invert(T_new) @ T_gt, np.asarray(frame.points, dtype=np.float64)).astype(np.float32)
     seen = Frame(points=points, image=frame.image, camera=frame.camera, intensity=frame.intensity)
     starts = []
