@@ -230,15 +230,21 @@ def plan_chunks(points: torch.Tensor, camera: PinholeCamera, T_cand: np.ndarray,
     return tasks
 
 
+def chunk_points(task: ChunkTask, camera: PinholeCamera, min_depth: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """The chunk's points after its own (second-stage) cull: q (Nv, 3) rotated, keep (Nv,) their cloud indices."""
+    q, keep = task.q, task.keep
+    if task.subcull and len(q):
+        sub = cull_points(q, task.t.min(axis=0), task.t.max(axis=0), camera, min_depth)
+        q, keep = q.index_select(0, sub), keep.index_select(0, sub)
+    return q, keep
+
+
 def project_chunk(task: ChunkTask, camera: PinholeCamera, min_depth: float = 0.1,
                   timings: Timings | None = None) -> HitChunk:
     """The landing (candidate, point) pairs of one chunk task. In grid order consecutive candidates share all but
     the slowest-varying offsets, so the chunk's own translation box culls far more than the group's (second stage)."""
     t0 = time.perf_counter()
-    q, keep = task.q, task.keep
-    if task.subcull and len(q):
-        sub = cull_points(q, task.t.min(axis=0), task.t.max(axis=0), camera, min_depth)
-        q, keep = q.index_select(0, sub), keep.index_select(0, sub)  # (Nv, 3), (Nv,)
+    q, keep = chunk_points(task, camera, min_depth)  # (Nv, 3), (Nv,)
     n_vis, mc = int(q.shape[0]), len(task.candidates)
     cands = torch.as_tensor(task.candidates)
     if n_vis == 0:
@@ -478,10 +484,8 @@ class PoseCostVolume:
                          ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """``_mean_sum`` of one chunk through the fused kernel (the same hits, sums and means)."""
         t0 = time.perf_counter()
-        q, keep, cam = task.q, task.keep, self.camera
-        if task.subcull and len(q):
-            sub = cull_points(q, task.t.min(axis=0), task.t.max(axis=0), cam, self.config.min_depth)
-            q, keep = q.index_select(0, sub), keep.index_select(0, sub)  # (Nv, 3), (Nv,)
+        cam = self.camera
+        q, keep = chunk_points(task, cam, self.config.min_depth)  # (Nv, 3), (Nv,)
         extra = {}
         if hook is not None:
             extra = dict(f3d=self.F3d_used, f2d=self.F2d_hw, direction=hook.direction)
