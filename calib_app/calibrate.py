@@ -88,7 +88,8 @@ class CalibrationInputs:
     def frame(self):
         from calib_app.retrieval.scorers import Frame
 
-        return Frame(points=self.cloud.points, image=self.image, camera=self.camera, intensity=self.cloud.intensity)
+        return Frame(points=self.cloud.points, image=self.image, camera=self.camera, intensity=self.cloud.intensity,
+                     ring=self.cloud.ring)
 
 
 def load_inputs(cloud: str | Path, image: str | Path, intrinsics: str | Path,

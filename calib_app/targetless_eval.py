@@ -2,7 +2,7 @@
 
     python -m calib_app.targetless_eval --frames ../shared/data/kitti_object --perturbations 10 --seed 0 \\
         [--rot-deg 2] [--trans-m 0.10] [--schedule edge-fine|fine|FILE] [--no-refine] [--search fine|wide] \\
-        [--ego-speed 0|V|auto] [--json out.json]
+        [--ego-speed 0|V|auto] [--order file|firing|firing-no-ring] [--json out.json]
     python -m calib_app.targetless_eval --synth 4 --perturbations 5 --seed 0
 
 For every frame and perturbation: T_init = T_delta @ T_gt with T_delta's six offsets (rotation about the camera's
@@ -24,6 +24,7 @@ import argparse
 import json
 import sys
 import time
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,7 +36,7 @@ from calib_app.errors import InputError
 @dataclass(frozen=True, eq=False)
 class EvalFrame:
     """One frame with its truth: name, points (N, 3) float32, intensity (N,) or None, image (H, W, 3) uint8 RGB,
-    camera (PinholeCamera), T_cam_lidar (4, 4) the ground truth."""
+    camera (PinholeCamera), T_cam_lidar (4, 4) the ground truth, ring (N,) the laser rings when the file has them."""
 
     name: str
     points: np.ndarray
@@ -43,6 +44,7 @@ class EvalFrame:
     image: np.ndarray
     camera: object
     T_cam_lidar: np.ndarray
+    ring: np.ndarray | None = None
 
 
 # ------------------------------------------------------------------------------------------------------ frames
@@ -70,7 +72,7 @@ def kitti_object_frames(root: str | Path) -> list[EvalFrame]:
             cloud = read_cloud(cloud_path)
             camera = calib.pinhole(image.shape[1], image.shape[0])
             name = stem if folder == root else f"{folder.name}/{stem}" if folder.name != stem else stem
-            frames.append(EvalFrame(name, cloud.points, cloud.intensity, image, camera, calib.T_cam_lidar))
+            frames.append(EvalFrame(name, cloud.points, cloud.intensity, image, camera, calib.T_cam_lidar, cloud.ring))
     if not frames:
         raise InputError(root, "no KITTI object frames (expected calib/, image_2/ and velodyne/ folders)")
     return frames
@@ -88,6 +90,20 @@ def synthetic_frames(n: int) -> list[EvalFrame]:
 
 
 # ------------------------------------------------------------------------------------------------- measurement
+def firing_order(frame: EvalFrame, keep_ring: bool = True) -> EvalFrame:
+    """The frame's scan stored as ROS drivers store it: column by column in azimuth (every laser at each firing),
+    with the ring of each point (their ``ring`` field) or without. KITTI's .bin is ring by ring, which is what lets
+    the edge scorer read the rings from the order; this measures what a ring field is worth when it cannot."""
+    from calib_app.retrieval.lidar_edges import rings_for
+
+    rings = rings_for(frame.points, frame.ring)
+    az = np.degrees(np.arctan2(frame.points[:, 1], frame.points[:, 0]))
+    order = np.lexsort((rings, np.round(az / 0.17)))  # (N,): columns of ~one firing (HDL-64: 0.17 deg apart)
+    return dataclasses.replace(frame, points=np.ascontiguousarray(frame.points[order]),
+                               intensity=None if frame.intensity is None else frame.intensity[order],
+                               ring=rings[order] if keep_ring else None)
+
+
 def perturbations(n: int, seed: int, frame_index: int, rot_deg: float, trans_m: float) -> np.ndarray:
     """(n, 6) offsets (rx, ry, rz rad, tx, ty, tz m), uniform in +-rot_deg / +-trans_m, seeded by (seed, frame)."""
     rng = np.random.default_rng([int(seed), int(frame_index)])
@@ -149,7 +165,7 @@ def evaluate(frames: list[EvalFrame], n_perturbations: int = 10, seed: int = 0, 
     for group in groups:
         fi, fr = group[0], frames[group[0]]
         views = [Frame(points=frames[i].points, image=frames[i].image, camera=frames[i].camera,
-                       intensity=frames[i].intensity) for i in group]
+                       intensity=frames[i].intensity, ring=frames[i].ring) for i in group]
         frame = MultiFrame(tuple(views)) if joint else views[0]
         name = "+".join(frames[i].name for i in group)
         t0 = time.perf_counter()
@@ -246,6 +262,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--joint", action="store_true",
                    help="calibrate frames with the same true extrinsic together (as calibrate with several "
                         "--cloud/--image); one row per group")
+    p.add_argument("--order", choices=["file", "firing", "firing-no-ring"], default="file",
+                   help="store each scan as read (default), or as ROS drivers do: column by column with a ring field "
+                        "(firing) or without one (firing-no-ring; the rings then come from elevation bins)")
     p.add_argument("--json", help="write the report (per-frame table and every run) as JSON here")
     return p
 
@@ -262,6 +281,8 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as e:
             raise InputError(None, f"--ego-speed: {e}") from None
         frames = kitti_object_frames(args.frames) if args.frames else synthetic_frames(args.synth)
+        if args.order != "file":
+            frames = [firing_order(f, keep_ring=args.order == "firing") for f in frames]
 
         def progress(done: int, total: int) -> None:
             print(f"\r{done}/{total} runs", end="" if done < total else "\n", file=sys.stderr, flush=True)
@@ -276,7 +297,7 @@ def main(argv: list[str] | None = None) -> int:
     print(format_table(report))
     print(f"{report['all']['n']} runs in {report['seconds']:.0f} s; schedule {report['schedule']}, "
           f"refine {'on' if report['refine'] else 'off'}, search {args.search}, "
-          f"ego speeds {', '.join(f'{v:g}' for v in speeds)} m/s")
+          f"ego speeds {', '.join(f'{v:g}' for v in speeds)} m/s, order {args.order}")
     if args.json:
         from calib_app.io.atomic import atomic_write_text
 

@@ -393,6 +393,24 @@ def test_several_frames_run_together_and_a_frame_twice_gives_the_frame_alone(syn
     assert not np.array_equal(a.T_cam_lidar, synth["T_init"])  # the run did move
 
 
+def test_a_firing_order_pcd_with_its_ring_field_calibrates_as_the_bin(synth, tmp_path):
+    """The frame's scan as a ROS driver writes it (column by column, a ring field): --method edge reads the rings
+    from the field and ends where the ring-by-ring .bin does."""
+    from calib_app.io.clouds import read_cloud
+    from calib_app.retrieval.lidar_edges import rings_from_scan_order
+
+    c = read_cloud(synth["cloud"])
+    rings = rings_from_scan_order(c.points)
+    order = np.lexsort((rings, np.round(np.degrees(np.arctan2(c.points[:, 1], c.points[:, 0])) / 0.4)))
+    pcd = write_cloud(tmp_path / "firing.pcd", Cloud(c.points[order], c.intensity[order], ring=rings[order]))
+    a, b = tmp_path / "bin.yaml", tmp_path / "pcd.yaml"
+    assert main(_argv(synth, a, "--method", "edge")) == 0
+    assert main(_argv({**synth, "cloud": pcd}, b, "--method", "edge")) == 0
+    Ta, Tb = read_calibration(a).T_cam_lidar, read_calibration(b).T_cam_lidar
+    assert rre_geodesic_deg(Ta, Tb) < 1e-3 and rte_m(Ta, Tb) < 1e-4
+    assert not np.allclose(Ta, synth["T_init"])
+
+
 @pytest.fixture(scope="module")
 def demo_full(tmp_path_factory) -> dict:
     """The simulator's demo frame 0 at full KITTI size, as files."""

@@ -11,8 +11,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent / "retrieval"))
 from edge_toy import toy_frame  # noqa: E402
 
 from calib_app.geometry.se3 import is_rigid  # noqa: E402
-from calib_app.targetless_eval import (EvalFrame, camera_axis_errors, evaluate, format_table,  # noqa: E402
-                                       kitti_object_frames, main, perturbations)
+from calib_app.targetless_eval import (EvalFrame, camera_axis_errors, evaluate, firing_order,  # noqa: E402
+                                       format_table, kitti_object_frames, main, perturbations)
 
 
 def test_perturbations_are_seeded_and_bounded():
@@ -42,6 +42,18 @@ def test_evaluate_on_a_toy_frame_prints_a_table():
     table = format_table(report)
     assert table.count("\n") == 3 and "| toy | 2 |" in table and "| all | 2 |" in table
     json.dumps(report)  # the report is JSON-serialisable as written by --json
+
+
+def test_firing_order_with_its_rings_runs_as_the_scan_order():
+    from calib_app.retrieval.lidar_edges import rings_from_scan_order
+
+    frame, T = toy_frame()
+    ef = EvalFrame("toy", frame.points, frame.intensity, frame.image, frame.camera, T)
+    fired, bare = firing_order(ef), firing_order(ef, keep_ring=False)
+    assert rings_from_scan_order(fired.points) is None and bare.ring is None
+    assert sorted(map(tuple, fired.points)) == sorted(map(tuple, ef.points))
+    a, b = (evaluate([f], n_perturbations=1, seed=0)["runs"][0] for f in (ef, fired))
+    assert abs(a["rot_after_deg"] - b["rot_after_deg"]) < 1e-3 and abs(a["trans_after_cm"] - b["trans_after_cm"]) < 0.01
 
 
 def test_wide_search_runs_from_rough_starts():

@@ -28,7 +28,8 @@ from calib_app.sessions import Session
 @dataclass(frozen=True, eq=False)
 class SceneData:
     """The inputs of one session: points (N, 3) float32 in the LiDAR frame, intensity (N,) or None, image
-    (H, W, 3) uint8 RGB, its camera, and the initial guess / ground truth T_cam_lidar (4, 4) when known."""
+    (H, W, 3) uint8 RGB, its camera, and the initial guess / ground truth T_cam_lidar (4, 4) when known; ring
+    (N,) int64 the laser ring of each point when the cloud file gives it (io.clouds.Cloud.ring)."""
 
     points: np.ndarray
     intensity: np.ndarray | None
@@ -36,6 +37,7 @@ class SceneData:
     camera: PinholeCamera
     T_init: np.ndarray | None
     T_gt: np.ndarray | None
+    ring: np.ndarray | None = None
 
 
 def load_scene(session: Session) -> SceneData:
@@ -56,7 +58,8 @@ def load_scene(session: Session) -> SceneData:
             raise InputError(session.path / "session.json", "session has no intrinsics")
         camera = read_intrinsics(inputs["intrinsics"], image_size=(image.shape[1], image.shape[0]))
     check_image_matches(camera, image, inputs["image"], inputs.get("intrinsics", "session.json"))
-    return SceneData(cloud.points, cloud.intensity, image, camera, session.matrix("T_init"), session.matrix("T_gt"))
+    return SceneData(cloud.points, cloud.intensity, image, camera, session.matrix("T_init"), session.matrix("T_gt"),
+                     cloud.ring)
 
 
 def camera_frame_error(T_cam_lidar: np.ndarray, T_gt: np.ndarray) -> dict[str, float]:

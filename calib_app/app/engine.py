@@ -97,7 +97,8 @@ def learned_model() -> Any:
 def make_frame(scene: Any) -> Any:
     from calib_app.retrieval.scorers import Frame
 
-    return Frame(points=scene.points, image=scene.image, camera=scene.camera, intensity=scene.intensity)
+    return Frame(points=scene.points, image=scene.image, camera=scene.camera, intensity=scene.intensity,
+                 ring=getattr(scene, "ring", None))
 
 
 def start_pose(scene: Any) -> np.ndarray:

@@ -1,7 +1,10 @@
 """Point-cloud files: KITTI ``.bin``, ``.pcd``/``.ply`` (open3d, intensity kept), ``.npy``/``.npz``.
 
 Every reader returns a ``Cloud`` of finite float32 points in the LiDAR frame, or raises ``InputError`` naming the file
-(missing, truncated, empty, unknown format, non-finite intensity). Points that mark a missing return are dropped with
+(missing, truncated, empty, unknown format, non-finite intensity, a bad ring field). The laser ring of each point is
+kept when the file says it: a ``ring`` field (Velodyne, Ouster, Hesai and Robosense ROS drivers), an ``.npz``
+``ring`` array, or the row of an organised ``.pcd`` (HEIGHT > 1: one row per beam). ROS drivers store points in
+firing order, column by column, so the rings cannot be read from the scan order as they can for KITTI's ``.bin``. Points that mark a missing return are dropped with
 a logged note: NaN/inf coordinates (ROS REP 117; organised PCL clouds with ``is_dense`` false) and points exactly at
 the sensor origin (the no-return value of Ouster, Hesai and Livox drivers); left in, they would break the scan rings
 and the range jumps the edge scorer reads. Writers are atomic.
@@ -32,12 +35,14 @@ class Cloud:
     intensity: (N,) float32 reflectance as the file stores it (KITTI: 0..1, many drivers: 0..255), or None.
     path: the file it came from ("" when built in memory).
     dropped: how many no-return points (NaN/inf, or at the origin) the reader removed.
+    ring: (N,) int64 laser ring of each point as the file gives it (see the module docstring), or None.
     """
 
     points: np.ndarray
     intensity: np.ndarray | None = None
     path: str = ""
     dropped: int = 0
+    ring: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         points = np.ascontiguousarray(self.points, dtype=np.float32)
@@ -48,6 +53,12 @@ class Cloud:
             intensity = np.ascontiguousarray(intensity, dtype=np.float32).reshape(-1)
             if intensity.shape[0] != points.shape[0]:
                 raise ValueError(f"intensity must be ({points.shape[0]},), got {intensity.shape}")
+        ring = self.ring
+        if ring is not None:
+            ring = np.ascontiguousarray(ring, dtype=np.int64).reshape(-1)
+            if ring.shape[0] != points.shape[0]:
+                raise ValueError(f"ring must be ({points.shape[0]},), got {ring.shape}")
+            object.__setattr__(self, "ring", ring)
         object.__setattr__(self, "points", points)
         object.__setattr__(self, "intensity", intensity)
         object.__setattr__(self, "path", str(self.path))
@@ -66,15 +77,16 @@ def read_cloud(path: str | Path) -> Cloud:
                                f"expected one of {', '.join(CLOUD_SUFFIXES)}")
     if not path.is_file():
         raise InputError(path, "no such file")
+    ring = None
     if suffix == ".bin":
         points, intensity = _read_kitti_bin(path)
     elif suffix in (".pcd", ".ply"):
-        points, intensity = _read_open3d(path)
+        points, intensity, ring = _read_open3d(path)
     elif suffix == ".npy":
         points, intensity = _split_array(path, _load_npy(path, path.read_bytes()))
     else:
-        points, intensity = _read_npz(path)
-    return _validated(path, points, intensity)
+        points, intensity, ring = _read_npz(path)
+    return _validated(path, points, intensity, ring)
 
 
 def _read_kitti_bin(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -86,7 +98,10 @@ def _read_kitti_bin(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return data[:, :3], data[:, 3]
 
 
-def _read_open3d(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+RING_FIELDS = ("ring", "laser_id", "channel")  # Velodyne/Ouster/Hesai/Robosense; Ouster SDK; some exporters
+
+
+def _read_open3d(path: Path) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     import open3d as o3d
 
     # The tensor API keeps extra per-point attributes (intensity) that the legacy reader drops.
@@ -101,7 +116,29 @@ def _read_open3d(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
         if key in pcd.point:
             intensity = pcd.point[key].numpy().astype(np.float32).reshape(-1)  # (N,)
             break
-    return points, intensity
+    ring = None
+    for key in RING_FIELDS:
+        if key in pcd.point:
+            ring = pcd.point[key].numpy().reshape(-1)  # (N,)
+            break
+    if ring is None and path.suffix.lower() == ".pcd":
+        width, height = _pcd_shape(path)
+        if height > 1 and width * height == points.shape[0]:
+            ring = np.repeat(np.arange(height), width)  # an organised scan: row = beam
+    return points, intensity, ring
+
+
+def _pcd_shape(path: Path) -> tuple[int, int]:
+    """(WIDTH, HEIGHT) from a .pcd header; (0, 0) when the header does not say."""
+    shape = {"WIDTH": 0, "HEIGHT": 0}
+    with open(path, "rb") as f:
+        for _ in range(32):  # the header is ~11 lines; DATA ends it
+            words = f.readline().decode("ascii", "replace").split()
+            if not words or words[0] == "DATA":
+                break
+            if words[0] in shape and len(words) > 1 and words[1].isdigit():
+                shape[words[0]] = int(words[1])
+    return shape["WIDTH"], shape["HEIGHT"]
 
 
 def _reason(e: Exception) -> str:
@@ -116,7 +153,7 @@ def _load_npy(path: Path, data: bytes) -> np.ndarray:
         raise InputError(path, f"not a readable .npy array ({_reason(e)})") from None
 
 
-def _read_npz(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+def _read_npz(path: Path) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
@@ -126,12 +163,14 @@ def _read_npz(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
         raise InputError(path, "the .npz archive holds no arrays (empty cloud)")
     if "points" in arrays:
         points, intensity = _split_array(path, arrays["points"])
-        if "intensity" in arrays:
-            intensity = np.asarray(arrays["intensity"]).reshape(-1)
-            if intensity.shape[0] != points.shape[0]:
-                raise InputError(path, f"'intensity' has {intensity.shape[0]} values for {points.shape[0]} points")
-        return points, intensity
-    return _split_array(path, next(iter(arrays.values())))
+        extra = {}
+        for key in ("intensity", "ring"):
+            if key in arrays:
+                extra[key] = np.asarray(arrays[key]).reshape(-1)
+                if extra[key].shape[0] != points.shape[0]:
+                    raise InputError(path, f"{key!r} has {extra[key].shape[0]} values for {points.shape[0]} points")
+        return points, extra.get("intensity", intensity), extra.get("ring")
+    return (*_split_array(path, next(iter(arrays.values()))), None)
 
 
 def _split_array(path: Path, a: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
@@ -143,7 +182,24 @@ def _split_array(path: Path, a: np.ndarray) -> tuple[np.ndarray, np.ndarray | No
     return a[:, :3], (a[:, 3] if a.shape[1] == 4 else None)
 
 
-def _validated(path: Path, points: np.ndarray, intensity: np.ndarray | None) -> Cloud:
+def _ring_ids(path: Path, ring: np.ndarray | None) -> np.ndarray | None:
+    """The file's ring field as (N,) int64; None when it holds a single value (a driver that leaves it unset)."""
+    if ring is None:
+        return None
+    ring = np.asarray(ring)
+    if not (np.issubdtype(ring.dtype, np.integer) or np.issubdtype(ring.dtype, np.floating)):
+        raise InputError(path, f"the ring field must be numeric, got dtype {ring.dtype}")
+    as_int = np.rint(ring.astype(np.float64)) if np.issubdtype(ring.dtype, np.floating) else ring
+    bad = ~np.isfinite(as_int) | (as_int != ring) | (as_int < 0)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise InputError(path, f"the ring field must hold ring numbers (integers >= 0): point {i} has {ring[i].item()!r}")
+    ring = as_int.astype(np.int64)
+    return ring if ring.size and ring.min() != ring.max() else None
+
+
+def _validated(path: Path, points: np.ndarray, intensity: np.ndarray | None,
+               ring: np.ndarray | None = None) -> Cloud:
     points = np.asarray(points, dtype=np.float32)
     n = points.shape[0]
     if n == 0:
@@ -159,12 +215,14 @@ def _validated(path: Path, points: np.ndarray, intensity: np.ndarray | None) -> 
         if bad.any():
             raise InputError(path, f"{int(bad.sum())} of {n} intensity values are NaN/inf "
                                    f"(first at point {int(np.argmax(bad))})")
+    ring = _ring_ids(path, ring)
     if kept < n:
         log.warning("%s: dropped %d of %d points with no return (NaN/inf coordinates or at the sensor origin)",
                     path, n - kept, n)
         points = points[returned]
         intensity = None if intensity is None else intensity[returned]
-    return Cloud(points, intensity, str(path), dropped=n - kept)
+        ring = None if ring is None else ring[returned]
+    return Cloud(points, intensity, str(path), dropped=n - kept, ring=ring)
 
 
 # ------------------------------------------------------------------------------------------------------------ writing
@@ -189,6 +247,8 @@ def write_cloud(path: str | Path, cloud: Cloud) -> Path:
         pcd.point["positions"] = o3d.core.Tensor(points)
         if cloud.intensity is not None:
             pcd.point["intensity"] = o3d.core.Tensor(cloud.intensity[:, None].copy())  # (N, 1)
+        if cloud.ring is not None:
+            pcd.point["ring"] = o3d.core.Tensor(cloud.ring[:, None].astype(np.int32))  # (N, 1)
         with atomic_path(path) as tmp:
             if not o3d.t.io.write_point_cloud(str(tmp), pcd):
                 raise OSError(f"{path}: open3d could not write the point cloud")

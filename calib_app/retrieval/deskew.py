@@ -69,7 +69,7 @@ def deskewed_frame(frame, speed_mps: float, sweep_hz: float = 10.0, clockwise: b
     if float(speed_mps) == 0.0:
         return frame
     return Frame(points=deskew(frame.points, speed_mps, sweep_hz, clockwise), image=frame.image, camera=frame.camera,
-                 intensity=getattr(frame, "intensity", None))
+                 intensity=getattr(frame, "intensity", None), ring=getattr(frame, "ring", None))
 
 
 def pick_by_edge_score(scorer, candidates: list[tuple[object, np.ndarray]]) -> tuple[int, list[float]]:

@@ -126,7 +126,7 @@ class EdgeScorer:
         if image.shape[:2] != (camera.height, camera.width):
             raise ValueError(f"frame.image is {image.shape[1]}x{image.shape[0]}, "
                              f"but the camera is {camera.width}x{camera.height}")
-        rings = rings_for(points)
+        rings = rings_for(points, getattr(frame, "ring", None))  # the file's ring field when it has one
         edges = detect_depth_edges(points, self.config.lidar, rings)
         intensity = getattr(frame, "intensity", None)
         if self.config.reflectance_weight > 0 and intensity is not None:

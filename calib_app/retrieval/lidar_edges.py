@@ -16,11 +16,15 @@ the road) whose range grows quickly but smoothly is not mistaken for an outline.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
 
 from calib_app.config import Config
+
+log = logging.getLogger(__name__)
+_noted: set[str] = set()  # notes already logged by this process (prepare runs once per speed and frame)
 
 
 @dataclass(frozen=True)
@@ -125,10 +129,23 @@ def rings_from_elevation(points: np.ndarray, ring_deg: float = 0.4) -> np.ndarra
     return ring
 
 
-def rings_for(points: np.ndarray) -> np.ndarray:
-    """Ring id (N,) int64: from the scan order when the cloud has one, else from elevation bins."""
+def rings_for(points: np.ndarray, given: np.ndarray | None = None) -> np.ndarray:
+    """Ring id (N,) int64, numbered by elevation: the given ids (the file's ring field) when there are any, else
+    from the scan order when the cloud has one, else from elevation bins (with a logged note: they split beams that
+    are not level and merge close ones, and the outlines suffer)."""
+    if given is not None:
+        given = np.asarray(given).astype(np.int64).reshape(-1)
+        if given.shape[0] != len(points):
+            raise ValueError(f"rings must be ({len(points)},), got {given.shape}")
+        _, seg = np.unique(given, return_inverse=True)
+        return _renumber_by_elevation(check_points(points), seg.reshape(-1))
     rings = rings_from_scan_order(points)
-    return rings_from_elevation(points) if rings is None else rings
+    if rings is None:
+        _note_once("the cloud is neither in scan order (ring by ring, as KITTI's .bin) nor has a ring field: "
+                    "rings from elevation bins, which weakens the outlines; a .pcd/.ply with a 'ring' field "
+                    "(as ROS drivers write) avoids this")
+        return rings_from_elevation(points)
+    return rings
 
 
 def detect_depth_edges(points: np.ndarray, config: LidarEdgeConfig = LidarEdgeConfig(),
@@ -176,6 +193,12 @@ def detect_depth_edges(points: np.ndarray, config: LidarEdgeConfig = LidarEdgeCo
         support = outline_support(r, az, rings, jump > 0, direction, config.column_deg, config.support_cols)
         jump = np.where(support >= config.min_support, jump, 0.0)
     return _pack(p, jump, far, direction, config)
+
+
+def _note_once(message: str) -> None:
+    if message not in _noted:
+        _noted.add(message)
+        log.warning(message)
 
 
 def ground_mask(points: np.ndarray, cell_m: float = 2.0, height_m: float = 0.25) -> np.ndarray:

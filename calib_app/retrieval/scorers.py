@@ -46,7 +46,9 @@ class Frame:
     """One camera image and one LiDAR scan.
 
     points: (N, 3) float32 LiDAR frame; intensity: (N,) float32 or None; image: (H, W, 3) uint8 RGB;
-    camera: PinholeCamera of that image (width W, height H); meta: free-form extras (e.g. ring indices).
+    camera: PinholeCamera of that image (width W, height H); meta: free-form extras;
+    ring: (N,) int64 laser ring of each point when the cloud file gives it (io.clouds), else None: the edge scorer
+    then reads the rings from the scan order or the elevation.
     """
 
     points: np.ndarray
@@ -54,6 +56,7 @@ class Frame:
     camera: PinholeCamera
     intensity: np.ndarray | None = None
     meta: dict[str, Any] = field(default_factory=dict)
+    ring: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         pts = np.asarray(self.points, dtype=np.float32)
@@ -76,6 +79,11 @@ class Frame:
             if len(inten) != len(pts):
                 raise ValueError(f"intensity must be (N={len(pts)},), got {np.shape(self.intensity)}")
             object.__setattr__(self, "intensity", inten)
+        if self.ring is not None:
+            ring = np.asarray(self.ring, dtype=np.int64).reshape(-1)
+            if len(ring) != len(pts):
+                raise ValueError(f"ring must be (N={len(pts)},), got {np.shape(self.ring)}")
+            object.__setattr__(self, "ring", ring)
 
     def image_tensor(self) -> torch.Tensor:
         """(1, 3, H, W) float32 in [0, 1]."""

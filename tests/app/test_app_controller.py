@@ -253,3 +253,17 @@ def test_iteration_panel_names_the_hypotheses_of_a_global_search() -> None:
     assert "hypotheses_text" not in engine.iteration_summary(trace, 1)
     single = retrieve(Bowl(), None, np.eye(4), "paper", prepared={})
     assert "hypotheses_text" not in engine.iteration_summary(single, 0)
+
+
+def test_a_cloud_with_a_ring_field_reaches_the_engine_with_its_rings(new_session, tmp_path) -> None:
+    """A session on a .pcd with a ring field (as ROS drivers write): the engine's frame carries those rings."""
+    from calib_app.io.clouds import Cloud, read_cloud, write_cloud
+
+    base = SessionController.open(new_session())
+    c = read_cloud(base.session.state["inputs"]["cloud"])
+    ring = (np.arange(len(c)) % 7).astype(np.int64)
+    pcd = write_cloud(tmp_path / "ring.pcd", Cloud(c.points, c.intensity, ring=ring))
+    ctl = SessionController.open(new_session("r", cloud=str(pcd)))
+    frame = engine.make_frame(ctl.scene)
+    np.testing.assert_array_equal(frame.ring, ring)
+    assert engine.make_frame(base.scene).ring is None  # the demo's .bin: rings from the scan order

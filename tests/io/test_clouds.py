@@ -157,3 +157,76 @@ def test_cloud_validates_shapes():
         Cloud(np.zeros((4, 3)), np.zeros(3))
     with pytest.raises(ValueError, match="cannot write"):
         write_cloud("x.txt", Cloud(np.zeros((1, 3))))
+
+
+def _velodyne_pcd(path, points, intensity, ring, width=None, height=1, ring_type="U 2"):
+    """A .pcd as ROS drivers write it: fields x y z intensity ring (binary)."""
+    kind, size = ring_type.split()
+    fmt = {"U": "<u", "I": "<i", "F": "<f"}[kind] + size
+    rec = np.zeros(len(points), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("intensity", "<f4"),
+                                       ("ring", fmt)])
+    rec["x"], rec["y"], rec["z"] = points.T
+    rec["intensity"], rec["ring"] = intensity, ring
+    width = len(points) if width is None else width
+    header = (f"VERSION 0.7\nFIELDS x y z intensity ring\nSIZE 4 4 4 4 {size}\nTYPE F F F F {kind}\n"
+              f"COUNT 1 1 1 1 1\nWIDTH {width}\nHEIGHT {height}\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {len(points)}\n"
+              "DATA binary\n")
+    path.write_bytes(header.encode() + rec.tobytes())
+    return path
+
+
+def test_ring_field_is_kept_and_follows_dropped_points(tmp_path, rng):
+    """ROS drivers store points column by column (firing order) with a ring field: the reader keeps it, aligned
+    with the points that remain after dropping no-returns."""
+    pts = rng.uniform(1, 30, (96, 3)).astype(np.float32)
+    ring = np.tile(np.arange(16, dtype=np.uint16), 6)  # 6 firing columns of 16 lasers
+    pts[[5, 40]] = np.nan
+    c = read_cloud(_velodyne_pcd(tmp_path / "velodyne.pcd", pts, rng.uniform(0, 255, 96), ring))
+    keep = np.ones(96, bool)
+    keep[[5, 40]] = False
+    assert c.ring is not None and c.ring.dtype == np.int64
+    np.testing.assert_array_equal(c.ring, ring[keep])
+    np.testing.assert_array_equal(c.points, pts[keep])
+    # written back as .pcd / .ply, the ring field survives
+    for suffix in (".pcd", ".ply"):
+        back = read_cloud(write_cloud(tmp_path / f"again{suffix}", c))
+        np.testing.assert_array_equal(back.ring, c.ring)
+    assert read_cloud(write_cloud(tmp_path / "k.bin", c)).ring is None  # KITTI .bin has no field for it
+
+
+def test_organised_pcd_rows_are_rings(tmp_path, rng):
+    """An organised .pcd (HEIGHT = beams, as Ouster and organised Velodyne clouds) gives each point its row."""
+    import open3d as o3d
+
+    grid = rng.uniform(1, 30, (8, 25, 3)).astype(np.float32)  # (rows, columns, 3)
+    grid[2, 4] = np.nan
+    pcd = o3d.t.geometry.PointCloud()
+    pcd.point["positions"] = o3d.core.Tensor(grid.reshape(-1, 3))
+    path = tmp_path / "organised.pcd"
+    assert o3d.t.io.write_point_cloud(str(path), pcd, write_ascii=True)
+    text = path.read_text()
+    assert "WIDTH 200" in text and "HEIGHT 1" in text
+    path.write_text(text.replace("WIDTH 200", "WIDTH 25").replace("HEIGHT 1", "HEIGHT 8"))
+    c = read_cloud(path)
+    rows = np.repeat(np.arange(8), 25)
+    np.testing.assert_array_equal(c.ring, np.delete(rows, 2 * 25 + 4))
+    assert read_cloud(write_cloud(tmp_path / "flat.pcd", Cloud(grid.reshape(-1, 3)))).ring is None  # HEIGHT 1
+
+
+def test_npz_ring_and_bad_ring_fields(tmp_path, rng):
+    pts = rng.uniform(1, 30, (40, 3)).astype(np.float32)
+    ring = np.repeat(np.arange(4), 10)
+    np.savez(tmp_path / "r.npz", points=pts, ring=ring)
+    np.testing.assert_array_equal(read_cloud(tmp_path / "r.npz").ring, ring)
+    np.savez(tmp_path / "short.npz", points=pts, ring=ring[:-1])
+    with pytest.raises(InputError, match="'ring' has 39 values for 40 points"):
+        read_cloud(tmp_path / "short.npz")
+    np.savez(tmp_path / "frac.npz", points=pts, ring=ring + 0.5)
+    with pytest.raises(InputError, match="ring numbers .* point 0 has 0.5"):
+        read_cloud(tmp_path / "frac.npz")
+    # a driver that leaves the field at 0 gives no ring information: the scorer reads the rings itself
+    c = read_cloud(_velodyne_pcd(tmp_path / "zero.pcd", pts, np.ones(40), np.zeros(40), ring_type="F 4"))
+    assert c.ring is None
+    # float ring numbers (some exporters) are accepted when they are whole
+    c = read_cloud(_velodyne_pcd(tmp_path / "float.pcd", pts, np.ones(40), ring.astype(np.float32), ring_type="F 4"))
+    np.testing.assert_array_equal(c.ring, ring)

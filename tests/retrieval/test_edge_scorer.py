@@ -109,6 +109,26 @@ def test_retrieve_with_the_edge_schedule_recovers_rotation(toy):
     assert trace.guard["final_score"] >= trace.guard["init_score"]
 
 
+def test_frame_ring_field_replaces_the_scan_order(toy):
+    """A frame whose cloud is in firing order but carries its ring ids scores as the ring-by-ring frame does."""
+    from calib_app.retrieval.lidar_edges import rings_from_scan_order
+
+    frame, T_gt, scorer, prepared = toy
+    rings = rings_from_scan_order(frame.points)
+    az = np.arctan2(frame.points[:, 1], frame.points[:, 0])
+    order = np.lexsort((rings, np.round(np.degrees(az) / 0.2)))
+    shuffled = Frame(points=frame.points[order], image=frame.image, camera=frame.camera,
+                     intensity=frame.intensity[order], ring=rings[order])
+    other = scorer.prepare(shuffled)
+    assert len(other.edges) == len(prepared.edges)
+    T = np.stack([offsets_to_T(np.array([[0.5 * k, 0, 0, 0, 0.02 * k, 0]]))[0] @ T_gt for k in range(-3, 4)])
+    s_ref = scorer.score(scorer.anchored(prepared, T_gt), T)
+    s_got = scorer.score(scorer.anchored(other, T_gt), T)
+    np.testing.assert_allclose(s_got, s_ref, atol=1e-5)
+    with pytest.raises(ValueError, match="ring must be"):
+        Frame(points=frame.points, image=frame.image, camera=frame.camera, ring=rings[:-1])
+
+
 def test_registered_and_configurable():
     s = build_scorer("edge", sigma_min_px=3.0)
     assert isinstance(s, EdgeScorer) and s.config.sigma_min_px == 3.0

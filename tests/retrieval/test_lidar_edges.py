@@ -34,6 +34,50 @@ def test_rings_fall_back_to_elevation_for_unordered_clouds(scan):
     assert 50 <= rings.max() + 1 <= 80
 
 
+def column_major(points, rings):
+    """The scan reordered as ROS drivers store it: firing column by column (all lasers at each azimuth)."""
+    az = np.arctan2(points[:, 1], points[:, 0])
+    order = np.lexsort((rings, np.round(np.degrees(az) / 0.2)))
+    return order
+
+
+def test_given_rings_are_used_and_numbered_by_elevation(scan):
+    points, _ = scan
+    rings = rings_from_scan_order(points)
+    order = column_major(points, rings)
+    assert rings_from_scan_order(points[order]) is None  # no longer readable from the order
+    top_first = 63 - rings[order]  # Ouster numbers its beams from the top
+    np.testing.assert_array_equal(rings_for(points[order], top_first), rings[order])
+    with pytest.raises(ValueError, match="rings must be"):
+        rings_for(points, rings[:-1])
+
+
+def test_column_major_scan_with_its_ring_field_gives_the_scan_order_outlines(scan):
+    """The same scan in firing order: with the file's ring ids its outlines are those of the ring-by-ring scan."""
+    points, _ = scan
+    rings = rings_from_scan_order(points)
+    order = column_major(points, rings)
+    ref = detect_depth_edges(points)
+    got = detect_depth_edges(points[order], rings=rings_for(points[order], rings[order]))
+    assert len(ref) > 100
+    np.testing.assert_array_equal(np.sort(order[got.index]), np.sort(ref.index))
+    by_index = np.argsort(order[got.index])
+    np.testing.assert_allclose(got.points[by_index], ref.points[np.argsort(ref.index)], atol=1e-6)
+
+
+def test_a_note_once_when_rings_come_from_elevation(scan, caplog, monkeypatch):
+    import calib_app.retrieval.lidar_edges as le
+
+    points, _ = scan
+    monkeypatch.setattr(le, "_noted", set())
+    shuffled = points[np.random.default_rng(1).permutation(len(points))]
+    with caplog.at_level("WARNING", logger="calib_app"):
+        rings_for(shuffled)
+        rings_for(shuffled)
+        rings_for(points)
+    assert len(caplog.records) == 1 and "ring field" in caplog.records[0].getMessage()
+
+
 def test_outline_points_are_the_near_side_of_jumps_not_the_ground(scan):
     points, _ = scan
     edges = detect_depth_edges(points)
