@@ -4,8 +4,8 @@ Every reader returns a ``Cloud`` of finite float32 points in the LiDAR frame, or
 (missing, truncated, empty, unknown format, non-finite intensity, a bad ring field). The laser ring of each point is
 kept when the file says it: a ``ring`` field (Velodyne, Ouster, Hesai and Robosense ROS drivers), an ``.npz``
 ``ring`` array, or the row of an organised ``.pcd`` (HEIGHT > 1: one row per beam). ROS drivers store points in
-firing order, column by column, so the rings cannot be read from the scan order as they can for KITTI's ``.bin``. Points that mark a missing return are dropped with
-a logged note: NaN/inf coordinates (ROS REP 117; organised PCL clouds with ``is_dense`` false) and points exactly at
+firing order, column by column, so the rings cannot be read from the scan order as they can for KITTI's ``.bin``.
+Points that mark a missing return are dropped with a logged note: NaN/inf coordinates (ROS REP 117; organised PCL clouds with ``is_dense`` false) and points exactly at
 the sensor origin (the no-return value of Ouster, Hesai and Livox drivers); left in, they would break the scan rings
 and the range jumps the edge scorer reads. Writers are atomic.
 """
@@ -193,7 +193,8 @@ def _ring_ids(path: Path, ring: np.ndarray | None) -> np.ndarray | None:
     bad = ~np.isfinite(as_int) | (as_int != ring) | (as_int < 0)
     if bad.any():
         i = int(np.argmax(bad))
-        raise InputError(path, f"the ring field must hold ring numbers (integers >= 0): point {i} has {ring[i].item()!r}")
+        raise InputError(path, "the ring field must hold ring numbers (integers >= 0): "
+                               f"point {i} has {ring[i].item()!r}")
     ring = as_int.astype(np.int64)
     return ring if ring.size and ring.min() != ring.max() else None
 
