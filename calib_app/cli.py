@@ -51,13 +51,14 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
-def _log_notes(command: str) -> None:
+def _log_notes(command: str, prog: str = "calib-app") -> None:
     """The package's logged warnings (e.g. dropped no-return points) as one stderr line each, once per process."""
     logger = logging.getLogger("calib_app")
     for h in [h for h in logger.handlers if getattr(h, "calib_app_cli", False)]:
         logger.removeHandler(h)
     handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter(f"calib-app {command}: note: %(message)s"))
+    where = f"{prog} {command}" if command else prog
+    handler.setFormatter(logging.Formatter(f"{where}: note: %(message)s"))
     handler.setLevel(logging.WARNING)
     handler.calib_app_cli = True
     logger.addHandler(handler)

@@ -270,7 +270,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from calib_app.cli import _log_notes
+
     args = build_parser().parse_args(argv)
+    _log_notes("", prog="targetless_eval")
     try:
         if args.perturbations < 1:
             raise InputError(None, f"--perturbations must be >= 1, got {args.perturbations}")

@@ -411,6 +411,19 @@ def test_a_firing_order_pcd_with_its_ring_field_calibrates_as_the_bin(synth, tmp
     assert not np.allclose(Ta, synth["T_init"])
 
 
+def test_an_unordered_cloud_without_rings_gets_a_note(synth, tmp_path, capsys, monkeypatch):
+    import calib_app.retrieval.lidar_edges as le
+    from calib_app.io.clouds import read_cloud
+
+    monkeypatch.setattr(le, "_noted", set())
+    c = read_cloud(synth["cloud"])
+    order = np.random.default_rng(0).permutation(len(c))
+    path = write_cloud(tmp_path / "shuffled.npy", Cloud(c.points[order], c.intensity[order]))
+    assert main(_argv({**synth, "cloud": path}, tmp_path / "out.yaml", "--method", "edge")) == 0
+    notes = [line for line in capsys.readouterr().err.splitlines() if ": note: " in line]
+    assert len(notes) == 1 and notes[0].startswith("calib-app calibrate: note: the cloud is neither in scan order")
+
+
 @pytest.fixture(scope="module")
 def demo_full(tmp_path_factory) -> dict:
     """The simulator's demo frame 0 at full KITTI size, as files."""
