@@ -8,7 +8,7 @@ from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
 from calib_app.retrieval.edge_scorer import EdgeScorer
 from calib_app.retrieval.refine import retrieve_and_refine
 from calib_app.retrieval.sampling import offsets_to_T
-from calib_app.retrieval.wide import WideConfig, rotation_schedule, wide_search
+from calib_app.retrieval.wide import WideConfig, nearest_of_the_best, rotation_schedule, wide_search
 
 SMALL = WideConfig(trans_counts=3, trans_range_m=0.4, top_k=2, rounds=1)  # 27 starts: enough for the toy rig
 
@@ -28,7 +28,8 @@ def test_wide_search_recovers_a_rough_guess_that_the_edge_plan_cannot(rough):
     fine = retrieve_and_refine(scorer, None, T0, None, prepared=prepared).T_cam_lidar
     assert rre_geodesic_deg(fine, T_gt) > 3.0  # the plain plan stays lost from this start
     assert res.starts.shape == (27, 4, 4) and res.rotated.shape == (27, 4, 4) and res.refined.shape == (2, 4, 4)
-    assert res.refined_scores[res.chosen] == res.refined_scores.max()
+    best = res.refined_scores.max()
+    assert res.refined_scores[res.chosen] >= best * (1 - SMALL.tie_rel) and res.summary()["tied"] == res.tied >= 1
     np.testing.assert_array_equal(res.starts[13], T0)  # the grid's centre is the guess itself
 
 
@@ -36,6 +37,20 @@ def test_self_scores_rank_the_truth_above_a_rough_guess(rough):
     _, T_gt, scorer, prepared, T0 = rough
     s = scorer.self_scores(prepared, np.stack([T_gt, T0]))
     assert s[0] > s[1] + 0.2
+
+
+def test_among_tied_hypotheses_the_one_nearest_the_guess_is_chosen():
+    T0 = offsets_to_T(np.array([[0.0, 0.0, 0.0, 0.1, 0.0, 0.0]]))[0]
+    T = offsets_to_T(np.array([[0.0, 0.0, 0.0, 0.6, 0.0, 0.0],     # far from the guess, the best score
+                               [0.0, 0.0, 0.0, 0.2, 0.0, 0.0],     # 0.1 m from it, 0.1% lower: tied
+                               [0.0, 0.0, 0.0, 0.1, 0.0, 0.0],     # the guess itself, 2% lower: not tied
+                               [0.0, 0.3, 0.0, 0.1, 0.0, 0.0]]))   # 0.3 rad turned at the guess's position: tied
+    scores = np.array([0.5000, 0.4995, 0.49, 0.4999])
+    assert nearest_of_the_best(scores, T, T0, 0.0025) == (1, 3)
+    assert nearest_of_the_best(scores, T, T0, 0.0) == (0, 1)  # no tie band: the best score alone
+    assert nearest_of_the_best(scores, T, T0, 0.05) == (2, 4)
+    with pytest.raises(ValueError):
+        WideConfig(tie_rel=1.0)
 
 
 def test_rotation_schedule_and_config_checks():
