@@ -5,9 +5,10 @@ Every reader returns a ``Cloud`` of finite float32 points in the LiDAR frame, or
 kept when the file says it: a ``ring`` field (Velodyne, Ouster, Hesai and Robosense ROS drivers), an ``.npz``
 ``ring`` array, or the row of an organised ``.pcd`` (HEIGHT > 1: one row per beam). ROS drivers store points in
 firing order, column by column, so the rings cannot be read from the scan order as they can for KITTI's ``.bin``.
-Points that mark a missing return are dropped with a logged note: NaN/inf coordinates (ROS REP 117; organised PCL clouds with ``is_dense`` false) and points exactly at
-the sensor origin (the no-return value of Ouster, Hesai and Livox drivers); left in, they would break the scan rings
-and the range jumps the edge scorer reads. Writers are atomic.
+Points that mark a missing return are dropped with a logged note: NaN/inf coordinates (ROS REP 117; organised PCL
+clouds with ``is_dense`` false) and points exactly at the sensor origin (the no-return value of Ouster, Hesai and
+Livox drivers); left in, they would break the scan rings and the range jumps the edge scorer reads. Writers are
+atomic.
 """
 
 from __future__ import annotations
