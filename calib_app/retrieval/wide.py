@@ -16,8 +16,8 @@ retrieval from each (9^3 over +-rot_range_deg, then 7^3, then 5^3), the top_k re
 by ``rounds`` of wide point-to-line LM (+-lm_max_rot_deg, +-lm_max_trans_m) followed by the edge plan and its LM,
 and the best of those by self-score; where several score within ``tie_rel`` of the best (the self-score cannot tell
 them apart), the one nearest T_init (``nearest_of_the_best``). Measured on
-synthetic frames (README section targetless): from U(+-10 deg, +-0.5 m) per axis to a median 0.07 deg / 1.1 cm;
-about 125 times the candidates of the edge plan (15-20 s on one core).
+synthetic frames (README section targetless): from U(+-10 deg, +-0.5 m) per axis to a median 0.05 deg / 1.0 cm;
+about 125 times the candidates of the edge plan (15-50 s a run, by CPU).
 """
 
 from __future__ import annotations
