@@ -21,10 +21,10 @@ image_2/ and velodyne/ (every calib/<id>.txt with its image_2/<id>.png and velod
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
-import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 

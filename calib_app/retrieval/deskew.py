@@ -18,6 +18,8 @@ Only straight, constant-speed motion is modelled (no turn rate); a static rig ha
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 AUTO_SPEEDS_MPS = (0.0, 3.0, 6.0, 9.0, 12.0)  # forward speeds tried by --ego-speed auto (0..43 km/h)
@@ -63,13 +65,11 @@ def parse_speeds(value: str | float | None) -> tuple[float, ...]:
 
 
 def deskewed_frame(frame, speed_mps: float, sweep_hz: float = 10.0, clockwise: bool = True):
-    """The engine's Frame with its points de-skewed (``deskew``); the frame itself when speed_mps is 0."""
-    from calib_app.retrieval.scorers import Frame
-
+    """The engine's Frame with its points de-skewed (``deskew``), every other field (intensity, ring, ...) kept; the
+    frame itself when speed_mps is 0."""
     if float(speed_mps) == 0.0:
         return frame
-    return Frame(points=deskew(frame.points, speed_mps, sweep_hz, clockwise), image=frame.image, camera=frame.camera,
-                 intensity=getattr(frame, "intensity", None), ring=getattr(frame, "ring", None))
+    return dataclasses.replace(frame, points=deskew(frame.points, speed_mps, sweep_hz, clockwise))
 
 
 def pick_by_edge_score(scorer, candidates: list[tuple[object, np.ndarray]]) -> tuple[int, list[float]]:
