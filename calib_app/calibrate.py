@@ -319,6 +319,8 @@ class CalibrationResult:
     ego_speed_mps: float = 0.0  # the forward speed the cloud was de-skewed for (calib_app.retrieval.deskew)
     ego_speed_scores: dict | None = None  # with several speeds tried: {speed: edge score of its result}
     start_choice: dict | None = None  # auto without a guess: which path was kept (``keep_better_start``)
+    repeatability: dict | None = None  # per-axis spread of refinements restarted near the result (run_calibrate)
+    note: str = ""  # for the user, e.g. Repeatability.note()
     edge_state: tuple | None = field(default=None, repr=False)  # (EdgeScorer, prepared) of the last edge stage
 
     @property
@@ -383,7 +385,7 @@ class CalibrationResult:
                 "T_guard": None if self.T_guard is None else self.T_guard.tolist(), "guard_note": self.guard_note,
                 "stages": self.stage_summary(), "refine": self.refine, "timings": dict(self.timings),
                 "wide": self.wide, "ego_speed_mps": self.ego_speed_mps, "ego_speed_scores": self.ego_speed_scores,
-                "start_choice": self.start_choice,
+                "start_choice": self.start_choice, "repeatability": self.repeatability, "note": self.note,
                 "paths": {k: None if v is None else path_text(v) for k, v in (paths or {}).items()}}
 
 
@@ -723,7 +725,7 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
                   schedule: str | None = None, trace: str | Path | None = None,
                   progress: Progress | None = None, ego_speed: str | float | None = None,
                   sweep_hz: float = 10.0, clockwise: bool = True,
-                  search: str | None = None, hypotheses: int = GLOBAL_HYPOTHESES
+                  search: str | None = None, hypotheses: int = GLOBAL_HYPOTHESES, restarts: int = 8
                   ) -> tuple[CalibrationResult, dict[str, Any]]:
     """The whole ``calib-app calibrate`` job. Every input is read and checked before anything is written.
 
@@ -733,12 +735,14 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
     search: fine, wide or None (``default_search``), hypotheses: paths of a global stage (see
     ``calibrate_frame``); ego_speed: None / 0 (a static rig), a forward speed in m/s, or
     'auto' (try deskew.AUTO_SPEEDS_MPS and keep the best-scoring result); sweep_hz / clockwise describe the spinning
-    LiDAR (KITTI's Velodyne: 10 Hz, clockwise).
+    LiDAR (KITTI's Velodyne: 10 Hz, clockwise); restarts: after an edge stage, refinements restarted near the
+    result to measure how firmly the data pins each axis (calib_app.retrieval.repeatability; 0 = off).
 
     Returns (result, paths) where paths = {out, trace, trace_json, inputs...}. Raises InputError (bad input,
     nothing written) or CalibrationFailed (nothing written)."""
     from calib_app.io.calibration import Calibration, make_provenance, write_calibration
     from calib_app.retrieval.deskew import parse_speeds
+    from calib_app.retrieval.repeatability import RepeatabilityConfig, repeatability
     from calib_app.retrieval.schedule import load_schedule
 
     out = check_output(out, (".yaml", ".yml"), "--out")
@@ -756,6 +760,10 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
         raise InputError(None, f"--sweep-hz must be > 0, got {sweep_hz}")
     search = check_search(search, init is not None, method)
     check_hypotheses(hypotheses)
+    try:
+        repeat_cfg = RepeatabilityConfig(restarts=restarts)
+    except ValueError as e:
+        raise InputError(None, f"--restarts: {e}") from None
     sched = None if schedule is None else load_schedule(schedule)
     clouds = [cloud] if isinstance(cloud, (str, Path)) else list(cloud)
     images = [image] if isinstance(image, (str, Path)) else list(image)
@@ -785,6 +793,11 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
     result = calibrate_moving(frame, inputs.T_init, speeds, sweep_hz, clockwise, progress=progress,
                               method=method, model=model, schedule=sched, search=search,
                               hypotheses=hypotheses)
+    if repeat_cfg.restarts and result.edge_state is not None:
+        t1 = time.perf_counter()
+        rep = repeatability(*result.edge_state, result.T_cam_lidar, repeat_cfg)
+        result.repeatability, result.note = rep.to_json(), rep.note() or ""
+        result.timings["repeatability_s"] = time.perf_counter() - t1
     paths: dict[str, Any] = {"out": str(out), "trace": None, "trace_json": None, **inputs.paths,
                              "checkpoint": None if ckpt is None else str(ckpt)}
     if trace_path is not None:
@@ -795,7 +808,7 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
         command="calibrate", method_requested=method, stages=result.stage_summary(), reverted=result.reverted,
         start_score=result.start_score, T_start=result.T_start.tolist(), refine=result.refine,
         ego_speed_mps=result.ego_speed_mps, ego_speed_scores=result.ego_speed_scores, wide=result.wide,
-        start_choice=result.start_choice,
+        start_choice=result.start_choice, repeatability=result.repeatability,
         T_guard=None if result.T_guard is None else result.T_guard.tolist(), guard_note=result.guard_note,
         seconds=time.perf_counter() - t0,
         trace=paths["trace"])

@@ -122,7 +122,8 @@ def camera_axis_errors(T: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
 def evaluate(frames: list[EvalFrame], n_perturbations: int = 10, seed: int = 0, rot_deg: float = 2.0,
              trans_m: float = 0.10, schedule=None, refine: bool = True, scorer_config=None,
              progress=None, speeds: tuple[float, ...] = (0.0,), sweep_hz: float = 10.0,
-             clockwise: bool = True, search: str = "fine", wide_config=None, joint: bool = False) -> dict:
+             clockwise: bool = True, search: str = "fine", wide_config=None, joint: bool = False,
+             restarts: int = 0) -> dict:
     """Run the edge method on every frame and perturbation; returns the report dict (see ``format_table``).
 
     schedule: None (the edge scorer's fine_schedule), a Schedule, or a name / YAML path for load_schedule;
@@ -132,6 +133,8 @@ def evaluate(frames: list[EvalFrame], n_perturbations: int = 10, seed: int = 0, 
     before the edge plan, as ``calibrate --search wide`` does (wide_config: its WideConfig, default the default);
     joint: frames with the same true extrinsic are calibrated together (retrieval.multi_frame, as ``calibrate``
     with several --cloud/--image), one row per group, named "a+b"; a group's perturbations are its first frame's.
+    restarts: with N >= 2, each run's result is refined again from N nearby starts
+    (calib_app.retrieval.repeatability) and the run's row gets their per-axis spread; ``format_spread`` tabulates it.
     """
     from calib_app.retrieval.wide import WideConfig, wide_search
 
@@ -141,6 +144,7 @@ def evaluate(frames: list[EvalFrame], n_perturbations: int = 10, seed: int = 0, 
     from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
     from calib_app.retrieval.edge_scorer import EdgeScorer, EdgeScorerConfig
     from calib_app.retrieval.refine import RefineConfig, retrieve_and_refine
+    from calib_app.retrieval.repeatability import RepeatabilityConfig, repeatability
     from calib_app.retrieval.sampling import offsets_to_T
     from calib_app.retrieval.schedule import load_schedule
     from calib_app.retrieval.multi_frame import MultiFrame, MultiFrameEdgeScorer, map_frames
@@ -152,6 +156,7 @@ def evaluate(frames: list[EvalFrame], n_perturbations: int = 10, seed: int = 0, 
     config = scorer_config or EdgeScorerConfig()
     scorer = MultiFrameEdgeScorer(config) if joint else EdgeScorer(config)
     refine_cfg = RefineConfig() if refine else RefineConfig(gates_px=())
+    repeat_cfg = RepeatabilityConfig(restarts=restarts)  # validates restarts
     groups: list[list[int]] = []  # frame indices calibrated together
     for fi, fr in enumerate(frames):
         same = [g for g in groups if joint and np.array_equal(frames[g[0]].T_cam_lidar, fr.T_cam_lidar)]
@@ -194,6 +199,10 @@ def evaluate(frames: list[EvalFrame], n_perturbations: int = 10, seed: int = 0, 
                    "refine_kept": None if res.refine is None else bool(res.refine.guard.get("kept"))}
             row["worse"] = bool(row["rot_after_deg"] > row["rot_before_deg"]
                                 or row["trans_after_cm"] > row["trans_before_cm"])
+            if restarts:  # around the result, on the prepared frame (de-skew speed) it came from
+                rep = repeatability(scorer, prepared[best], T, repeat_cfg, sched, refine_cfg)
+                row["spread"] = [*rep.rot_deg.tolist(), *(100.0 * rep.trans_m).tolist()]  # deg, cm
+                row["loose_axes"] = rep.loose_axes  # non-empty: calibrate would print its note
             rows.append(row)
             done += 1
             if progress is not None:
@@ -202,7 +211,7 @@ def evaluate(frames: list[EvalFrame], n_perturbations: int = 10, seed: int = 0, 
         per_frame.append({"frame": name, "prepare_s": t_prepare, **_summary(rows)})
     return {"n_perturbations": n_perturbations, "seed": seed, "rot_deg": rot_deg, "trans_m": trans_m,
             "schedule": "edge-fine" if sched is None else sched.name, "refine": refine, "speeds": list(speeds),
-            "search": search, "joint": joint,
+            "search": search, "joint": joint, "restarts": restarts,
             "frames": per_frame, "all": _summary(runs), "runs": runs, "seconds": time.perf_counter() - t_all}
 
 
@@ -237,6 +246,32 @@ def format_table(report: dict) -> str:
     return "\n".join(lines)
 
 
+def format_spread(report: dict, rot_deg: float = 0.5, trans_cm: float = 5.0) -> str:
+    """With ``restarts``: per frame, the median restart spread per camera axis against the median |error|, how
+    often an axis's |error| is within 2x its spread, and the spread as a detector (markdown): in how many runs it
+    flags a loose axis (``calibrate`` then prints its note), split by whether the run ended off (rotation error
+    > rot_deg or translation error > trans_cm) or within."""
+    head = ("| frame | runs | median spread: rx ry rz (deg) / tx ty tz (cm) | median abs error: rx ry rz (deg) / "
+            f"tx ty tz (cm) | abs error <= 2x spread (rot, trans axes) | runs off (> {rot_deg:g} deg or "
+            f"> {trans_cm:g} cm): flagged | runs within: flagged |")
+    lines = [head, "|" + "---|" * 7]
+    names = [f["frame"] for f in report["frames"]] + ["all"]
+    for name in names:
+        rows = [r for r in report["runs"] if name == "all" or r["frame"] == name]
+        S = np.array([r["spread"] for r in rows])
+        E = np.array([r["axes_after"] for r in rows])
+        s, e = np.median(S, axis=0), np.median(E, axis=0)
+        within = E <= 2.0 * S
+        off = np.array([r["rot_after_deg"] > rot_deg or r["trans_after_cm"] > trans_cm for r in rows])
+        flagged = np.array([bool(r["loose_axes"]) for r in rows])
+        lines.append(f"| {name} | {len(rows)} | {s[0]:.2f} {s[1]:.2f} {s[2]:.2f} / {s[3]:.1f} {s[4]:.1f} {s[5]:.1f} | "
+                     f"{e[0]:.2f} {e[1]:.2f} {e[2]:.2f} / {e[3]:.1f} {e[4]:.1f} {e[5]:.1f} | "
+                     f"{100 * within[:, :3].mean():.0f}%, {100 * within[:, 3:].mean():.0f}% | "
+                     f"{int(off.sum())}: {int((off & flagged).sum())} | {int((~off).sum())}: "
+                     f"{int((~off & flagged).sum())} |")
+    return "\n".join(lines)
+
+
 # ------------------------------------------------------------------------------------------------------- entry
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m calib_app.targetless_eval",
@@ -265,6 +300,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--order", choices=["file", "firing", "firing-no-ring"], default="file",
                    help="store each scan as read (default), or as ROS drivers do: column by column with a ring field "
                         "(firing) or without one (firing-no-ring; the rings then come from elevation bins)")
+    p.add_argument("--restarts", type=int, default=0, metavar="N",
+                   help="also restart the refinement N times near each result and tabulate the per-axis spread "
+                        "against the error (calib_app.retrieval.repeatability; default 0 = off)")
     p.add_argument("--json", help="write the report (per-frame table and every run) as JSON here")
     return p
 
@@ -277,6 +315,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.perturbations < 1:
             raise InputError(None, f"--perturbations must be >= 1, got {args.perturbations}")
+        if args.restarts < 0 or args.restarts == 1:
+            raise InputError(None, f"--restarts must be 0 (off) or >= 2, got {args.restarts}")
         from calib_app.retrieval.deskew import parse_speeds
 
         try:
@@ -292,12 +332,15 @@ def main(argv: list[str] | None = None) -> int:
 
         report = evaluate(frames, args.perturbations, args.seed, args.rot_deg, args.trans_m, args.schedule,
                           not args.no_refine, progress=progress, speeds=speeds, sweep_hz=args.sweep_hz,
-                          clockwise=args.spin == "cw", search=args.search, joint=args.joint)
+                          clockwise=args.spin == "cw", search=args.search, joint=args.joint,
+                          restarts=args.restarts)
     except InputError as e:
         print(f"targetless_eval: error: {e}", file=sys.stderr)
         return 2
     report["command"] = "python -m calib_app.targetless_eval " + " ".join(sys.argv[1:] if argv is None else argv)
     print(format_table(report))
+    if args.restarts:
+        print(format_spread(report))
     print(f"{report['all']['n']} runs in {report['seconds']:.0f} s; schedule {report['schedule']}, "
           f"refine {'on' if report['refine'] else 'off'}, search {args.search}, "
           f"ego speeds {', '.join(f'{v:g}' for v in speeds)} m/s, order {args.order}")

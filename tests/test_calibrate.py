@@ -366,12 +366,19 @@ def test_auto_with_init_runs_the_real_edge_scorer_and_refinement(synth, tmp_path
 
     out = tmp_path / "calib.yaml"
     assert main(_argv(synth, out, "--json")) == 0
-    res = json.loads(capsys.readouterr().out)
+    cap = capsys.readouterr()
+    res = json.loads(cap.out)
     has_refine = importlib.util.find_spec("calib_app.retrieval.refine") is not None
     assert res["method"] == ("mafreei2p-edge+refine" if has_refine else "mafreei2p-edge")
     assert (res["refine"] is not None) == has_refine
     assert res["score"] >= res["start_score"] and res["stages"][0]["scorer"] == "edge"
     assert read_calibration(out).method == res["method"]
+    rep = res["repeatability"]  # restarted refinements near the result (retrieval/repeatability.py)
+    assert rep["restarts"] == 8 and len(rep["rot_deg"]) == 3 and len(rep["trans_m"]) == 3
+    assert all(np.isfinite(rep["trans_m"])) and read_calibration(out).provenance["repeatability"] == rep
+    assert bool(rep["loose_axes"]) == bool(res["note"]) and (res["note"] in cap.err)
+    assert main(_argv(synth, out, "--json", "--restarts", "0")) == 0
+    assert json.loads(capsys.readouterr().out)["repeatability"] is None
 
 
 def test_several_frames_run_together_and_a_frame_twice_gives_the_frame_alone(synth, tmp_path, capsys):
@@ -421,7 +428,8 @@ def test_an_unordered_cloud_without_rings_gets_a_note(synth, tmp_path, capsys, m
     path = write_cloud(tmp_path / "shuffled.npy", Cloud(c.points[order], c.intensity[order]))
     assert main(_argv({**synth, "cloud": path}, tmp_path / "out.yaml", "--method", "edge")) == 0
     notes = [line for line in capsys.readouterr().err.splitlines() if ": note: " in line]
-    assert len(notes) == 1 and notes[0].startswith("calib-app calibrate: note: the cloud is neither in scan order")
+    rings = [n for n in notes if n.startswith("calib-app calibrate: note: the cloud is neither in scan order")]
+    assert len(rings) == 1 and all("neither in scan order" in n or "pins" in n for n in notes)  # + repeatability's
 
 
 @pytest.fixture(scope="module")
@@ -508,6 +516,7 @@ BAD = {  # name: (extra argv builder, file that must be named, problem text)
     "wide search with a network": (lambda s, t: ["--search", "wide", "--method", "learned"], None,
                                    "--search wide refines a rough pose with the edge scorer"),
     "no hypotheses": (lambda s, t: ["--hypotheses", "0"], None, "--hypotheses: must be >= 1, got 0"),
+    "one restart": (lambda s, t: ["--restarts", "1"], None, "--restarts: restarts must be 0 (off) or >= 2, got 1"),
     "ego speed not a speed": (lambda s, t: ["--ego-speed", "fast"], None, "--ego-speed: expected 'auto' or a speed"),
     "two clouds, one image": (lambda s, t: ["--cloud", str(s["cloud"]), str(s["cloud"])], None,
                               "give one --image per --cloud (got 2 clouds and 1 images)"),

@@ -12,7 +12,7 @@ from edge_toy import toy_frame  # noqa: E402
 
 from calib_app.geometry.se3 import is_rigid  # noqa: E402
 from calib_app.targetless_eval import (EvalFrame, camera_axis_errors, evaluate, firing_order,  # noqa: E402
-                                       format_table, kitti_object_frames, main, perturbations)
+                                       format_spread, format_table, kitti_object_frames, main, perturbations)
 
 
 def test_perturbations_are_seeded_and_bounded():
@@ -42,6 +42,21 @@ def test_evaluate_on_a_toy_frame_prints_a_table():
     table = format_table(report)
     assert table.count("\n") == 3 and "| toy | 2 |" in table and "| all | 2 |" in table
     json.dumps(report)  # the report is JSON-serialisable as written by --json
+
+
+def test_restarts_add_each_runs_spread_and_a_table_of_it():
+    frame, T = toy_frame()
+    ef = EvalFrame("toy", frame.points, frame.intensity, frame.image, frame.camera, T)
+    plain = evaluate([ef], n_perturbations=2, seed=0)
+    report = evaluate([ef], n_perturbations=2, seed=0, restarts=3)
+    for a, b in zip(plain["runs"], report["runs"]):  # the restarts do not change the runs themselves
+        assert a["trans_after_cm"] == b["trans_after_cm"] and a["rot_after_deg"] == b["rot_after_deg"]
+        assert len(b["spread"]) == 6 and np.all(np.isfinite(b["spread"])) and "spread" not in a
+        assert b["loose_axes"] == []  # the toy's near and far outlines pin every axis
+    table = format_spread(report)
+    assert "| toy | 2 |" in table and "| all | 2 |" in table and table.count("\n") == 3
+    assert table.splitlines()[-1].endswith("| 0: 0 | 2: 0 |")  # both runs within 0.5 deg / 5 cm, none flagged
+    json.dumps(report)
 
 
 def test_firing_order_with_its_rings_runs_as_the_scan_order():
@@ -84,6 +99,8 @@ def test_bad_inputs_exit_2(tmp_path, capsys):
     assert main(["--frames", str(tmp_path)]) == 2
     assert "missing" in capsys.readouterr().err
     assert main(["--frames", str(tmp_path), "--perturbations", "0"]) == 2
+    assert main(["--frames", str(tmp_path), "--restarts", "1"]) == 2
+    assert "--restarts must be 0 (off) or >= 2, got 1" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main([])  # --frames or --synth is required
 

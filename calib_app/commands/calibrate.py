@@ -52,6 +52,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--ego-speed', default='0', metavar='auto|M_PER_S',
                    help='forward speed of the rig while the LiDAR swept, to de-skew the cloud: 0 = static (default), '
                         'a speed in m/s, or auto (try 0, 3, 6, 9, 12 m/s and keep the best-scoring result; 5x slower)')
+    p.add_argument('--restarts', type=int, default=8, metavar='N',
+                   help='after an edge stage, restart the edge plan N times near the result and report how far the '
+                        'restarts scatter per camera axis (JSON and YAML "repeatability"; a note when an axis is '
+                        'loose, i.e. the frames do not pin it); 0 = off (default 8: 2-5 s on a KITTI frame)')
     p.add_argument('--sweep-hz', type=float, default=10.0, help='LiDAR sweep rate for --ego-speed (default 10)')
     p.add_argument('--spin', choices=['cw', 'ccw'], default='cw',
                    help='LiDAR spin seen from above for --ego-speed (default cw: Velodyne)')
@@ -83,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
                                       method=args.method, checkpoint=args.checkpoint, schedule=args.schedule,
                                       trace=args.trace, progress=progress, ego_speed=args.ego_speed,
                                       sweep_hz=args.sweep_hz, clockwise=args.spin == 'cw', search=args.search,
-                                      hypotheses=args.hypotheses)
+                                      hypotheses=args.hypotheses, restarts=args.restarts)
     except CalibrationFailed as e:
         print(f'calib-app calibrate: failed: {e}; nothing was written', file=sys.stderr)
         return 1
@@ -102,6 +106,8 @@ def run(args: argparse.Namespace) -> int:
         kept = "the global stage's" if c["kept"] == "global" else "the default start's (camera along LiDAR +x)"
         print(f'calib-app calibrate: note: without --init, kept {kept} path (edge self-scores: global stage '
               f'{sc["global"]:.3f}, default start {sc["start"]:.3f})', file=sys.stderr)
+    if result.note:
+        print(f'calib-app calibrate: note: {result.note}', file=sys.stderr)
     if args.json:
         print(json.dumps(result.to_json(paths), indent=1, allow_nan=True))
         return 0
