@@ -130,6 +130,7 @@ def _default_state(name: str) -> dict[str, Any]:
         "redo": [],
         "accepted": None,        # {"T_cam_lidar", "time"}
         "saved": None,           # {"path", "time", "T_cam_lidar"}
+        "repeatability": None,   # the last check: {"T_cam_lidar", "time", restarts, rot_deg, trans_m, ..., "note"}
         "extra": {},             # free-form metadata (e.g. where a demo scene came from)
     }
 

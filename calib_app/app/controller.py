@@ -254,6 +254,28 @@ class SessionController:
         self._persist("estimate", run=run_id)
         return run_id
 
+    def check_repeatability(self, T_cam_lidar: np.ndarray | None = None) -> tuple[np.ndarray, Any]:
+        """Restart the edge plan near T_cam_lidar (default T_current): does the data pin each axis? Blocking (a
+        worker thread); touches no controller state. Returns (T, Repeatability) for ``finish_check``."""
+        T = self.T_current.copy() if T_cam_lidar is None else np.asarray(T_cam_lidar, dtype=np.float64)
+        return T, engine.check_repeatability(self.scene, T)
+
+    def finish_check(self, T_cam_lidar: np.ndarray, rep: Any) -> dict[str, Any]:
+        """Record a finished check (history and session.json, written before this returns) and return it."""
+        data = {**rep.to_json(), "note": rep.note() or ""}
+        rec = self.session.log("repeatability", T_cam_lidar=T_cam_lidar, **data)
+        check = {"T_cam_lidar": np.asarray(T_cam_lidar).tolist(), "time": rec["time"], **data}
+        self.session.state["repeatability"] = check
+        self.session.save()
+        return check
+
+    def check_for(self, T_cam_lidar: np.ndarray) -> dict[str, Any] | None:
+        """The last repeatability check if it was made at T_cam_lidar, else None."""
+        check = self.session.state.get("repeatability")
+        if check is None or not np.allclose(np.asarray(check["T_cam_lidar"]), T_cam_lidar, atol=1e-12):
+            return None
+        return check
+
     # ------------------------------------------------------------------------------------------ accept / save
     def accept(self) -> dict[str, Any]:
         """Mark T_current as accepted (history and session.json, written before this returns)."""
@@ -280,7 +302,8 @@ class SessionController:
             method += "+manual"
         calib = Calibration(T, self.scene.camera, method=method, score=None if run is None else run.get("score"),
                             provenance=make_provenance(inputs, session=self.session.name,
-                                                       run=self.run_id, accepted=self.T_accepted is not None))
+                                                       run=self.run_id, accepted=self.T_accepted is not None,
+                                                       repeatability=self.check_for(T)))
         path = write_calibration(self.session.calibration_path, calib)
         rec = self.session.log("save", path=str(path), T_cam_lidar=T)
         self.session.state["saved"] = {"path": str(path), "time": rec["time"], "T_cam_lidar": T.tolist()}

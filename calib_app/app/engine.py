@@ -144,6 +144,16 @@ def run(method: str, schedule: str, scene: Any, T_init: np.ndarray,
     return result.merged_trace()
 
 
+def check_repeatability(scene: Any, T_cam_lidar: np.ndarray) -> Any:
+    """The edge plan restarted near T_cam_lidar (4, 4) on a SceneData, as ``calib-app calibrate`` does after its
+    edge stage (``--restarts 8``): a ``repeatability.Repeatability``. Blocking (a worker thread)."""
+    from calib_app.retrieval.edge_scorer import EdgeScorer
+    from calib_app.retrieval.repeatability import repeatability
+
+    scorer = EdgeScorer()
+    return repeatability(scorer, scorer.prepare(make_frame(scene)), np.asarray(T_cam_lidar, dtype=np.float64))
+
+
 class _LiveScorer:
     """Scores single poses for the live score, at the last level of the method's fine schedule (the scale of the
     run's final guard).

@@ -71,6 +71,7 @@ class CalibApp:
         self._idle = threading.Event()
         self._run_lock = threading.Lock()
         self._running = False
+        self._checking = False  # a repeatability check is in its worker
         self.ignored_run_presses = 0               # Run presses that came while a run was going
         self._playing = threading.Event()
         self._score_req: tuple[int, np.ndarray] | None = None
@@ -118,6 +119,10 @@ class CalibApp:
     @property
     def running(self) -> bool:
         return self._running
+
+    @property
+    def checking(self) -> bool:
+        return self._checking
 
     def stop(self) -> None:
         self._playing.clear()
@@ -207,6 +212,11 @@ class CalibApp:
             self.md_score = gui.add_markdown("live score: …")
         with gui.add_folder("Result"):
             self.md_result = gui.add_markdown("")
+            self.btn_check = gui.add_button("Check repeatability",
+                                            hint="restart the edge method 8 times near the shown extrinsic: "
+                                                 "how far the restarts scatter per axis shows what the data "
+                                                 "leaves loose (a few seconds)")
+            self.md_check = gui.add_markdown("")
             self.btn_accept = gui.add_button("Accept", color="green")
             self.btn_save = gui.add_button("Save", icon=viser.Icon.DEVICE_FLOPPY)
             self.md_saved = gui.add_markdown("")
@@ -239,6 +249,7 @@ class CalibApp:
         self.btn_undo.on_click(lambda e: self.submit(self._cmd_edit, "undo"))
         self.btn_redo.on_click(lambda e: self.submit(self._cmd_edit, "redo"))
         self.btn_reset.on_click(lambda e: self.submit(self._cmd_edit, "reset"))
+        self.btn_check.on_click(lambda e: self._on_check())
         self.btn_accept.on_click(lambda e: self.submit(self._cmd_accept))
         self.btn_save.on_click(lambda e: self.submit(self._cmd_save, e.client))
         self.dd_cloud_colour.on_update(lambda e: self.submit(lambda: {"cloud"}))
@@ -261,6 +272,13 @@ class CalibApp:
             self._running = True
         threading.Thread(target=self._run_worker, args=(self.dd_method.value, self.dd_schedule.value),
                          name="calib-app-run", daemon=True).start()
+
+    def _on_check(self) -> None:
+        with self._run_lock:
+            if self._checking:
+                return
+            self._checking = True
+        threading.Thread(target=self._check_worker, name="calib-app-check", daemon=True).start()
 
     def _on_play(self) -> None:
         if self._playing.is_set():
@@ -330,6 +348,14 @@ class CalibApp:
         self.md_run.content = (f"**done**: {run_id}, {engine.n_iterations(trace)} iterations in {seconds:.1f} s "
                                f"({method}, {schedule})")
         return {"pose", "iteration", "slider", "traces"}
+
+    def _cmd_check_done(self, T: np.ndarray, rep: Any) -> set[str]:
+        self.ctl.finish_check(T, rep)
+        return {"result"}
+
+    def _cmd_check_failed(self, message: str) -> set[str]:
+        self.md_check.content = f"**check failed**: {message}"
+        return set()
 
     def _cmd_run_failed(self, message: str) -> set[str]:
         self.md_run.content = f"**run failed**: {message}"
@@ -416,6 +442,18 @@ class CalibApp:
         finally:
             self.progress.animated = False
             self.submit(self._cmd_release_run)
+
+    def _check_worker(self) -> None:
+        try:
+            self.md_check.content = "checking: the edge method restarted 8 times near the shown extrinsic …"
+            T, rep = self.ctl.check_repeatability()
+            self.submit(self._cmd_check_done, T, rep)
+        except Exception as e:
+            traceback.print_exc()
+            self.submit(self._cmd_check_failed, f"{type(e).__name__}: {e}")
+        finally:
+            with self._run_lock:
+                self._checking = False
 
     def _cmd_release_run(self) -> set[str]:
         with self._run_lock:
@@ -673,6 +711,21 @@ class CalibApp:
         self._nodes[handle.name] = handle
         return handle
 
+    def _check_text(self, T: np.ndarray) -> str:
+        if self._checking:
+            return "checking: the edge method restarted 8 times near the shown extrinsic …"
+        check = self.ctl.check_for(T)
+        if check is None:
+            return ("not checked at this extrinsic yet" if self.ctl.session.state.get("repeatability") is None
+                    else "the last check was made at another extrinsic: press Check repeatability again")
+        t = " ".join(f"{100 * v:.1f}" for v in check["trans_m"])
+        r = " ".join(f"{v:.2f}" for v in check["rot_deg"])
+        verdict = (f"**loose: {', '.join(check['loose_axes'])}** (over 1 cm / 0.1°): the data does not decide "
+                   "these; more frames of the rig pin them better" if check["loose_axes"]
+                   else "every axis within 1 cm / 0.1° (a spread, not an error bound)")
+        return (f"repeatability ({check['restarts']} restarts, camera axes): spread tx ty tz {t} cm, rx ry rz {r} deg"
+                f"\n\n{verdict}")
+
     def _draw_result(self) -> None:
         ctl = self.ctl
         T = ctl.T_current
@@ -687,6 +740,7 @@ class CalibApp:
                       f"error vs GT: {_fmt_err(ctl.error())}", acc_line,
                       f"undo {len(ctl.editor.undo_stack)} · redo {len(ctl.editor.redo_stack)}"]
         self.md_result.content = "\n\n".join(paragraphs)
+        self.md_check.content = self._check_text(T)
         saved = ctl.session.state.get("saved")
         self.md_saved.content = ("not saved yet" if saved is None
                                  else f"saved to `{saved['path']}` ({saved['time'][:19]})")

@@ -118,6 +118,12 @@ def test_demo_session_end_to_end(browser, demo, root):
     np.testing.assert_array_equal(T_undone, T_before)
     wait_for(lambda: np.array_equal(np.array(state(root)["T_current"]), T_before_exact), 10, "the undo saved")
 
+    # --- Check repeatability: the edge method restarted near the shown T; its spread is shown and kept
+    ab.button(page, "Check repeatability").click()
+    ab.wait_text(page, r"^repeatability \(8 restarts", timeout=120)
+    wait_for(lambda: (state(root)["repeatability"] or {}).get("T_cam_lidar") == T_before_exact.tolist(), 10,
+             "the check saved")
+
     # --- Accept, then Save: the YAML on disk holds the accepted T, and the browser gets it as a download
     ab.button(page, "Accept").click()
     ab.wait_text(page, r"^accepted \d")
@@ -132,7 +138,9 @@ def test_demo_session_end_to_end(browser, demo, root):
     st = state(root)
     assert st["accepted"]["T_cam_lidar"] == T_before_exact.tolist() and st["saved"]["path"] == str(yaml_path)
     events = [json.loads(line)["event"] for line in (root / "demo" / "history.jsonl").read_text().splitlines()]
-    assert events[-5:] == ["estimate", "nudge", "undo", "accept", "save"] and events.count("run") == 1
+    assert events[-6:] == ["estimate", "nudge", "undo", "repeatability", "accept", "save"]
+    assert events.count("run") == 1
+    assert calib.provenance["repeatability"]["time"] == st["repeatability"]["time"]  # checked at the saved T
 
     # --- a second tab sees the same state and can drive it
     page2 = ab.open_app(browser, demo.url)

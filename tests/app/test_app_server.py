@@ -94,6 +94,32 @@ def test_accept_and_save(app) -> None:
     assert path.is_file() and str(path) in app.md_saved.content and "accepted" in app.md_result.content
 
 
+def test_check_repeatability_reports_the_spread_and_goes_into_the_saved_yaml(app) -> None:
+    from calib_app.io.calibration import read_calibration
+
+    assert "not checked" in app.md_check.content
+    app._on_check()
+    end = time.monotonic() + 120
+    while app.checking and time.monotonic() < end:
+        time.sleep(0.05)
+    assert not app.checking and app.wait_idle(30)
+    check = app.ctl.session.state["repeatability"]
+    np.testing.assert_array_equal(check["T_cam_lidar"], app.ctl.T_current)
+    assert check["restarts"] == 8 and len(check["trans_m"]) == 3 and np.all(np.isfinite(check["trans_m"]))
+    assert "spread tx ty tz" in app.md_check.content
+    assert ("loose" in app.md_check.content) == bool(check["loose_axes"])
+    assert [e for e in app.ctl.session.history() if e["event"] == "repeatability"][-1]["time"] == check["time"]
+    app.submit(app._cmd_save, None)
+    assert app.wait_idle(30)
+    assert read_calibration(app.ctl.session.calibration_path).provenance["repeatability"]["time"] == check["time"]
+    app._on_nudge("yaw", "Yaw +")  # the check was at the old extrinsic: it no longer applies
+    assert app.wait_idle(30)
+    assert "another extrinsic" in app.md_check.content
+    app.submit(app._cmd_save, None)
+    assert app.wait_idle(30)
+    assert read_calibration(app.ctl.session.calibration_path).provenance["repeatability"] is None
+
+
 def test_play_steps_through_every_iteration(app, monkeypatch) -> None:
     import calib_app.app.server as server
 
