@@ -822,8 +822,8 @@ def perturbation_study(frames: list[tuple[str, str, str, str]], n: int = 10, rot
                        translation_m: float = 0.1, seed: int = 0, method: str = "edge",
                        schedule: str | None = None, workdir: str | Path | None = None,
                        ego_speed: str | None = None) -> dict:
-    """Run ``calib-app calibrate --init <perturbed truth>`` (the CLI itself, in this process) ``n`` times per frame.
-    ``ego_speed`` is passed on as ``--ego-speed``.
+    """Run ``calib-app calibrate --init <perturbed truth> --restarts 0`` (the CLI itself, in this process) ``n`` times
+    per frame. ``ego_speed`` is passed on as ``--ego-speed``.
 
     frames: (name, cloud, image, intrinsics) with the truth read from the intrinsics file as an extrinsic (KITTI
     calib files hold both). Perturbation k of frame f: roll, pitch, yaw each U(+-rotation_deg) and x, y, z each
@@ -855,7 +855,8 @@ def perturbation_study(frames: list[tuple[str, str, str, str]], n: int = 10, rot
                 init_path.write_text("\n".join(" ".join(repr(float(x)) for x in row) for row in T_init) + "\n")
                 out_path = Path(tmp) / f"{name}_{k}.yaml"
                 argv = ["calibrate", "--cloud", str(cloud), "--image", str(image), "--intrinsics", str(intrinsics),
-                        "--init", str(init_path), "--method", method, "--out", str(out_path)]
+                        "--init", str(init_path), "--method", method, "--out", str(out_path),
+                        "--restarts", "0"]  # the result is the same; its seconds stay the method's own
                 if schedule is not None:
                     argv += ["--schedule", schedule]
                 if ego_speed is not None:
