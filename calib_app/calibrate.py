@@ -635,6 +635,65 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
                              edge_state=(scorer, prepared) if _is_edge_scorer(scorer) else None)
 
 
+def start_guard(scorer, prepared, schedule, T_ref: np.ndarray,
+                T_guard: np.ndarray | None = None) -> Callable[[np.ndarray], bool]:
+    """``calibrate_frame``'s final check as a test of another pose T (4, 4): it must score at least T_ref (the start,
+    or the global stage's result T_guard) by the last stage's scorer at the schedule's last level, anchored at
+    T_ref, and, after a global stage, turn at most GLOBAL_TRUST_ROT_DEG from T_guard."""
+    from calib_app.geometry.metrics import rre_geodesic_deg
+
+    level = search_level(schedule, schedule.n_iterations - 1, T_ref)
+
+    def accept(T: np.ndarray) -> bool:
+        s = np.asarray(scorer.score(prepared, np.stack([T, T_ref]), level=level), dtype=np.float64)
+        if not (np.isfinite(s[0]) and (s[0] >= s[1] or not np.isfinite(s[1]))):
+            return False
+        return T_guard is None or float(rre_geodesic_deg(T, T_guard)) <= GLOBAL_TRUST_ROT_DEG
+
+    return accept
+
+
+def keep_best_restart(result: CalibrationResult, rep) -> None:
+    """After ``repeatability.repeatability`` on result (its ``edge_state``): keep the best-rated of the result and
+    the restarts' ends (``best_of_restarts``) that passes the run's own guard (``start_guard``); records ``kept``
+    and ``self_scores`` in ``result.repeatability``. A run that kept its start (reverted) stays as it is."""
+    from calib_app.retrieval.repeatability import best_of_restarts
+
+    if result.reverted or result.edge_state is None or not result.stages:
+        return
+    scorer, prepared = result.edge_state
+    T_ref = result.T_start if result.T_guard is None else result.T_guard
+    accept = start_guard(scorer, prepared, result.stages[-1].stage.schedule, T_ref, result.T_guard)
+    k, scores = best_of_restarts(scorer, prepared, result.T_cam_lidar, rep, accept)
+    result.repeatability = {**(result.repeatability or rep.to_json()), "kept": k, "self_scores": scores}
+    if k:
+        T = rep.ends[k - 1]
+        level = search_level(result.stages[-1].stage.schedule, result.stages[-1].stage.schedule.n_iterations - 1,
+                             T_ref)
+        result.T_cam_lidar = np.array(T, dtype=np.float64, copy=True)
+        result.score = result.found_score = float(np.asarray(scorer.score(prepared, T[None], level=level))[0])
+
+
+def apply_restarts(result: CalibrationResult, config=None):
+    """After an edge stage: restart the edge plan near the result (``repeatability.repeatability`` on its
+    ``edge_state``, with the last stage's schedule) and, with ``config.keep_best``, keep the best end
+    (``keep_best_restart``). Sets ``result.repeatability``, ``result.note`` and ``timings["repeatability_s"]``.
+    config: a RepeatabilityConfig (default: 8 restarts). Returns the Repeatability, or None (no edge stage, or 0
+    restarts)."""
+    from calib_app.retrieval.repeatability import RepeatabilityConfig, repeatability
+
+    config = RepeatabilityConfig() if config is None else config
+    if not config.restarts or result.edge_state is None:
+        return None
+    t0 = time.perf_counter()
+    rep = repeatability(*result.edge_state, result.T_cam_lidar, config, schedule=result.stages[-1].stage.schedule)
+    result.repeatability, result.note = rep.to_json(), rep.note() or ""
+    if config.keep_best:
+        keep_best_restart(result, rep)
+    result.timings["repeatability_s"] = time.perf_counter() - t0
+    return rep
+
+
 def keep_better_start(frame, via_global: CalibrationResult, via_start: CalibrationResult) -> CalibrationResult:
     """Of ``auto``'s two paths without a guess, the one whose result the edge scorer rates best, each pose anchored
     at itself (``deskew.pick_by_edge_score``: the fraction of its outline weight on image edges).
@@ -742,7 +801,7 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
     nothing written) or CalibrationFailed (nothing written)."""
     from calib_app.io.calibration import Calibration, make_provenance, write_calibration
     from calib_app.retrieval.deskew import parse_speeds
-    from calib_app.retrieval.repeatability import RepeatabilityConfig, repeatability
+    from calib_app.retrieval.repeatability import RepeatabilityConfig
     from calib_app.retrieval.schedule import load_schedule
 
     out = check_output(out, (".yaml", ".yml"), "--out")
@@ -793,11 +852,7 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
     result = calibrate_moving(frame, inputs.T_init, speeds, sweep_hz, clockwise, progress=progress,
                               method=method, model=model, schedule=sched, search=search,
                               hypotheses=hypotheses)
-    if repeat_cfg.restarts and result.edge_state is not None:
-        t1 = time.perf_counter()
-        rep = repeatability(*result.edge_state, result.T_cam_lidar, repeat_cfg)
-        result.repeatability, result.note = rep.to_json(), rep.note() or ""
-        result.timings["repeatability_s"] = time.perf_counter() - t1
+    apply_restarts(result, repeat_cfg)
     paths: dict[str, Any] = {"out": str(out), "trace": None, "trace_json": None, **inputs.paths,
                              "checkpoint": None if ckpt is None else str(ckpt)}
     if trace_path is not None:

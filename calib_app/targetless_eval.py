@@ -133,8 +133,9 @@ def evaluate(frames: list[EvalFrame], n_perturbations: int = 10, seed: int = 0, 
     before the edge plan, as ``calibrate --search wide`` does (wide_config: its WideConfig, default the default);
     joint: frames with the same true extrinsic are calibrated together (retrieval.multi_frame, as ``calibrate``
     with several --cloud/--image), one row per group, named "a+b"; a group's perturbations are its first frame's.
-    restarts: with N >= 2, each run's result is refined again from N nearby starts
-    (calib_app.retrieval.repeatability) and the run's row gets their per-axis spread; ``format_spread`` tabulates it.
+    restarts: with N >= 2, each run's edge plan is restarted from N nearby starts (calib_app.retrieval.repeatability)
+    and, as ``calibrate --restarts N`` does, the best-rated of the result and the restarts' ends that passes the
+    guard against the start is kept; the row gets the restarts' per-axis spread; ``format_spread`` tabulates it.
     """
     from calib_app.retrieval.wide import WideConfig, wide_search
 
@@ -142,9 +143,10 @@ def evaluate(frames: list[EvalFrame], n_perturbations: int = 10, seed: int = 0, 
         raise ValueError(f"search must be fine or wide, got {search!r}")
     from calib_app.retrieval.deskew import deskewed_frame, pick_by_edge_score
     from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
-    from calib_app.retrieval.edge_scorer import EdgeScorer, EdgeScorerConfig
+    from calib_app.retrieval.edge_scorer import EdgeScorer, EdgeScorerConfig, fine_schedule
     from calib_app.retrieval.refine import RefineConfig, retrieve_and_refine
-    from calib_app.retrieval.repeatability import RepeatabilityConfig, repeatability
+    from calib_app.calibrate import start_guard
+    from calib_app.retrieval.repeatability import RepeatabilityConfig, best_of_restarts, repeatability
     from calib_app.retrieval.sampling import offsets_to_T
     from calib_app.retrieval.schedule import load_schedule
     from calib_app.retrieval.multi_frame import MultiFrame, MultiFrameEdgeScorer, map_frames
@@ -189,8 +191,17 @@ def evaluate(frames: list[EvalFrame], n_perturbations: int = 10, seed: int = 0, 
             best = 0 if len(tried) == 1 else pick_by_edge_score(
                 scorer, [(p, r.T_cam_lidar) for p, r in zip(prepared, tried)])[0]
             res = tried[best]
+            T, extra = res.T_cam_lidar, {}
+            if restarts:  # around the result, on the prepared frame (de-skew speed) it came from, as calibrate
+                rep = repeatability(scorer, prepared[best], T, repeat_cfg, sched, refine_cfg)
+                kept = 0
+                if repeat_cfg.keep_best and not np.array_equal(T, T0):  # calibrate: a reverted run stays
+                    guard = start_guard(scorer, prepared[best], sched or fine_schedule(), T0)
+                    kept = best_of_restarts(scorer, prepared[best], T, rep, guard)[0]
+                    T = rep.ends[kept - 1] if kept else T
+                extra = {"spread": [*rep.rot_deg.tolist(), *(100.0 * rep.trans_m).tolist()],  # deg, cm
+                         "loose_axes": rep.loose_axes, "kept_restart": kept}  # loose: calibrate prints its note
             dt = time.perf_counter() - t0
-            T = res.T_cam_lidar
             row = {"frame": name, "k": k, "offsets": d.tolist(),
                    "rot_before_deg": float(rre_geodesic_deg(T0, T_gt)), "trans_before_cm": 100 * float(rte_m(T0, T_gt)),
                    "rot_after_deg": float(rre_geodesic_deg(T, T_gt)), "trans_after_cm": 100 * float(rte_m(T, T_gt)),
@@ -199,10 +210,7 @@ def evaluate(frames: list[EvalFrame], n_perturbations: int = 10, seed: int = 0, 
                    "refine_kept": None if res.refine is None else bool(res.refine.guard.get("kept"))}
             row["worse"] = bool(row["rot_after_deg"] > row["rot_before_deg"]
                                 or row["trans_after_cm"] > row["trans_before_cm"])
-            if restarts:  # around the result, on the prepared frame (de-skew speed) it came from
-                rep = repeatability(scorer, prepared[best], T, repeat_cfg, sched, refine_cfg)
-                row["spread"] = [*rep.rot_deg.tolist(), *(100.0 * rep.trans_m).tolist()]  # deg, cm
-                row["loose_axes"] = rep.loose_axes  # non-empty: calibrate would print its note
+            row.update(extra)
             rows.append(row)
             done += 1
             if progress is not None:

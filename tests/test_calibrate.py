@@ -377,6 +377,10 @@ def test_auto_with_init_runs_the_real_edge_scorer_and_refinement(synth, tmp_path
     assert rep["restarts"] == 8 and len(rep["rot_deg"]) == 3 and len(rep["trans_m"]) == 3
     assert all(np.isfinite(rep["trans_m"])) and read_calibration(out).provenance["repeatability"] == rep
     assert bool(rep["loose_axes"]) == bool(res["note"]) and (res["note"] in cap.err)
+    # the best-rated of the result and the restarts is kept, and it still passes the run's guard
+    assert len(rep["self_scores"]) == 9 and 0 <= rep["kept"] <= 8
+    assert rep["self_scores"][rep["kept"]] == max(rep["self_scores"]) or rep["kept"] == 0
+    assert res["score"] >= res["start_score"]
     assert main(_argv(synth, out, "--json", "--restarts", "0")) == 0
     assert json.loads(capsys.readouterr().out)["repeatability"] is None
 
@@ -429,7 +433,7 @@ def test_an_unordered_cloud_without_rings_gets_a_note(synth, tmp_path, capsys, m
     assert main(_argv({**synth, "cloud": path}, tmp_path / "out.yaml", "--method", "edge")) == 0
     notes = [line for line in capsys.readouterr().err.splitlines() if ": note: " in line]
     rings = [n for n in notes if n.startswith("calib-app calibrate: note: the cloud is neither in scan order")]
-    assert len(rings) == 1 and all("neither in scan order" in n or "pins" in n for n in notes)  # + repeatability's
+    assert len(rings) == 1 and all("neither in scan order" in n or "not pinned" in n for n in notes)  # + repeatability's
 
 
 @pytest.fixture(scope="module")
@@ -561,3 +565,27 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(synth, no_shipped_ch
     if named is not None:
         assert named in err.split(": error: ", 1)[1].split(": ")[0]  # the message starts with the file's path
     assert not (tmp_path / "out").exists()
+
+
+def test_keep_best_restart_takes_a_better_end_only_when_the_guard_allows(synth, monkeypatch):
+    """keep_best_restart on a run's result: the best self-score wins, unless the run's start guard refuses it."""
+    import dataclasses
+
+    import calib_app.calibrate as cal
+    from calib_app.retrieval.repeatability import RepeatabilityConfig, repeatability
+    from calib_app.retrieval.sampling import offsets_to_T
+
+    inputs = cal.load_inputs(synth["cloud"], synth["image"], synth["intrinsics"], synth["init"])
+    result = cal.calibrate_frame(inputs.frame(), inputs.T_init, method="edge")
+    T_off = offsets_to_T(np.array([[0.0, 0.0, 0.0, 0.03, 0.0, 0.03]]))[0] @ result.T_cam_lidar
+    result.T_cam_lidar = T_off  # as if the run had stopped 4 cm short
+    rep = repeatability(*result.edge_state, T_off, RepeatabilityConfig())
+    refused = dataclasses.replace(result)
+    monkeypatch.setattr(cal, "start_guard", lambda *a, **k: (lambda T: False))
+    cal.keep_best_restart(refused, rep)
+    assert refused.repeatability["kept"] == 0 and np.array_equal(refused.T_cam_lidar, T_off)
+    monkeypatch.undo()
+    cal.keep_best_restart(result, rep)
+    k = result.repeatability["kept"]
+    assert k > 0 and np.array_equal(result.T_cam_lidar, rep.ends[k - 1])
+    assert result.repeatability["self_scores"][k] > result.repeatability["self_scores"][0]

@@ -49,8 +49,10 @@ def test_restarts_add_each_runs_spread_and_a_table_of_it():
     ef = EvalFrame("toy", frame.points, frame.intensity, frame.image, frame.camera, T)
     plain = evaluate([ef], n_perturbations=2, seed=0)
     report = evaluate([ef], n_perturbations=2, seed=0, restarts=3)
-    for a, b in zip(plain["runs"], report["runs"]):  # the restarts do not change the runs themselves
-        assert a["trans_after_cm"] == b["trans_after_cm"] and a["rot_after_deg"] == b["rot_after_deg"]
+    for a, b in zip(plain["runs"], report["runs"]):  # a run changes only where a restart was kept (calibrate's rule)
+        if b["kept_restart"] == 0:
+            assert a["trans_after_cm"] == b["trans_after_cm"] and a["rot_after_deg"] == b["rot_after_deg"]
+        assert 0 <= b["kept_restart"] <= 3 and "kept_restart" not in a
         assert len(b["spread"]) == 6 and np.all(np.isfinite(b["spread"])) and "spread" not in a
         assert b["loose_axes"] == []  # the toy's near and far outlines pin every axis
     table = format_spread(report)

@@ -119,9 +119,10 @@ def run(method: str, schedule: str, scene: Any, T_init: np.ndarray,
     auto only); ``paper`` is the global search (yaw
     circle, +-10 m), started at T_init; a schedule file replaces the (fine) stage's schedule. ``auto`` plans its
     own stages (learned/edge global then edge fine for ``paper``; edge fine for ``fine``).
-    A method that calibrate does not plan (any scorer registered with ``register_scorer``) runs one stage.
+    A method that calibrate does not plan (any scorer registered with ``register_scorer``) runs one stage. After an
+    edge stage the edge plan is restarted 8 times near the result and the best-rated end kept, as calibrate does.
     """
-    from calib_app.calibrate import METHODS, calibrate_frame
+    from calib_app.calibrate import METHODS, apply_restarts, calibrate_frame
 
     if method not in METHODS:  # any other registered scorer: one retrieval stage with it
         from calib_app.retrieval.scorers import build_scorer
@@ -141,6 +142,7 @@ def run(method: str, schedule: str, scene: Any, T_init: np.ndarray,
                              progress=progress, global_search=schedule == "paper",
                              # paper: calibrate's default (the wide search after auto's global stage)
                              search=None if schedule == "paper" else "wide" if schedule == "wide" else "fine")
+    apply_restarts(result)  # as calibrate --restarts 8: the best-rated of the result and 8 edge-plan restarts
     return result.merged_trace()
 
 

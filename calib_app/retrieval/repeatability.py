@@ -8,6 +8,10 @@ camera axis) and measuring where the restarts end shows that flatness per axis: 
 not decide. (The LM alone is no measure: from +-4 cm it stalls short of the optimum even on synthetic frames, and
 from +-1 cm it returns to its start on KITTI frames whose result is 5 cm off; measured, README.)
 
+The restarts are also extra starts of a multi-start search: ``best_of_restarts`` keeps, of the result and the
+restarts' ends, the one the edge scorer rates best anchored at itself (``EdgeScorer.self_scores``, as the ego-speed
+and start choices), so a run that stopped in a side valley moves on (KITTI: median 6.6 -> 4.7 cm, README).
+
 This is a spread of repeated solutions, not an error bound: the data term's optimum can itself lie away from the
 truth, so the true error is often larger (KITTI 000001+000002 together: restarts within 0.2 cm, 2-3 cm from
 KITTI's calibration). It tells a user when one frame is not enough and more frames of the rig are needed.
@@ -18,6 +22,7 @@ T_end @ inv(T) (the camera centre's displacement) in metres, as the per-axis col
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,11 +37,13 @@ AXES = ("x", "y", "z")
 
 @dataclass(frozen=True)
 class RepeatabilityConfig(Config):
-    """restarts: refinements restarted around the result (0 = off); rot_deg / trans_m: their start offsets, uniform
-    per camera axis (a little more than the refinement's last gate moves a near outline); seed: of the offsets;
+    """restarts: edge plans restarted around the result (0 = off); keep_best: the result becomes the best-rated of
+    it and the restarts' ends (``best_of_restarts``); rot_deg / trans_m: the restarts' start offsets, uniform per
+    camera axis (a little more than the refinement's last gate moves a near outline); seed: of the offsets;
     note_rot_deg / note_trans_m: a spread above these on any axis makes ``Repeatability.note`` say so."""
 
     restarts: int = 8
+    keep_best: bool = True
     rot_deg: float = 0.3
     trans_m: float = 0.04
     seed: int = 0
@@ -76,11 +83,13 @@ class Repeatability:
             return None
         t = ", ".join(f"t{a} {100 * s:.1f} cm" for a, s in zip(AXES, self.trans_m))
         r = ", ".join(f"r{a} {s:.2f}" for a, s in zip(AXES, self.rot_deg)) + " deg"
-        return (f"the data pins {', '.join(loose)} only loosely: the edge plan restarted {len(self.ends)} times "
-                f"near the result ends with a spread (std) of {t}; {r} (camera axes; not an error bound, the error "
-                f"can be larger). More frames of the rig (several --cloud/--image) pin it better")
+        return (f"{', '.join(loose)} not pinned down: the edge plan restarted {len(self.ends)} times near the "
+                f"result ends with a spread (std) of {t}; {r} (camera axes; not an error bound, the error can be "
+                f"larger). More frames of the rig (several --cloud/--image) pin them better")
 
     def to_json(self) -> dict:
+        """restarts, rot_deg, trans_m, loose_axes and the restarts' start offsets; ``calibrate`` adds ``kept`` (0 =
+        the run's own result, k = restart k) and ``self_scores``."""
         return {"restarts": len(self.ends), "rot_deg": [float(v) for v in self.rot_deg],
                 "trans_m": [float(v) for v in self.trans_m], "loose_axes": self.loose_axes,
                 "start_rot_deg": self.config.rot_deg, "start_trans_m": self.config.trans_m}
@@ -110,3 +119,21 @@ def repeatability(scorer, prepared, T_cam_lidar: np.ndarray, config: Repeatabili
     off = camera_axis_offsets(ends, T)  # (R, 6)
     spread = off.std(axis=0)
     return Repeatability(rot_deg=spread[:3], trans_m=spread[3:], ends=ends, config=config)
+
+
+def best_of_restarts(scorer, prepared, T_cam_lidar: np.ndarray, rep: Repeatability,
+                     accept: Callable[[np.ndarray], bool] | None = None) -> tuple[int, list[float]]:
+    """Which of the result T_cam_lidar (4, 4) (index 0) and the restarts' ends (1..R) to keep: the highest
+    ``self_scores`` (each pose anchored at itself, sigma deskew.PICK_SIGMA_PX) that ``accept(T)`` allows (e.g. the
+    run's guard against its start; None = all). Returns (index, the self-scores). Index 0 when nothing beats the
+    result or the ends are not accepted."""
+    from calib_app.retrieval.deskew import PICK_SIGMA_PX
+
+    cands = np.concatenate([np.asarray(T_cam_lidar, dtype=np.float64)[None], rep.ends])
+    scores = [float(v) for v in scorer.self_scores(prepared, cands, PICK_SIGMA_PX)]
+    for i in np.argsort(scores, kind="stable")[::-1]:
+        if i == 0 or scores[i] <= scores[0]:
+            return 0, scores
+        if accept is None or accept(cands[i]):
+            return int(i), scores
+    return 0, scores

@@ -184,8 +184,9 @@ def test_learned_method_runs_with_a_checkpoint(new_session, tmp_path, monkeypatc
 
 def test_edge_fine_is_the_calibrate_plan(new_session) -> None:
     """Schedule ``fine`` with ``edge`` runs what `calib-app calibrate --method edge --init` runs: the edge scorer's
-    own rotation-first schedule, then point-to-line refinement (the result is not the last grid choice)."""
-    from calib_app.calibrate import calibrate_frame
+    own rotation-first schedule, then point-to-line refinement and the restarts (the result is not the last grid
+    choice)."""
+    from calib_app.calibrate import apply_restarts, calibrate_frame
     from calib_app.retrieval.edge_scorer import fine_schedule
 
     ctl = SessionController.open(new_session(method=None))
@@ -193,7 +194,8 @@ def test_edge_fine_is_the_calibrate_plan(new_session) -> None:
     trace, _ = ctl.run_retrieval("edge", "fine")
     assert trace.schedule.name == fine_schedule().name and trace.n_iterations == fine_schedule().n_iterations
     cli = calibrate_frame(engine.make_frame(ctl.scene), T_init=ctl.scene.T_init, method="edge")
-    assert cli.refine is not None
+    apply_restarts(cli)  # what run_calibrate does next (--restarts 8)
+    assert cli.refine is not None and cli.repeatability["restarts"] == 8
     np.testing.assert_allclose(engine.final_pose(trace), cli.T_cam_lidar, atol=1e-9)
     refined = engine.refined_result(trace)
     assert refined is not None and not np.array_equal(refined, trace.iterations[-1].T_chosen)

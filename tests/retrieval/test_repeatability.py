@@ -64,3 +64,18 @@ def test_loose_axes_follow_the_thresholds():
     rep = Repeatability(rot_deg=np.array([0.05, 0.2, 0.0]), trans_m=np.array([0.002, 0.0, 0.03]),
                         ends=np.tile(np.eye(4), (8, 1, 1)), config=cfg)
     assert rep.loose_axes == ["tz", "ry"]
+
+
+def test_a_result_left_in_a_side_valley_gives_way_to_a_better_restart(toy):
+    from calib_app.geometry.metrics import rte_m
+    from calib_app.retrieval.repeatability import best_of_restarts
+
+    _, T_gt, scorer, prepared = toy
+    T_off = offsets_to_T(np.array([[0.0, 0.0, 0.0, 0.03, -0.02, 0.03]]))[0] @ T_gt  # as if a run stopped 4.7 cm off
+    rep = repeatability(scorer, prepared, T_off)
+    k, scores = best_of_restarts(scorer, prepared, T_off, rep)
+    assert len(scores) == 9 and k > 0 and scores[k] == max(scores) > scores[0]
+    assert rte_m(rep.ends[k - 1], T_gt) < rte_m(T_off, T_gt) - 0.01  # 4.7 -> 2.9 cm (the toy: ~3 cm floor)
+    assert best_of_restarts(scorer, prepared, T_off, rep, accept=lambda T: False)[0] == 0  # the guard says no
+    k_gt, s_gt = best_of_restarts(scorer, prepared, T_gt, repeatability(scorer, prepared, T_gt))
+    assert k_gt == 0 or s_gt[k_gt] > s_gt[0]
