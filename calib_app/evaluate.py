@@ -117,14 +117,15 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
              size: str | None = None, schedule: str | None = None, rotation_deg: float | None = None,
              translation_m: float | None = None, seed: int = 0, progress: bool = True,
              search: str | None = None, hypotheses: int | None = None, state: str | Path | None = None,
-             resume: bool = False) -> EvalReport:
+             resume: bool = False, restarts: int = 0) -> EvalReport:
     """Evaluate ``method`` on the pairs of ``data`` under ``protocol``; see the module docstring.
 
     size: the protocol size (paper/small), default the checkpoint's training size, else paper; rotation_deg /
     translation_m: the calib protocol's per-axis perturbation bounds (default +-10 deg, +-0.5 m); seed: the
     protocol's test transforms; search: fine, wide or None (``calibrate.check_search`` picks the default);
     hypotheses: paths of the global stage (paper protocol; default ``calibrate.GLOBAL_HYPOTHESES``, 1 = the seed's
-    single path).
+    single path); restarts: after an edge stage, restart the edge plan this many times near the result and keep the
+    best-rated end (``calibrate.apply_restarts``, as ``calibrate --restarts``; 0 = the plan alone, the default here).
     state: a ``.npz`` rewritten atomically after every pair (the per-pair poses and rows, see ``save_state``);
     resume: continue from ``state`` when it exists, skipping its pairs (it must come from the same settings, any
     ``limit``: a longer run extends it).
@@ -132,11 +133,16 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
     """
     from tqdm import tqdm
 
-    from calib_app.calibrate import (FEATURE_SCORERS, GLOBAL_HYPOTHESES, METHODS, CalibrationFailed, calibrate_frame,
-                                     check_hypotheses, check_search, load_learned_model, plan_stages,
+    from calib_app.calibrate import (FEATURE_SCORERS, GLOBAL_HYPOTHESES, METHODS, CalibrationFailed, apply_restarts,
+                                     calibrate_frame, check_hypotheses, check_search, load_learned_model, plan_stages,
                                      resolve_checkpoint)
+    from calib_app.retrieval.repeatability import RepeatabilityConfig
 
     hypotheses = check_hypotheses(GLOBAL_HYPOTHESES if hypotheses is None else hypotheses)
+    try:
+        repeat_cfg = RepeatabilityConfig(restarts=restarts)
+    except ValueError as e:
+        raise InputError(None, f"--restarts: {e}") from None
     from calib_app.data.protocol import PROTOCOL_SIZES, PROTOCOLS, PairDataset, protocol_config
     from calib_app.geometry.metrics import per_axis_errors, rre_euler_sum_deg, rre_geodesic_deg, rte_m
     from calib_app.geometry.se3 import invert
@@ -191,7 +197,7 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
     per_variant: dict[str, dict[str, list]] = {name: {"pred": [], "after": []} for name, _ in variants}
     gts, inits, stage_ends = [], [], []
     fingerprint = dict(data=str(root), method=method, protocol=protocol, split=split, size=size, search=search,
-                       hypotheses=hypotheses, iterations=iterations, ablation=ablation, seed=seed,
+                       hypotheses=hypotheses, iterations=iterations, ablation=ablation, seed=seed, restarts=restarts,
                        checkpoint=None if ckpt is None else file_digest(ckpt),
                        schedule=None if sched is None else sched.to_dict(), protocol_config=cfg.to_dict())
     start, seconds_before = 0, 0.0
@@ -221,6 +227,7 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
                                       cost_volume=CostVolumeConfig(**switches) if switches else None,
                                       features=feats, seed=seed, global_search=not has_init, search=search,
                                       hypotheses=hypotheses)
+                apply_restarts(res, repeat_cfg)
                 T_pred = res.T_cam_lidar @ to_cloud
                 after = res.iteration_poses() @ to_cloud
                 info = dict(method=res.method, score=res.score, start_score=res.start_score,
@@ -257,6 +264,7 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
                            "reverted": int(sum(r["reverted"] for r in rows if r["variant"] == name)),
                            "failed": int(sum(r["failed"] for r in rows if r["variant"] == name))}
     settings = {"data": str(root), "protocol": protocol, "split": split, "size": size, "pairs": n, "search": search,
+                "restarts": restarts,
                 "hypotheses": hypotheses if not has_init else 1,
                 "method": method, "methods": sorted({r["method"] for r in rows if r["method"]}),
                 "stages": [{"scorer": s.scorer, "role": s.role, "schedule": s.schedule.name} for s in stages],

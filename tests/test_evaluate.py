@@ -73,6 +73,20 @@ def test_eval_calib_protocol_prints_metrics_and_writes_json_and_csv(toy, tmp_pat
         assert z["pred/result"].shape == (3, 4, 4) and z["after/result"].shape == (3, 2, 4, 4)
 
 
+def test_eval_restarts_run_calibrates_restarts_on_every_pair(toy, tmp_path, capsys, monkeypatch):
+    """--restarts N: each pair goes through calibrate.apply_restarts (as calibrate --restarts N) after its stages."""
+    import calib_app.calibrate as cal
+
+    seen = []
+    real = cal.apply_restarts
+    monkeypatch.setattr(cal, "apply_restarts", lambda res, cfg=None: seen.append(cfg.restarts) or real(res, cfg))
+    out = tmp_path / "eval.json"
+    assert main(_edge_argv(toy, out, 2, "--restarts", "2")) == 0
+    res = json.loads(out.read_text())
+    assert res["settings"]["restarts"] == 2 and seen == [2, 2]
+    assert res["summaries"]["result"]["n"] == 2
+
+
 # ------------------------------------------------------------------------------------------------------- resume
 def _edge_argv(toy: Path, out: Path, limit: int, *extra: str) -> list[str]:
     return ["eval", "--data", str(toy), "--split", "all", "--protocol", "calib", "--method", "edge", "--limit",
@@ -199,6 +213,8 @@ BAD = {  # name: (argv after "eval" given (toy, tmp), problem text)
     "bad limit": (lambda toy, t: ["--data", str(toy), "--method", "edge", "--limit", "0"], "--limit must be >= 1"),
     "no hypotheses": (lambda toy, t: ["--data", str(toy), "--method", "edge", "--hypotheses", "0"],
                       "--hypotheses: must be >= 1, got 0"),
+    "one restart": (lambda toy, t: ["--data", str(toy), "--method", "edge", "--restarts", "1"],
+                    "--restarts: restarts must be 0 (off) or >= 2, got 1"),
     "json not json": (lambda toy, t: ["--data", str(toy), "--method", "edge", "--json", str(t / "out" / "m.txt")],
                       "--json must end in .json"),
 }
