@@ -53,8 +53,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help='forward speed of the rig while the LiDAR swept, to de-skew the cloud: 0 = static (default), '
                         'a speed in m/s, or auto (try 0, 3, 6, 9, 12 m/s and keep the best-scoring result; 5x slower)')
     p.add_argument('--restarts', type=int, default=8, metavar='N',
-                   help='after an edge stage, restart the edge plan N times near the result and report how far the '
-                        'restarts scatter per camera axis (JSON and YAML "repeatability"; a note when an axis is '
+                   help='after an edge stage, restart the edge plan N times near the result, keep the best-rated of '
+                        'the result and the restarts (if it passes the guard against the start), and report how far '
+                        'the restarts scatter per camera axis (JSON and YAML "repeatability"; a note when an axis is '
                         'loose, i.e. the frames do not pin it); 0 = off (default 8: 2-5 s on a KITTI frame)')
     p.add_argument('--sweep-hz', type=float, default=10.0, help='LiDAR sweep rate for --ego-speed (default 10)')
     p.add_argument('--spin', choices=['cw', 'ccw'], default='cw',
