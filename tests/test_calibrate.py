@@ -433,7 +433,7 @@ def test_an_unordered_cloud_without_rings_gets_a_note(synth, tmp_path, capsys, m
     assert main(_argv({**synth, "cloud": path}, tmp_path / "out.yaml", "--method", "edge")) == 0
     notes = [line for line in capsys.readouterr().err.splitlines() if ": note: " in line]
     rings = [n for n in notes if n.startswith("calib-app calibrate: note: the cloud is neither in scan order")]
-    assert len(rings) == 1 and all("neither in scan order" in n or "not pinned" in n for n in notes)  # + repeatability's
+    assert len(rings) == 1 and all("neither in scan order" in n or "not pinned" in n for n in notes)  # + restarts
 
 
 @pytest.fixture(scope="module")
