@@ -319,7 +319,7 @@ class CalibrationResult:
     ego_speed_mps: float = 0.0  # the forward speed the cloud was de-skewed for (calib_app.retrieval.deskew)
     ego_speed_scores: dict | None = None  # with several speeds tried: {speed: edge score of its result}
     start_choice: dict | None = None  # auto without a guess: which path was kept (``keep_better_start``)
-    repeatability: dict | None = None  # per-axis spread of refinements restarted near the result (run_calibrate)
+    repeatability: dict | None = None  # the edge plan restarted near the result: spread, kept end (apply_restarts)
     note: str = ""  # for the user, e.g. Repeatability.note()
     edge_state: tuple | None = field(default=None, repr=False)  # (EdgeScorer, prepared) of the last edge stage
 
@@ -662,14 +662,14 @@ def keep_best_restart(result: CalibrationResult, rep) -> None:
     if result.reverted or result.edge_state is None or not result.stages:
         return
     scorer, prepared = result.edge_state
+    sched = result.stages[-1].stage.schedule
     T_ref = result.T_start if result.T_guard is None else result.T_guard
-    accept = start_guard(scorer, prepared, result.stages[-1].stage.schedule, T_ref, result.T_guard)
+    accept = start_guard(scorer, prepared, sched, T_ref, result.T_guard)
     k, scores = best_of_restarts(scorer, prepared, result.T_cam_lidar, rep, accept)
     result.repeatability = {**(result.repeatability or rep.to_json()), "kept": k, "self_scores": scores}
     if k:
         T = rep.ends[k - 1]
-        level = search_level(result.stages[-1].stage.schedule, result.stages[-1].stage.schedule.n_iterations - 1,
-                             T_ref)
+        level = search_level(sched, sched.n_iterations - 1, T_ref)
         result.T_cam_lidar = np.array(T, dtype=np.float64, copy=True)
         result.score = result.found_score = float(np.asarray(scorer.score(prepared, T[None], level=level))[0])
 
@@ -794,8 +794,8 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
     search: fine, wide or None (``default_search``), hypotheses: paths of a global stage (see
     ``calibrate_frame``); ego_speed: None / 0 (a static rig), a forward speed in m/s, or
     'auto' (try deskew.AUTO_SPEEDS_MPS and keep the best-scoring result); sweep_hz / clockwise describe the spinning
-    LiDAR (KITTI's Velodyne: 10 Hz, clockwise); restarts: after an edge stage, refinements restarted near the
-    result to measure how firmly the data pins each axis (calib_app.retrieval.repeatability; 0 = off).
+    LiDAR (KITTI's Velodyne: 10 Hz, clockwise); restarts: after an edge stage, the edge plan restarted this many
+    times near the result, the best-rated end kept and the spread reported (``apply_restarts``; 0 = off).
 
     Returns (result, paths) where paths = {out, trace, trace_json, inputs...}. Raises InputError (bad input,
     nothing written) or CalibrationFailed (nothing written)."""
@@ -911,7 +911,7 @@ def perturbation_study(frames: list[tuple[str, str, str, str]], n: int = 10, rot
                 out_path = Path(tmp) / f"{name}_{k}.yaml"
                 argv = ["calibrate", "--cloud", str(cloud), "--image", str(image), "--intrinsics", str(intrinsics),
                         "--init", str(init_path), "--method", method, "--out", str(out_path),
-                        "--restarts", "0"]  # the result is the same; its seconds stay the method's own
+                        "--restarts", "0"]  # the plan alone, as the study's README rows were measured
                 if schedule is not None:
                     argv += ["--schedule", schedule]
                 if ego_speed is not None:

@@ -144,8 +144,8 @@ def evaluate(frames: list[EvalFrame], n_perturbations: int = 10, seed: int = 0, 
     from calib_app.retrieval.deskew import deskewed_frame, pick_by_edge_score
     from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
     from calib_app.retrieval.edge_scorer import EdgeScorer, EdgeScorerConfig, fine_schedule
-    from calib_app.retrieval.refine import RefineConfig, retrieve_and_refine
     from calib_app.calibrate import start_guard
+    from calib_app.retrieval.refine import RefineConfig, retrieve_and_refine
     from calib_app.retrieval.repeatability import RepeatabilityConfig, best_of_restarts, repeatability
     from calib_app.retrieval.sampling import offsets_to_T
     from calib_app.retrieval.schedule import load_schedule

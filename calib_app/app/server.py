@@ -32,6 +32,7 @@ from calib_app.sessions import Session, list_sessions
 OVERLAY_MAX_WIDTH = 960            # px sent to the browser for the overlay / edge views
 FRUSTUM_IMAGE_MAX_WIDTH = 480
 PLAY_PERIOD_S = 0.8
+CHECKING_TEXT = "checking: the edge method restarted 8 times near the shown extrinsic …"
 _NUDGE_LABEL = {"roll": "Roll", "pitch": "Pitch", "yaw": "Yaw", "x": "X", "y": "Y", "z": "Z"}
 _NUDGE_HINT = {"roll": "about the camera z axis (optical axis)", "pitch": "about the camera x axis (right): tilt",
                "yaw": "about the camera y axis (down): pan", "x": "along the camera x axis (right)",
@@ -445,7 +446,7 @@ class CalibApp:
 
     def _check_worker(self) -> None:
         try:
-            self.md_check.content = "checking: the edge method restarted 8 times near the shown extrinsic …"
+            self.md_check.content = CHECKING_TEXT
             T, rep = self.ctl.check_repeatability()
             self.submit(self._cmd_check_done, T, rep)
         except Exception as e:
@@ -713,7 +714,7 @@ class CalibApp:
 
     def _check_text(self, T: np.ndarray) -> str:
         if self._checking:
-            return "checking: the edge method restarted 8 times near the shown extrinsic …"
+            return CHECKING_TEXT
         check = self.ctl.check_for(T)
         if check is None:
             return ("not checked at this extrinsic yet" if self.ctl.session.state.get("repeatability") is None
