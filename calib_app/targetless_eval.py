@@ -2,8 +2,8 @@
 
     python -m calib_app.targetless_eval --frames ../shared/data/kitti_object --perturbations 10 --seed 0 \\
         [--rot-deg 2] [--trans-m 0.10] [--schedule edge-fine|fine|FILE] [--no-refine] [--search fine|wide] \\
-        [--ego-speed 0|V|auto] [--order file|firing|firing-no-ring] [--json out.json]
-    python -m calib_app.targetless_eval --synth 4 --perturbations 5 --seed 0
+        [--ego-speed 0|V|auto] [--order file|firing|firing-no-ring] [--rings-every K] [--json out.json]
+    python -m calib_app.targetless_eval --synth 4 --perturbations 5 --seed 0 [--lidar hdl64|vlp32|os128]
 
 For every frame and perturbation: T_init = T_delta @ T_gt with T_delta's six offsets (rotation about the camera's
 x, y, z, translation along them; the engine's candidate convention) drawn uniformly from +-rot_deg and +-trans_m;
@@ -78,13 +78,13 @@ def kitti_object_frames(root: str | Path) -> list[EvalFrame]:
     return frames
 
 
-def synthetic_frames(n: int) -> list[EvalFrame]:
-    """The simulator's demo frames with seeds 0..n-1."""
+def synthetic_frames(n: int, lidar: str = "hdl64") -> list[EvalFrame]:
+    """The simulator's demo frames with seeds 0..n-1, scanned by ``lidar`` (calib_app.synth.LIDARS)."""
     from calib_app.synth.generate import make_demo_frame
 
     out = []
     for seed in range(int(n)):
-        f = make_demo_frame(seed=seed)
+        f = make_demo_frame(seed=seed, lidar=lidar)
         out.append(EvalFrame(f"synth{seed}", f.points, f.intensity, f.image, f.camera, f.T_cam_lidar))
     return out
 
@@ -102,6 +102,21 @@ def firing_order(frame: EvalFrame, keep_ring: bool = True) -> EvalFrame:
     return dataclasses.replace(frame, points=np.ascontiguousarray(frame.points[order]),
                                intensity=None if frame.intensity is None else frame.intensity[order],
                                ring=rings[order] if keep_ring else None)
+
+
+def every_kth_ring(frame: EvalFrame, k: int) -> EvalFrame:
+    """The frame's scan with every k-th laser ring kept (rings numbered by elevation), each point's ring carried:
+    a sparser LiDAR on the same scene (KITTI's HDL-64E with k = 2 is a 32-beam scan about 0.8 deg apart, k = 4 a
+    16-beam one about 1.7 deg apart, near a VLP-16's 2 deg), to see what the beam count costs the edge method."""
+    from calib_app.retrieval.lidar_edges import rings_for
+
+    if k < 1:
+        raise ValueError(f"k must be >= 1, got {k}")
+    rings = rings_for(frame.points, frame.ring)
+    keep = rings % int(k) == 0
+    return dataclasses.replace(frame, points=np.ascontiguousarray(frame.points[keep]),
+                               intensity=None if frame.intensity is None else frame.intensity[keep],
+                               ring=rings[keep] // int(k))
 
 
 def perturbations(n: int, seed: int, frame_index: int, rot_deg: float, trans_m: float) -> np.ndarray:
@@ -308,6 +323,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--order", choices=["file", "firing", "firing-no-ring"], default="file",
                    help="store each scan as read (default), or as ROS drivers do: column by column with a ring field "
                         "(firing) or without one (firing-no-ring; the rings then come from elevation bins)")
+    p.add_argument("--lidar", default="hdl64",
+                   help="with --synth: the simulated LiDAR (hdl64, the default; vlp32; os128)")
+    p.add_argument("--rings-every", type=int, default=1, metavar="K",
+                   help="keep every K-th laser ring of each scan (a sparser LiDAR on the same scene; default 1 = all)")
     p.add_argument("--restarts", type=int, default=0, metavar="N",
                    help="also restart the refinement N times near each result and tabulate the per-axis spread "
                         "against the error (calib_app.retrieval.repeatability; default 0 = off)")
@@ -331,7 +350,17 @@ def main(argv: list[str] | None = None) -> int:
             speeds = parse_speeds(args.ego_speed)
         except ValueError as e:
             raise InputError(None, f"--ego-speed: {e}") from None
-        frames = kitti_object_frames(args.frames) if args.frames else synthetic_frames(args.synth)
+        if args.rings_every < 1:
+            raise InputError(None, f"--rings-every must be >= 1, got {args.rings_every}")
+        from calib_app.synth import LIDARS
+
+        if args.lidar not in LIDARS:
+            raise InputError(None, f"--lidar must be one of {', '.join(sorted(LIDARS))}, got {args.lidar!r}")
+        if args.frames and args.lidar != "hdl64":
+            raise InputError(None, "--lidar applies to --synth frames only (real frames come with their scans)")
+        frames = kitti_object_frames(args.frames) if args.frames else synthetic_frames(args.synth, args.lidar)
+        if args.rings_every > 1:
+            frames = [every_kth_ring(f, args.rings_every) for f in frames]
         if args.order != "file":
             frames = [firing_order(f, keep_ring=args.order == "firing") for f in frames]
 
@@ -351,7 +380,9 @@ def main(argv: list[str] | None = None) -> int:
         print(format_spread(report))
     print(f"{report['all']['n']} runs in {report['seconds']:.0f} s; schedule {report['schedule']}, "
           f"refine {'on' if report['refine'] else 'off'}, search {args.search}, "
-          f"ego speeds {', '.join(f'{v:g}' for v in speeds)} m/s, order {args.order}")
+          f"ego speeds {', '.join(f'{v:g}' for v in speeds)} m/s, order {args.order}"
+          + (f", lidar {args.lidar}" if args.synth else "")
+          + (f", rings every {args.rings_every}" if args.rings_every > 1 else ""))
     if args.json:
         from calib_app.io.atomic import atomic_write_text
 

@@ -11,8 +11,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent / "retrieval"))
 from edge_toy import toy_frame  # noqa: E402
 
 from calib_app.geometry.se3 import is_rigid  # noqa: E402
-from calib_app.targetless_eval import (EvalFrame, camera_axis_errors, evaluate, firing_order,  # noqa: E402
-                                       format_spread, format_table, kitti_object_frames, main, perturbations)
+from calib_app.targetless_eval import (EvalFrame, camera_axis_errors, evaluate, every_kth_ring,  # noqa: E402
+                                       firing_order, format_spread, format_table, kitti_object_frames, main,
+                                       perturbations)
 
 
 def test_perturbations_are_seeded_and_bounded():
@@ -73,6 +74,25 @@ def test_firing_order_with_its_rings_runs_as_the_scan_order():
     assert abs(a["rot_after_deg"] - b["rot_after_deg"]) < 1e-3 and abs(a["trans_after_cm"] - b["trans_after_cm"]) < 0.01
 
 
+def test_every_kth_ring_keeps_those_rings_and_numbers_them_on():
+    from calib_app.retrieval.lidar_edges import rings_for
+
+    frame, T = toy_frame()
+    ef = EvalFrame("toy", frame.points, frame.intensity, frame.image, frame.camera, T)
+    rings = rings_for(ef.points, ef.ring)
+    half = every_kth_ring(ef, 2)
+    keep = rings % 2 == 0
+    np.testing.assert_array_equal(half.points, ef.points[keep])
+    np.testing.assert_array_equal(half.intensity, ef.intensity[keep])
+    np.testing.assert_array_equal(half.ring, rings[keep] // 2)
+    assert 0 < len(half.points) < len(ef.points) and set(half.ring) == set(range(int(rings.max()) // 2 + 1))
+    assert every_kth_ring(ef, 1).points.shape == ef.points.shape
+    r = evaluate([half], n_perturbations=1, seed=0)["runs"][0]  # a sparser scan still calibrates the toy
+    assert r["rot_after_deg"] < r["rot_before_deg"] and r["trans_after_cm"] < r["trans_before_cm"]
+    with pytest.raises(ValueError):
+        every_kth_ring(ef, 0)
+
+
 def test_wide_search_runs_from_rough_starts():
     from calib_app.retrieval.wide import WideConfig
 
@@ -103,6 +123,12 @@ def test_bad_inputs_exit_2(tmp_path, capsys):
     assert main(["--frames", str(tmp_path), "--perturbations", "0"]) == 2
     assert main(["--frames", str(tmp_path), "--restarts", "1"]) == 2
     assert "--restarts must be 0 (off) or >= 2, got 1" in capsys.readouterr().err
+    assert main(["--frames", str(tmp_path), "--rings-every", "0"]) == 2
+    assert "--rings-every must be >= 1, got 0" in capsys.readouterr().err
+    assert main(["--synth", "1", "--lidar", "hdl32x"]) == 2
+    assert "--lidar must be one of hdl64, os128, vlp32, got 'hdl32x'" in capsys.readouterr().err
+    assert main(["--frames", str(tmp_path), "--lidar", "vlp32"]) == 2
+    assert "--lidar applies to --synth frames only" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main([])  # --frames or --synth is required
 
