@@ -52,6 +52,7 @@ from calib_app.geometry.camera import PinholeCamera
 METHODS = ("learned", "edge", "distance", "auto")
 SEARCHES = ("fine", "wide")  # the stages alone, or the wide-basin edge search before the edge fine stage
 GLOBAL_HYPOTHESES = 3  # paths a global (paper-schedule) stage follows from its first iteration (solver.retrieve)
+GLOBAL_TAIL_RESTARTS = 6  # reruns of a global stage's last levels averaged into its result (tail_consensus)
 # After a global stage the fine stages may turn the camera at most this far from its result: the global rotation
 # error is within 4 deg on 98% of the successful selection-set pairs (seed 2 + sel2, 3 hypotheses; p95 / p99: run r,
 # shipped when this was set, 2.4 / 5.2 deg; run s 2.7 / 5.5; run w, 100% within 4 deg, 2.3 / 3.3); an edge result
@@ -351,6 +352,8 @@ class CalibrationResult:
                         "iterations": [first, first + n], "seconds": s.seconds, "guard": dict(s.trace.guard)})
             if s.trace.hypotheses:
                 out[-1]["hypotheses"] = s.trace.hypotheses_json()
+            if s.trace.consensus:
+                out[-1]["tail_restarts"] = s.trace.consensus["restarts"]
             first += n
         return out
 
@@ -425,6 +428,15 @@ def check_search(search: str | None, has_init: bool, method: str) -> str:
     return search
 
 
+def check_tail_restarts(restarts: int):
+    """A TailConfig with ``restarts`` reruns (None for 0); InputError unless restarts is >= 0."""
+    from calib_app.retrieval.tail_consensus import TailConfig
+
+    if int(restarts) < 0:
+        raise InputError("--tail-restarts", f"must be >= 0, got {restarts}")
+    return TailConfig(restarts=int(restarts)) if int(restarts) else None
+
+
 def check_hypotheses(hypotheses: int) -> int:
     """``hypotheses`` as an int; InputError unless it is >= 1."""
     if int(hypotheses) < 1:
@@ -474,7 +486,7 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
                     progress: Progress | None = None, refine: bool = True,
                     global_search: bool | None = None, search: str | None = None,
                     hypotheses: int = GLOBAL_HYPOTHESES, wide_config: Any = None,
-                    start_hypothesis: bool = True) -> CalibrationResult:
+                    start_hypothesis: bool = True, tail_restarts: int = GLOBAL_TAIL_RESTARTS) -> CalibrationResult:
     """Run the stages of ``method`` on one Frame (LiDAR-frame points, full image) and apply the guard.
 
     ``frame`` may also be a retrieval.multi_frame.MultiFrame (several frames of the rig, one extrinsic): only the
@@ -494,6 +506,8 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     hypotheses: paths a global stage follows from its first iteration (1 = the seed's single path; fine stages
     always follow one). start_hypothesis: for ``auto`` without T_init and with the wide search, also run the edge
     path from the default start as if it were a rough guess and keep the better of the two (``keep_better_start``).
+    tail_restarts: a global stage's result becomes the mean of its end and this many reruns of its last levels
+    (calib_app.retrieval.tail_consensus; 0 = off).
     Raises CalibrationFailed when every stage's scores were flat.
     """
     from calib_app.geometry.metrics import rre_geodesic_deg
@@ -508,7 +522,8 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
         common = dict(schedule=schedule, n_iterations=n_iterations, T_gt=T_gt, seed=seed, refine=refine)
         via_global = calibrate_frame(frame, None, method, model, net_frame=net_frame, cost_volume=cost_volume,
                                      features=features, search=search, hypotheses=hypotheses,
-                                     wide_config=wide_config, start_hypothesis=False, progress=half(0), **common)
+                                     wide_config=wide_config, start_hypothesis=False, progress=half(0),
+                                     tail_restarts=tail_restarts, **common)
         via_start = calibrate_frame(frame, T_CAM_LIDAR_AXES, "edge", None, search="wide", progress=half(1),
                                     start_hypothesis=False, **common)
         return keep_better_start(frame, via_global, via_start)
@@ -532,7 +547,9 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     n_wide = 0 if wide_cfg is None else wide_cfg.trans_counts ** 3 + wide_cfg.top_k
     hypotheses = check_hypotheses(hypotheses)
     paths = [hypotheses if s.role == "global" else 1 for s in stages]  # fine stages follow one path
-    total = sum(iterations_run(s.schedule, k) for s, k in zip(stages, paths)) + n_wide
+    tail = check_tail_restarts(tail_restarts)
+    tails = [tail if s.role == "global" else None for s in stages]
+    total = sum(iterations_run(s.schedule, k, tl) for s, k, tl in zip(stages, paths, tails)) + n_wide
     done = [0]
     runs: list[StageRun] = []
     timings = {"views_s": 0.0, "prepare_s": 0.0, "retrieve_s": 0.0, "refine_s": 0.0}
@@ -541,7 +558,7 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     edge_state = None  # (EdgeScorer, its prepared frame) of the wide search, reused by the edge stage
     last = None  # (scorer, prepared, schedule) of the last retrieval stage, for the guard
     T_guard = None  # the global stage's result, once a fine stage follows one: the guard's reference (docstring)
-    for stage, n_paths in zip(stages, paths):
+    for stage, n_paths, stage_tail in zip(stages, paths, tails):
         if stage.role == "fine" and runs and runs[-1].stage.role == "global":
             T_guard = T
         if wide_cfg is not None and stage.scorer == "edge" and stage.role == "fine":
@@ -582,9 +599,9 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
 
         t0 = time.perf_counter()
         trace = retrieve(scorer, None, T, stage.schedule, prepared=prepared, T_gt=T_gt, method=stage.scorer,
-                         progress=step, hypotheses=n_paths)
+                         progress=step, hypotheses=n_paths, tail=stage_tail)
         timings["retrieve_s"] += time.perf_counter() - t0
-        done[0] += iterations_run(stage.schedule, n_paths)
+        done[0] += iterations_run(stage.schedule, n_paths, stage_tail)
         trace.t_prepare_s = t_prepare
         runs.append(StageRun(stage, trace, time.perf_counter() - t0 + t_prepare))
         T = trace.T_final
@@ -784,14 +801,14 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
                   schedule: str | None = None, trace: str | Path | None = None,
                   progress: Progress | None = None, ego_speed: str | float | None = None,
                   sweep_hz: float = 10.0, clockwise: bool = True,
-                  search: str | None = None, hypotheses: int = GLOBAL_HYPOTHESES, restarts: int = 8
-                  ) -> tuple[CalibrationResult, dict[str, Any]]:
+                  search: str | None = None, hypotheses: int = GLOBAL_HYPOTHESES, restarts: int = 8,
+                  tail_restarts: int = GLOBAL_TAIL_RESTARTS) -> tuple[CalibrationResult, dict[str, Any]]:
     """The whole ``calib-app calibrate`` job. Every input is read and checked before anything is written.
 
     cloud / image: one path each, or equally long lists: several frames of one rig (same camera, one extrinsic),
     calibrated together by the edge scorer (calib_app.retrieval.multi_frame).
 
-    search: fine, wide or None (``default_search``), hypotheses: paths of a global stage (see
+    search: fine, wide or None (``default_search``), hypotheses and tail_restarts: of a global stage (see
     ``calibrate_frame``); ego_speed: None / 0 (a static rig), a forward speed in m/s, or
     'auto' (try deskew.AUTO_SPEEDS_MPS and keep the best-scoring result); sweep_hz / clockwise describe the spinning
     LiDAR (KITTI's Velodyne: 10 Hz, clockwise); restarts: after an edge stage, the edge plan restarted this many
@@ -819,6 +836,7 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
         raise InputError(None, f"--sweep-hz must be > 0, got {sweep_hz}")
     search = check_search(search, init is not None, method)
     check_hypotheses(hypotheses)
+    check_tail_restarts(tail_restarts)
     try:
         repeat_cfg = RepeatabilityConfig(restarts=restarts)
     except ValueError as e:
@@ -851,7 +869,7 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
     t0 = time.perf_counter()
     result = calibrate_moving(frame, inputs.T_init, speeds, sweep_hz, clockwise, progress=progress,
                               method=method, model=model, schedule=sched, search=search,
-                              hypotheses=hypotheses)
+                              hypotheses=hypotheses, tail_restarts=tail_restarts)
     apply_restarts(result, repeat_cfg)
     paths: dict[str, Any] = {"out": str(out), "trace": None, "trace_json": None, **inputs.paths,
                              "checkpoint": None if ckpt is None else str(ckpt)}

@@ -117,7 +117,7 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
              size: str | None = None, schedule: str | None = None, rotation_deg: float | None = None,
              translation_m: float | None = None, seed: int = 0, progress: bool = True,
              search: str | None = None, hypotheses: int | None = None, state: str | Path | None = None,
-             resume: bool = False, restarts: int = 0) -> EvalReport:
+             resume: bool = False, restarts: int = 0, tail_restarts: int | None = None) -> EvalReport:
     """Evaluate ``method`` on the pairs of ``data`` under ``protocol``; see the module docstring.
 
     size: the protocol size (paper/small), default the checkpoint's training size, else paper; rotation_deg /
@@ -125,7 +125,9 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
     protocol's test transforms; search: fine, wide or None (``calibrate.check_search`` picks the default);
     hypotheses: paths of the global stage (paper protocol; default ``calibrate.GLOBAL_HYPOTHESES``, 1 = the seed's
     single path); restarts: after an edge stage, restart the edge plan this many times near the result and keep the
-    best-rated end (``calibrate.apply_restarts``, as ``calibrate --restarts``; 0 = the plan alone, the default here).
+    best-rated end (``calibrate.apply_restarts``, as ``calibrate --restarts``; 0 = the plan alone, the default here);
+    tail_restarts: reruns of the global stage's last levels averaged into its result (paper protocol; default
+    ``calibrate.GLOBAL_TAIL_RESTARTS``, as calibrate; 0 = off).
     state: a ``.npz`` rewritten atomically after every pair (the per-pair poses and rows, see ``save_state``);
     resume: continue from ``state`` when it exists, skipping its pairs (it must come from the same settings, any
     ``limit``: a longer run extends it).
@@ -133,12 +135,15 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
     """
     from tqdm import tqdm
 
-    from calib_app.calibrate import (FEATURE_SCORERS, GLOBAL_HYPOTHESES, METHODS, CalibrationFailed, apply_restarts,
-                                     calibrate_frame, check_hypotheses, check_search, load_learned_model, plan_stages,
+    from calib_app.calibrate import (FEATURE_SCORERS, GLOBAL_HYPOTHESES, GLOBAL_TAIL_RESTARTS, METHODS,
+                                     CalibrationFailed, apply_restarts, calibrate_frame, check_hypotheses,
+                                     check_search, check_tail_restarts, load_learned_model, plan_stages,
                                      resolve_checkpoint)
     from calib_app.retrieval.repeatability import RepeatabilityConfig
 
     hypotheses = check_hypotheses(GLOBAL_HYPOTHESES if hypotheses is None else hypotheses)
+    tail_restarts = GLOBAL_TAIL_RESTARTS if tail_restarts is None else int(tail_restarts)
+    check_tail_restarts(tail_restarts)
     try:
         repeat_cfg = RepeatabilityConfig(restarts=restarts)
     except ValueError as e:
@@ -198,6 +203,7 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
     gts, inits, stage_ends = [], [], []
     fingerprint = dict(data=str(root), method=method, protocol=protocol, split=split, size=size, search=search,
                        hypotheses=hypotheses, iterations=iterations, ablation=ablation, seed=seed, restarts=restarts,
+                       tail_restarts=tail_restarts if not has_init else 0,
                        checkpoint=None if ckpt is None else file_digest(ckpt),
                        schedule=None if sched is None else sched.to_dict(), protocol_config=cfg.to_dict())
     start, seconds_before = 0, 0.0
@@ -226,7 +232,7 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
                                       n_iterations=iterations, T_gt=T_gt_lidar, net_frame=net,
                                       cost_volume=CostVolumeConfig(**switches) if switches else None,
                                       features=feats, seed=seed, global_search=not has_init, search=search,
-                                      hypotheses=hypotheses)
+                                      hypotheses=hypotheses, tail_restarts=tail_restarts)
                 apply_restarts(res, repeat_cfg)
                 T_pred = res.T_cam_lidar @ to_cloud
                 after = res.iteration_poses() @ to_cloud
@@ -266,6 +272,7 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
     settings = {"data": str(root), "protocol": protocol, "split": split, "size": size, "pairs": n, "search": search,
                 "restarts": restarts,
                 "hypotheses": hypotheses if not has_init else 1,
+                "tail_restarts": tail_restarts if not has_init else 0,
                 "method": method, "methods": sorted({r["method"] for r in rows if r["method"]}),
                 "stages": [{"scorer": s.scorer, "role": s.role, "schedule": s.schedule.name} for s in stages],
                 "checkpoint": None if ckpt is None else str(ckpt), "iterations": iterations, "ablation": ablation,

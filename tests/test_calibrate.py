@@ -255,7 +255,9 @@ def test_auto_without_init_runs_global_then_fine_into_one_trace(synth, truth_sco
     assert tr.n_iterations == 18 and tr.schedule.name == "paper+fine" and tr.method == "edge+edge"
     assert np.array_equal(tr.T_init, T_CAM_LIDAR_AXES) and np.array_equal(tr.T_final, cal.T_cam_lidar)
     assert tr.iterations[9].level.rot_counts == (3, 3, 3)  # the fine stage starts at iteration 9
-    assert np.array_equal(tr.iterations[9].T_center, tr.iterations[8].T_chosen)
+    # ... from the global stage's tail consensus: the mean of its end and 6 reruns of its last levels, near its end
+    assert cal.provenance["stages"][0]["tail_restarts"] == 6 and "tail_restarts" not in cal.provenance["stages"][1]
+    assert rte_m(tr.iterations[9].T_center, tr.iterations[8].T_chosen) < 0.2
 
 
 class PrefersStartAtTheEnd:
@@ -520,6 +522,7 @@ BAD = {  # name: (extra argv builder, file that must be named, problem text)
     "wide search with a network": (lambda s, t: ["--search", "wide", "--method", "learned"], None,
                                    "--search wide refines a rough pose with the edge scorer"),
     "no hypotheses": (lambda s, t: ["--hypotheses", "0"], None, "--hypotheses: must be >= 1, got 0"),
+    "negative tail restarts": (lambda s, t: ["--tail-restarts", "-1"], None, "--tail-restarts: must be >= 0, got -1"),
     "one restart": (lambda s, t: ["--restarts", "1"], None, "--restarts: restarts must be 0 (off) or >= 2, got 1"),
     "ego speed not a speed": (lambda s, t: ["--ego-speed", "fast"], None, "--ego-speed: expected 'auto' or a speed"),
     "two clouds, one image": (lambda s, t: ["--cloud", str(s["cloud"]), str(s["cloud"])], None,

@@ -195,6 +195,28 @@ def test_eval_ablation_rows_switch_the_cost_volume(toy, checkpoint, tmp_path, ca
     assert full["score"] == rows["+W3d"]["score"] and full["rte_m"] == rows["+W3d"]["rte_m"]  # +W3d = the full model
 
 
+def test_eval_paper_protocol_averages_the_tail_reruns_into_the_result(toy, checkpoint, tmp_path, capsys):
+    """--tail-restarts N (default 6, as calibrate): the global stage's result is the mean of its end and N reruns of
+    its last levels; 0 gives the path's own end, which is then the last iteration's pose."""
+    sched = tmp_path / "six.yaml"  # 6 levels of 27 candidates: the reruns start at level 4
+    levels = "".join(f"- {{rot_range_deg: [0, {40 / 2 ** k}, 0], rot_counts: [1, 3, 1], trans_range_m: "
+                     f"[{2.0 / 2 ** k}, 0, {2.0 / 2 ** k}], trans_counts: [3, 1, 3]}}\n" for k in range(6))
+    sched.write_text("name: six\nlevels:\n" + levels)
+    common = ["eval", "--data", str(toy), "--split", "all", "--method", "learned", "--checkpoint", str(checkpoint),
+              "--limit", "1", "--schedule", str(sched), "--no-progress"]
+    res = {}
+    for n in (0, 2):
+        out = tmp_path / f"tail{n}.json"
+        assert main(common + ["--tail-restarts", str(n), "--json", str(out)]) == 0
+        capsys.readouterr()
+        res[n] = json.loads(out.read_text())
+        assert res[n]["settings"]["tail_restarts"] == n
+        assert _csv(out.with_suffix(".csv"))[0]["iterations"] == "6"  # the reruns are not the path's iterations
+    last0 = res[0]["summaries"]["result"]["per_iteration"][-1]
+    assert res[0]["summaries"]["result"]["rte_cm_median"] == last0["rte_cm_median"]  # no tail: the path's end
+    assert res[2]["summaries"]["result"]["rte_cm_median"] != res[0]["summaries"]["result"]["rte_cm_median"]
+
+
 # --------------------------------------------------------------------------------------------------- bad inputs
 def _no_sequences(t: Path) -> Path:
     (t / "empty" / "sequences").mkdir(parents=True)
@@ -213,6 +235,8 @@ BAD = {  # name: (argv after "eval" given (toy, tmp), problem text)
     "bad limit": (lambda toy, t: ["--data", str(toy), "--method", "edge", "--limit", "0"], "--limit must be >= 1"),
     "no hypotheses": (lambda toy, t: ["--data", str(toy), "--method", "edge", "--hypotheses", "0"],
                       "--hypotheses: must be >= 1, got 0"),
+    "negative tail restarts": (lambda toy, t: ["--data", str(toy), "--method", "edge", "--tail-restarts", "-1"],
+                               "--tail-restarts: must be >= 0, got -1"),
     "one restart": (lambda toy, t: ["--data", str(toy), "--method", "edge", "--restarts", "1"],
                     "--restarts: restarts must be 0 (off) or >= 2, got 1"),
     "json not json": (lambda toy, t: ["--data", str(toy), "--method", "edge", "--json", str(t / "out" / "m.txt")],

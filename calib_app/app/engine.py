@@ -239,7 +239,8 @@ def final_pose(trace: Any) -> np.ndarray:
 
 def refined_result(trace: Any) -> np.ndarray | None:
     """The run's result when it differs from the last iteration's choice (a continuous refinement after the grid,
-    as the edge method's point-to-line stage), else None (also when the final guard went back to the start)."""
+    as the edge method's point-to-line stage, or a global stage's tail consensus, retrieval.tail_consensus), else
+    None (also when the final guard went back to the start)."""
     if trace.n_iterations == 0 or (trace.guard or {}).get("reverted"):
         return None
     T = final_pose(trace)

@@ -44,6 +44,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--hypotheses', type=int, default=3, metavar='K',
                    help='global search (no --init): follow the K best distinct first-iteration candidates to the end '
                         'and keep the best-scoring path (default 3, about 3x the time; 1 = the seed\'s single path)')
+    p.add_argument('--tail-restarts', type=int, default=6, metavar='N',
+                   help='global search (no --init): rerun its last levels from N seeded starts near its result and '
+                        'average the ends with it (default 6, about 2x the global stage\'s time; 0 = off)')
     p.add_argument('--search', choices=['fine', 'wide'], default=None,
                    help='fine (the stages alone) or wide (the edge scorer\'s wide-basin search, about 20x slower, '
                         'just before the edge fine stage: with --init for a rough guess, up to ~10 deg and ~0.5 m '
@@ -88,7 +91,8 @@ def run(args: argparse.Namespace) -> int:
                                       method=args.method, checkpoint=args.checkpoint, schedule=args.schedule,
                                       trace=args.trace, progress=progress, ego_speed=args.ego_speed,
                                       sweep_hz=args.sweep_hz, clockwise=args.spin == 'cw', search=args.search,
-                                      hypotheses=args.hypotheses, restarts=args.restarts)
+                                      hypotheses=args.hypotheses, restarts=args.restarts,
+                                      tail_restarts=args.tail_restarts)
     except CalibrationFailed as e:
         print(f'calib-app calibrate: failed: {e}; nothing was written', file=sys.stderr)
         return 1

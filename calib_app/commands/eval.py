@@ -36,6 +36,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help='fine or wide: the edge scorer\'s wide-basin search before the edge fine stage (calib '
                         'protocol with edge/auto, or paper protocol with auto; ~20x slower). Default: as calibrate '
                         '(wide for auto under the paper protocol, else fine)')
+    p.add_argument('--tail-restarts', type=int, default=None, metavar='N',
+                   help='global search (paper protocol): rerun its last levels from N seeded starts near the result '
+                        'and average the ends with it (default 6, as calibrate; 0 = off)')
     p.add_argument('--restarts', type=int, default=0, metavar='N',
                    help='after an edge stage, restart the edge plan N times near the result and keep the best-rated '
                         'end, as calibrate --restarts does (default 0 here: the plan alone)')
@@ -72,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
                       size=args.size, schedule=args.schedule, rotation_deg=args.rotation_deg,
                       translation_m=args.translation_m, seed=args.seed, progress=not args.no_progress,
                       search=args.search, hypotheses=args.hypotheses, state=state, resume=args.resume,
-                      restarts=args.restarts)
+                      restarts=args.restarts, tail_restarts=args.tail_restarts)
     print(format_report(report))
     for p in write_outputs(report, json_path, csv_path):
         print(f'wrote {p}')

@@ -47,10 +47,13 @@ def path_count(schedule: Schedule, hypotheses: int) -> int:
     return max(1, min(int(hypotheses), schedule.levels[0].n_candidates)) if schedule.n_iterations > 1 else 1
 
 
-def iterations_run(schedule: Schedule, hypotheses: int = 1) -> int:
-    """Iterations ``retrieve`` scores: the shared first one, then the remaining levels once per path."""
+def iterations_run(schedule: Schedule, hypotheses: int = 1, tail=None) -> int:
+    """Iterations ``retrieve`` scores: the shared first one, then the remaining levels once per path, then the tail
+    consensus's reruns (``tail``: a TailConfig or None)."""
+    from calib_app.retrieval.tail_consensus import tail_iterations
+
     n = schedule.n_iterations
-    return n + (path_count(schedule, hypotheses) - 1) * (n - 1)
+    return n + (path_count(schedule, hypotheses) - 1) * (n - 1) + tail_iterations(schedule, tail)
 
 
 def _iterate(scorer: Scorer, prepared: Any, schedule: Schedule, k: int, T_center: np.ndarray) -> IterationRecord:
@@ -104,13 +107,16 @@ def distinct_seeds(record: IterationRecord, next_level: Level, k: int) -> list[i
 
 def retrieve(scorer: Scorer, frame: Frame | None, T_init: np.ndarray, schedule: Schedule | str, *,
              prepared: Any = None, n_iterations: int | None = None, progress: Progress | None = None,
-             T_gt: np.ndarray | None = None, method: str | None = None, hypotheses: int = 1) -> Trace:
+             T_gt: np.ndarray | None = None, method: str | None = None, hypotheses: int = 1,
+             tail=None) -> Trace:
     """Run the schedule from ``T_init`` (4, 4) T_cam_lidar and return the Trace (T_final = trace.T_final).
 
     scorer: any ``Scorer``; frame: passed to ``scorer.prepare`` unless ``prepared`` is given (then frame may be None);
     schedule: a Schedule or a name/path for ``load_schedule``; n_iterations: run only the first levels;
     progress(done, total) is called after each iteration; T_gt (optional) is stored for errors_vs;
-    hypotheses: paths followed from the first iteration (see the module docstring; 1 = the seed's search).
+    hypotheses: paths followed from the first iteration (see the module docstring; 1 = the seed's search);
+    tail: a tail_consensus.TailConfig: T_final becomes the mean of the winner's end and reruns of the last levels
+    (recorded in ``trace.consensus``; the iterations stay the winner's path), before the guard. None = off.
     """
     if int(hypotheses) < 1:
         raise ValueError(f"hypotheses must be >= 1, got {hypotheses}")
@@ -133,7 +139,7 @@ def retrieve(scorer: Scorer, frame: Frame | None, T_init: np.ndarray, schedule: 
                   T_gt=None if T_gt is None else np.asarray(T_gt, dtype=np.float64), t_prepare_s=t_prepare)
     n = schedule.n_iterations
     k_paths = path_count(schedule, hypotheses)
-    total = iterations_run(schedule, hypotheses)
+    total = iterations_run(schedule, hypotheses, tail)
     done = [0]
 
     def step(k: int, T_center: np.ndarray) -> IterationRecord:
@@ -161,6 +167,15 @@ def retrieve(scorer: Scorer, frame: Frame | None, T_init: np.ndarray, schedule: 
         trace.hypotheses = [{"seed": int(sd), "final_score": float(sc), "T_final": np.array(T, copy=True),
                              "chosen": i == win} for i, (sd, sc, (_, T)) in enumerate(zip(seeds, finals, paths))]
     T_final = T_center
+    if tail is not None and tail.restarts:
+        from calib_app.retrieval.tail_consensus import tail_consensus
+
+        def tick() -> None:
+            done[0] += 1
+            if progress is not None:
+                progress(done[0], total)
+
+        T_final, trace.consensus = tail_consensus(scorer, prepared, schedule, T_final, tail, progress=tick)
     if not np.array_equal(T_final, T_init):
         final_s, init_s = _checked_scores(
             scorer.score(prepared, np.stack([T_final, T_init]), level=_search_level(schedule, n - 1, T_init)), 2, scorer)

@@ -103,7 +103,9 @@ class Trace:
     """A retrieval run. T_init, T_final: (4, 4) T_cam_lidar; T_gt optional; ``guard`` records the final check that
     the result scores at least as well as T_init at the last level (``reverted`` True if T_init was kept);
     ``hypotheses`` (only for a search with several first-iteration seeds): per path its seed (a candidate index of
-    iteration 0), its last-iteration score, its T_final (4, 4) and whether it won (the iterations are the winner's)."""
+    iteration 0), its last-iteration score, its T_final (4, 4) and whether it won (the iterations are the winner's);
+    ``consensus`` (only with a tail consensus): the reruns' ends and scores (retrieval.tail_consensus): T_final is
+    their mean with the winner's end, so it need not be the last iteration's chosen pose."""
 
     method: str
     schedule: Schedule
@@ -115,6 +117,7 @@ class Trace:
                                                  "reverted": False})
     t_prepare_s: float = 0.0
     hypotheses: list[dict] = field(default_factory=list)
+    consensus: dict = field(default_factory=dict)
 
     # ------------------------------------------------------------------------------------------------- queries
     @property
@@ -211,6 +214,8 @@ class Trace:
                "iterations": [it.summary() for it in self.iterations]}
         if self.hypotheses:
             out["hypotheses"] = self.hypotheses_json()
+        if self.consensus:
+            out["consensus"] = dict(self.consensus)
         if self.T_gt is not None:
             err = self.errors_vs()
             out["errors"] = {k: v.tolist() for k, v in err.items()}
