@@ -692,7 +692,8 @@ class CalibApp:
         T_refined = engine.refined_result(ctl.trace) if k == n else None
         if T_refined is not None:  # the edge method's point-to-line refinement, or a global stage's tail consensus
             move = delta_between(T_k, T_refined)
-            lines.append(f"then refinement or tail consensus → the run's result: {move['angle_deg']:.3f}°, {100 * move['dist_m']:.2f} cm"
+            lines.append(f"then refinement or tail consensus → the run's result: {move['angle_deg']:.3f}°, "
+                         f"{100 * move['dist_m']:.2f} cm"
                          + (f"; error vs GT: {_fmt_err(ctl.error(T_refined))}" if ctl.scene.T_gt is not None else ""))
         self.md_iter.content = "  \n".join(lines)
 
