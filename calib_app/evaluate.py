@@ -173,6 +173,7 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
         if v is not None and not (math.isfinite(v) and v > 0):
             raise InputError(None, f"the calib protocol's {name} bound must be > 0, got {v}")
     has_init = protocol == "calib"
+    tail_used = 0 if has_init else tail_restarts  # the calib protocol has no global stage
     search = check_search(search, has_init, method)
     sched = None if schedule is None else load_schedule(schedule)
     ckpt = resolve_checkpoint(method, checkpoint, has_init)
@@ -203,7 +204,7 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
     gts, inits, stage_ends = [], [], []
     fingerprint = dict(data=str(root), method=method, protocol=protocol, split=split, size=size, search=search,
                        hypotheses=hypotheses, iterations=iterations, ablation=ablation, seed=seed, restarts=restarts,
-                       tail_restarts=tail_restarts if not has_init else 0,
+                       tail_restarts=tail_used,
                        checkpoint=None if ckpt is None else file_digest(ckpt),
                        schedule=None if sched is None else sched.to_dict(), protocol_config=cfg.to_dict())
     start, seconds_before = 0, 0.0
@@ -272,7 +273,7 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
     settings = {"data": str(root), "protocol": protocol, "split": split, "size": size, "pairs": n, "search": search,
                 "restarts": restarts,
                 "hypotheses": hypotheses if not has_init else 1,
-                "tail_restarts": tail_restarts if not has_init else 0,
+                "tail_restarts": tail_used,
                 "method": method, "methods": sorted({r["method"] for r in rows if r["method"]}),
                 "stages": [{"scorer": s.scorer, "role": s.role, "schedule": s.schedule.name} for s in stages],
                 "checkpoint": None if ckpt is None else str(ckpt), "iterations": iterations, "ablation": ablation,

@@ -23,6 +23,7 @@ from calib_app.geometry.se3 import is_rigid
 from calib_app.retrieval.sampling import sample_candidates
 from calib_app.retrieval.schedule import Level, Schedule, load_schedule
 from calib_app.retrieval.scorers import Frame, Scorer, SearchLevel
+from calib_app.retrieval.tail_consensus import TailConfig, tail_consensus, tail_iterations
 from calib_app.retrieval.trace import IterationRecord, Trace
 
 Progress = Callable[[int, int], None]
@@ -47,11 +48,9 @@ def path_count(schedule: Schedule, hypotheses: int) -> int:
     return max(1, min(int(hypotheses), schedule.levels[0].n_candidates)) if schedule.n_iterations > 1 else 1
 
 
-def iterations_run(schedule: Schedule, hypotheses: int = 1, tail=None) -> int:
+def iterations_run(schedule: Schedule, hypotheses: int = 1, tail: TailConfig | None = None) -> int:
     """Iterations ``retrieve`` scores: the shared first one, then the remaining levels once per path, then the tail
-    consensus's reruns (``tail``: a TailConfig or None)."""
-    from calib_app.retrieval.tail_consensus import tail_iterations
-
+    consensus's reruns."""
     n = schedule.n_iterations
     return n + (path_count(schedule, hypotheses) - 1) * (n - 1) + tail_iterations(schedule, tail)
 
@@ -108,7 +107,7 @@ def distinct_seeds(record: IterationRecord, next_level: Level, k: int) -> list[i
 def retrieve(scorer: Scorer, frame: Frame | None, T_init: np.ndarray, schedule: Schedule | str, *,
              prepared: Any = None, n_iterations: int | None = None, progress: Progress | None = None,
              T_gt: np.ndarray | None = None, method: str | None = None, hypotheses: int = 1,
-             tail=None) -> Trace:
+             tail: TailConfig | None = None) -> Trace:
     """Run the schedule from ``T_init`` (4, 4) T_cam_lidar and return the Trace (T_final = trace.T_final).
 
     scorer: any ``Scorer``; frame: passed to ``scorer.prepare`` unless ``prepared`` is given (then frame may be None);
@@ -168,8 +167,6 @@ def retrieve(scorer: Scorer, frame: Frame | None, T_init: np.ndarray, schedule: 
                              "chosen": i == win} for i, (sd, sc, (_, T)) in enumerate(zip(seeds, finals, paths))]
     T_final = T_center
     if tail is not None and tail.restarts:
-        from calib_app.retrieval.tail_consensus import tail_consensus
-
         def tick() -> None:
             done[0] += 1
             if progress is not None:
