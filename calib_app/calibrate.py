@@ -376,7 +376,8 @@ class CalibrationResult:
                      T_final=self.T_cam_lidar.copy(), iterations=iterations, T_gt=self.T_gt,
                      guard={"init_score": self.start_score, "final_score": self.score, "reverted": self.reverted},
                      t_prepare_s=float(sum(s.trace.t_prepare_s for s in runs)),
-                     hypotheses=list(runs[0].trace.hypotheses))  # seeds index the first stage's iteration 0
+                     hypotheses=list(runs[0].trace.hypotheses),  # seeds index the first stage's iteration 0
+                     consensus=dict(runs[0].trace.consensus))  # only a global (first) stage has a tail
 
     def to_json(self, paths: dict[str, Any] | None = None) -> dict:
         from calib_app.io.calibration import path_text

@@ -32,6 +32,7 @@ from calib_app.io.images import write_image
 from calib_app.retrieval import edge_scorer as _registers_edge  # noqa: F401  the real "edge" first, so that the
 from calib_app.retrieval import scorers as scorer_registry     # stand-ins patched over it below are not replaced
 from calib_app.retrieval.trace import Trace
+from calib_app.retrieval.tail_consensus import mean_pose
 
 YAW = np.radians(100.0)  # the synthetic LiDAR is mounted turned by 100 deg about its z axis
 
@@ -258,6 +259,9 @@ def test_auto_without_init_runs_global_then_fine_into_one_trace(synth, truth_sco
     # ... from the global stage's tail consensus: the mean of its end and 6 reruns of its last levels, near its end
     assert cal.provenance["stages"][0]["tail_restarts"] == 6 and "tail_restarts" not in cal.provenance["stages"][1]
     assert rte_m(tr.iterations[9].T_center, tr.iterations[8].T_chosen) < 0.2
+    cons = tr.consensus  # the merged, saved trace keeps it, placed after the global stage's 9 iterations
+    assert cons["after_iteration"] == 9 and len(cons["ends"]) == 7
+    np.testing.assert_allclose(tr.iterations[9].T_center, mean_pose(np.array(cons["ends"])), atol=1e-9)
 
 
 class PrefersStartAtTheEnd:

@@ -247,6 +247,24 @@ def refined_result(trace: Any) -> np.ndarray | None:
     return None if np.array_equal(T, trace.iterations[-1].T_chosen) else T
 
 
+def consensus_at(trace: Any, k: int) -> dict[str, Any] | None:
+    """The tail consensus that followed iteration k (slider numbering), else None: ``ends`` (K, 4, 4) T_cam_lidar
+    (the winning path's end first, then the reruns'), ``mean`` (4, 4) their mean (the stage's result before the
+    final guard), ``spread_m`` the RMS distance of the ends' camera centres from the mean's, ``restarts`` and
+    ``from_level`` (retrieval.tail_consensus)."""
+    from calib_app.retrieval.tail_consensus import mean_pose
+
+    c = getattr(trace, "consensus", None) or {}
+    if not c or int(c.get("after_iteration", trace.n_iterations)) != int(k):
+        return None
+    ends = np.asarray(c["ends"], dtype=np.float64).reshape(-1, 4, 4)
+    mean = mean_pose(ends)
+    centres = render.candidate_positions(ends)  # (K, 3) camera centres in the LiDAR frame
+    spread = float(np.sqrt(np.mean(np.sum((centres - render.candidate_positions(mean[None])) ** 2, axis=1))))
+    return {"ends": ends, "mean": mean, "spread_m": spread, "restarts": int(c["restarts"]),
+            "from_level": int(c["from_level"])}
+
+
 def final_score(trace: Any) -> float | None:
     s = trace.guard.get("final_score") if trace.guard else None
     return None if s is None or not np.isfinite(s) else float(s)

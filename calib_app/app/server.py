@@ -658,7 +658,7 @@ class CalibApp:
         if info is None:  # k = 0: the start
             self.md_iter.content = (f"**iteration 0 / {n}** (the start)  \n"
                                     f"error vs GT: {_fmt_err(ctl.error(T_k)) if ctl.scene.T_gt is not None else '—'}")
-            self._hide("/samples", "/samples_best", "/sampling_region")
+            self._hide("/samples", "/samples_best", "/sampling_region", "/consensus", "/consensus_mean")
             for h in (self.img_trans, self.img_rot, self.img_pair):
                 h.image = render.placeholder(f"iteration 0: the start ({n} iterations)")
             return
@@ -689,13 +689,33 @@ class CalibApp:
             lines.append(info["hypotheses_text"])
         if "error" in info:
             lines.append(f"error vs GT: {_fmt_err(info['error'])}")
+        cons = self._draw_consensus(k, size, show)
+        if cons is not None:
+            move = delta_between(T_k, cons["mean"])
+            lines.append(f"then tail consensus: levels {cons['from_level'] + 1}.. rerun {cons['restarts']}× near this "
+                         f"choice: {len(cons['ends'])} ends, {100 * cons['spread_m']:.1f} cm RMS about their mean, which lies "
+                         f"{move['angle_deg']:.3f}°, {100 * move['dist_m']:.2f} cm from it"
+                         + (f"; error vs GT: {_fmt_err(ctl.error(cons['mean']))}" if ctl.scene.T_gt is not None else ""))
         T_refined = engine.refined_result(ctl.trace) if k == n else None
-        if T_refined is not None:  # the edge method's point-to-line refinement, or a global stage's tail consensus
-            move = delta_between(T_k, T_refined)
-            lines.append(f"then refinement or tail consensus → the run's result: {move['angle_deg']:.3f}°, "
-                         f"{100 * move['dist_m']:.2f} cm"
+        if T_refined is not None and not (cons is not None and np.allclose(T_refined, cons["mean"])):
+            move = delta_between(T_k, T_refined)  # the edge method's point-to-line refinement, or a later stage's
+            lines.append(f"then refinement → the run's result: {move['angle_deg']:.3f}°, {100 * move['dist_m']:.2f} cm"
                          + (f"; error vs GT: {_fmt_err(ctl.error(T_refined))}" if ctl.scene.T_gt is not None else ""))
         self.md_iter.content = "  \n".join(lines)
+
+    def _draw_consensus(self, k: int, size: float, show: bool) -> dict | None:
+        """The tail consensus after iteration k, if any: its ends' camera centres (cyan points) and their mean (a cyan sphere)."""
+        cons = engine.consensus_at(self.ctl.trace, k)
+        if cons is None:
+            self._hide("/consensus", "/consensus_mean")
+            return None
+        pos = render.candidate_positions(cons["ends"]).astype(np.float32)  # (K, 3)
+        self._node(self.server.scene.add_point_cloud("/consensus", pos, np.tile([[40, 220, 230]], (len(pos), 1)),
+                                                     point_size=2.0 * size, point_shape="circle", visible=show))
+        self._node(self.server.scene.add_icosphere("/consensus_mean", radius=1.2 * size, color=(40, 220, 230),
+                                                   position=tuple(render.candidate_positions(cons["mean"])[0]),
+                                                   visible=show))
+        return cons
 
     def _hide(self, *names: str) -> None:
         for name in names:

@@ -104,8 +104,9 @@ class Trace:
     the result scores at least as well as T_init at the last level (``reverted`` True if T_init was kept);
     ``hypotheses`` (only for a search with several first-iteration seeds): per path its seed (a candidate index of
     iteration 0), its last-iteration score, its T_final (4, 4) and whether it won (the iterations are the winner's);
-    ``consensus`` (only with a tail consensus): the reruns' ends and scores (retrieval.tail_consensus): T_final is
-    their mean with the winner's end, so it need not be the last iteration's chosen pose."""
+    ``consensus`` (only with a tail consensus): the reruns' ends and scores (retrieval.tail_consensus) and
+    ``after_iteration``, the number of iterations whose last choice they started around: T_final (or, in a merged
+    trace, the next stage's start) is their mean with the winner's end, so it need not be a chosen pose."""
 
     method: str
     schedule: Schedule
@@ -258,6 +259,12 @@ class Trace:
                           hyp_score=np.array([h["final_score"] for h in self.hypotheses], dtype=np.float64),
                           hyp_T=np.stack([np.asarray(h["T_final"], dtype=np.float64) for h in self.hypotheses]),
                           hyp_chosen=np.array([bool(h["chosen"]) for h in self.hypotheses]))
+        if self.consensus:
+            c = self.consensus
+            arrays.update(cons_T=np.asarray(c["ends"], dtype=np.float64).reshape(-1, 4, 4),
+                          cons_scores=np.array([np.nan if x is None else x for x in c["scores"]], dtype=np.float64),
+                          cons_meta=np.array([c["restarts"], c["from_level"],
+                                              c.get("after_iteration", self.n_iterations)], dtype=np.int64))
         buf = io.BytesIO()
         np.savez_compressed(buf, **arrays)
         with atomic_path(path) as tmp:
@@ -297,7 +304,13 @@ class Trace:
         hyps = [{"seed": int(sd), "final_score": float(sc), "T_final": T, "chosen": bool(c)}
                 for sd, sc, T, c in zip(d["hyp_seed"], d["hyp_score"], d["hyp_T"], d["hyp_chosen"])
                 ] if "hyp_seed" in d else []
+        cons = {}
+        if "cons_T" in d:
+            restarts, from_level, after = (int(x) for x in d["cons_meta"])
+            cons = {"restarts": restarts, "from_level": from_level, "after_iteration": after,
+                    "ends": d["cons_T"].tolist(),
+                    "scores": [None if not np.isfinite(x) else float(x) for x in d["cons_scores"]]}
         return cls(method=str(d["method"]), schedule=schedule, T_init=d["T_init"], T_final=d["T_final"],
                    iterations=iterations, T_gt=d["T_gt"] if bool(d["has_T_gt"]) else None,
                    guard={"init_score": float(g[0]), "final_score": float(g[1]), "reverted": bool(g[2])},
-                   t_prepare_s=float(d["t_prepare_s"]), hypotheses=hyps)
+                   t_prepare_s=float(d["t_prepare_s"]), hypotheses=hyps, consensus=cons)

@@ -169,3 +169,33 @@ def test_open_another_session_from_the_list(app, new_session) -> None:
     first.release()
     with pytest.raises(Exception, match="another calib-app server"):
         type(other).open("other", other.path.parent).claim()  # ... and the new one is held
+
+
+
+def test_a_paper_runs_tail_consensus_is_drawn_at_its_iteration_and_survives_a_reload(app, oracle) -> None:
+    from calib_app.retrieval.schedule import paper_schedule
+    from calib_app.retrieval.scorers import build_scorer
+    from calib_app.retrieval.solver import retrieve
+    from calib_app.retrieval.tail_consensus import TailConfig
+
+    ctl = app.ctl
+    trace = retrieve(build_scorer("oracle"), None, ctl.scene.T_init, paper_schedule(), prepared="none",
+                     T_gt=ctl.scene.T_gt, tail=TailConfig(restarts=3), method="oracle")
+    app.submit(app._cmd_run_done, trace, "oracle", "paper", 1.0)
+    assert app.wait_idle(30)
+    assert ctl.iteration == 9
+    text = app.md_iter.content
+    assert "then tail consensus: levels 5.. rerun 3× near this choice: 4 ends" in text and "error vs GT" in text
+    assert "then refinement" not in text  # the consensus is the run's result here: said once
+    dots = app._nodes["/consensus"]
+    assert dots.visible and len(dots.points) == 4
+    app.submit(app._cmd_iteration, 5)
+    assert app.wait_idle(30)
+    assert "tail consensus" not in app.md_iter.content and not app._nodes["/consensus"].visible
+    app.submit(app._cmd_iteration, 9)
+    assert app.wait_idle(30)
+    first = app.md_iter.content
+    reopened = SessionController.open(ctl.session)  # the run's trace read back from traces/run_XXX.npz
+    assert reopened.run_id == ctl.run_id and reopened.trace.consensus["after_iteration"] == 9
+    np.testing.assert_allclose(np.array(reopened.trace.consensus["ends"]), np.array(trace.consensus["ends"]))
+    assert "4 ends" in first

@@ -9,6 +9,7 @@ from calib_app.retrieval.sampling import offsets_to_T
 from calib_app.retrieval.schedule import paper_schedule
 from calib_app.retrieval.solver import iterations_run, retrieve
 from calib_app.retrieval.tail_consensus import TailConfig, mean_pose, tail_consensus, tail_iterations, tail_starts
+from calib_app.retrieval.trace import Trace
 
 T_GT = T_from_xyz_rpy([0.05, -0.08, -0.27], [-1.58, 0.01, -1.57])
 
@@ -111,6 +112,19 @@ def test_retrieve_with_a_tail_records_it_and_counts_its_iterations():
     assert len(trace.consensus["ends"]) == 4 and len(trace.iterations) == 9
     np.testing.assert_allclose(trace.T_final, mean_pose(np.array(trace.consensus["ends"])), atol=1e-12)
     np.testing.assert_allclose(np.array(trace.consensus["ends"][0]), trace.iterations[-1].T_chosen)
-    assert "consensus" in trace.summary()
+    assert "consensus" in trace.summary() and trace.consensus["after_iteration"] == 9
     plain = retrieve(scorer, None, T_init, sched, prepared="no state", hypotheses=2)
     assert plain.consensus == {} and "consensus" not in plain.summary()
+
+
+def test_a_saved_trace_keeps_its_consensus(tmp_path):
+    sched, scorer = paper_schedule(), BumpyScorer()
+    T_init = invert(make_T(rot_y(np.radians(-60.0)), [-3.0, 0.0, 5.0])) @ T_GT
+    trace = retrieve(scorer, None, T_init, sched, prepared="no state", tail=TailConfig(restarts=2))
+    back = Trace.load(trace.save(tmp_path / "run.npz"))
+    c, b = trace.consensus, back.consensus
+    assert (b["restarts"], b["from_level"], b["after_iteration"]) == (2, 4, 9)
+    np.testing.assert_allclose(np.array(b["ends"]), np.array(c["ends"]), atol=0)
+    assert b["scores"][0] is None and b["scores"][1:] == pytest.approx(c["scores"][1:])
+    plain = retrieve(scorer, None, T_init, sched, prepared="no state")
+    assert Trace.load(plain.save(tmp_path / "plain.npz")).consensus == {}
