@@ -693,8 +693,8 @@ class CalibApp:
         if cons is not None:
             move = delta_between(T_k, cons["mean"])
             lines.append(f"then tail consensus: levels {cons['from_level'] + 1}.. rerun {cons['restarts']}× near this "
-                         f"choice: {len(cons['ends'])} ends, {100 * cons['spread_m']:.1f} cm RMS about their mean, which lies "
-                         f"{move['angle_deg']:.3f}°, {100 * move['dist_m']:.2f} cm from it"
+                         f"choice: {len(cons['ends'])} ends, {100 * cons['spread_m']:.1f} cm RMS about their mean, "
+                         f"which lies {move['angle_deg']:.3f}°, {100 * move['dist_m']:.2f} cm from it"
                          + (f"; error vs GT: {_fmt_err(ctl.error(cons['mean']))}" if ctl.scene.T_gt is not None else ""))
         T_refined = engine.refined_result(ctl.trace) if k == n else None
         if T_refined is not None and not (cons is not None and np.allclose(T_refined, cons["mean"])):
@@ -704,7 +704,7 @@ class CalibApp:
         self.md_iter.content = "  \n".join(lines)
 
     def _draw_consensus(self, k: int, size: float, show: bool) -> dict | None:
-        """The tail consensus after iteration k, if any: its ends' camera centres (cyan points) and their mean (a cyan sphere)."""
+        """The tail consensus after iteration k, if any: its ends' camera centres (cyan dots), their mean (sphere)."""
         cons = engine.consensus_at(self.ctl.trace, k)
         if cons is None:
             self._hide("/consensus", "/consensus_mean")
