@@ -695,11 +695,13 @@ class CalibApp:
             lines.append(f"then tail consensus: levels {cons['from_level'] + 1}.. rerun {cons['restarts']}× near this "
                          f"choice: {len(cons['ends'])} ends, {100 * cons['spread_m']:.1f} cm RMS about their mean, "
                          f"which lies {move['angle_deg']:.3f}°, {100 * move['dist_m']:.2f} cm from it"
-                         + (f"; error vs GT: {_fmt_err(ctl.error(cons['mean']))}" if ctl.scene.T_gt is not None else ""))
+                         + (f"; error vs GT: {_fmt_err(ctl.error(cons['mean']))}"
+                            if ctl.scene.T_gt is not None else ""))
         T_refined = engine.refined_result(ctl.trace) if k == n else None
         if T_refined is not None and not (cons is not None and np.allclose(T_refined, cons["mean"])):
             move = delta_between(T_k, T_refined)  # the edge method's point-to-line refinement, or a later stage's
-            lines.append(f"then refinement → the run's result: {move['angle_deg']:.3f}°, {100 * move['dist_m']:.2f} cm"
+            lines.append(f"then refinement → the run's result: {move['angle_deg']:.3f}°, "
+                         f"{100 * move['dist_m']:.2f} cm"
                          + (f"; error vs GT: {_fmt_err(ctl.error(T_refined))}" if ctl.scene.T_gt is not None else ""))
         self.md_iter.content = "  \n".join(lines)
 
