@@ -345,6 +345,8 @@ class CalibrationResult:
         return np.stack(Ts) if Ts else np.zeros((0, 4, 4))
 
     def stage_summary(self) -> list[dict]:
+        from calib_app.retrieval.tail_consensus import end_spread
+
         out, first = [], 0
         for s in self.stages:
             n = s.trace.n_iterations
@@ -354,6 +356,8 @@ class CalibrationResult:
                 out[-1]["hypotheses"] = s.trace.hypotheses_json()
             if s.trace.consensus:
                 out[-1]["tail_restarts"] = s.trace.consensus["restarts"]
+                out[-1]["tail_from_level"] = s.trace.consensus["from_level"]
+                out[-1]["tail_spread_m"] = end_spread(np.asarray(s.trace.consensus["ends"]))  # RMS about the mean
             first += n
         return out
 
@@ -429,13 +433,17 @@ def check_search(search: str | None, has_init: bool, method: str) -> str:
     return search
 
 
-def check_tail_restarts(restarts: int):
-    """A TailConfig with ``restarts`` reruns (None for 0); InputError unless restarts is >= 0."""
+def check_tail_restarts(restarts: int, from_level: int | None = None):
+    """A TailConfig with ``restarts`` reruns of the levels from index ``from_level`` on (None: TailConfig's
+    default) -- None for 0 restarts; InputError unless restarts >= 0 and from_level >= 1."""
     from calib_app.retrieval.tail_consensus import TailConfig
 
     if int(restarts) < 0:
         raise InputError("--tail-restarts", f"must be >= 0, got {restarts}")
-    return TailConfig(restarts=int(restarts)) if int(restarts) else None
+    if from_level is not None and int(from_level) < 1:
+        raise InputError("--tail-from-level", f"must be >= 1 (level 0 is the global first look), got {from_level}")
+    level = TailConfig.from_level if from_level is None else int(from_level)
+    return TailConfig(restarts=int(restarts), from_level=level) if int(restarts) else None
 
 
 def check_hypotheses(hypotheses: int) -> int:
@@ -487,7 +495,8 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
                     progress: Progress | None = None, refine: bool = True,
                     global_search: bool | None = None, search: str | None = None,
                     hypotheses: int = GLOBAL_HYPOTHESES, wide_config: Any = None,
-                    start_hypothesis: bool = True, tail_restarts: int = GLOBAL_TAIL_RESTARTS) -> CalibrationResult:
+                    start_hypothesis: bool = True, tail_restarts: int = GLOBAL_TAIL_RESTARTS,
+                    tail_from_level: int | None = None) -> CalibrationResult:
     """Run the stages of ``method`` on one Frame (LiDAR-frame points, full image) and apply the guard.
 
     ``frame`` may also be a retrieval.multi_frame.MultiFrame (several frames of the rig, one extrinsic): only the
@@ -508,7 +517,7 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     always follow one). start_hypothesis: for ``auto`` without T_init and with the wide search, also run the edge
     path from the default start as if it were a rough guess and keep the better of the two (``keep_better_start``).
     tail_restarts: a global stage's result becomes the mean of its end and this many reruns of its last levels
-    (calib_app.retrieval.tail_consensus; 0 = off).
+    (calib_app.retrieval.tail_consensus; 0 = off), those from index tail_from_level on (None: TailConfig's default).
     Raises CalibrationFailed when every stage's scores were flat.
     """
     from calib_app.geometry.metrics import rre_geodesic_deg
@@ -524,7 +533,7 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
         via_global = calibrate_frame(frame, None, method, model, net_frame=net_frame, cost_volume=cost_volume,
                                      features=features, search=search, hypotheses=hypotheses,
                                      wide_config=wide_config, start_hypothesis=False, progress=half(0),
-                                     tail_restarts=tail_restarts, **common)
+                                     tail_restarts=tail_restarts, tail_from_level=tail_from_level, **common)
         via_start = calibrate_frame(frame, T_CAM_LIDAR_AXES, "edge", None, search="wide", progress=half(1),
                                     start_hypothesis=False, **common)
         return keep_better_start(frame, via_global, via_start)
@@ -548,7 +557,7 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     n_wide = 0 if wide_cfg is None else wide_cfg.trans_counts ** 3 + wide_cfg.top_k
     hypotheses = check_hypotheses(hypotheses)
     paths = [hypotheses if s.role == "global" else 1 for s in stages]  # fine stages follow one path
-    tail = check_tail_restarts(tail_restarts)
+    tail = check_tail_restarts(tail_restarts, tail_from_level)
     tails = [tail if s.role == "global" else None for s in stages]
     total = sum(iterations_run(s.schedule, k, tl) for s, k, tl in zip(stages, paths, tails)) + n_wide
     done = [0]
@@ -803,13 +812,14 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
                   progress: Progress | None = None, ego_speed: str | float | None = None,
                   sweep_hz: float = 10.0, clockwise: bool = True,
                   search: str | None = None, hypotheses: int = GLOBAL_HYPOTHESES, restarts: int = 8,
-                  tail_restarts: int = GLOBAL_TAIL_RESTARTS) -> tuple[CalibrationResult, dict[str, Any]]:
+                  tail_restarts: int = GLOBAL_TAIL_RESTARTS,
+                  tail_from_level: int | None = None) -> tuple[CalibrationResult, dict[str, Any]]:
     """The whole ``calib-app calibrate`` job. Every input is read and checked before anything is written.
 
     cloud / image: one path each, or equally long lists: several frames of one rig (same camera, one extrinsic),
     calibrated together by the edge scorer (calib_app.retrieval.multi_frame).
 
-    search: fine, wide or None (``default_search``), hypotheses and tail_restarts: of a global stage (see
+    search: fine, wide or None (``default_search``), hypotheses, tail_restarts, tail_from_level: of a global stage (see
     ``calibrate_frame``); ego_speed: None / 0 (a static rig), a forward speed in m/s, or
     'auto' (try deskew.AUTO_SPEEDS_MPS and keep the best-scoring result); sweep_hz / clockwise describe the spinning
     LiDAR (KITTI's Velodyne: 10 Hz, clockwise); restarts: after an edge stage, the edge plan restarted this many
@@ -837,7 +847,7 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
         raise InputError(None, f"--sweep-hz must be > 0, got {sweep_hz}")
     search = check_search(search, init is not None, method)
     check_hypotheses(hypotheses)
-    check_tail_restarts(tail_restarts)
+    check_tail_restarts(tail_restarts, tail_from_level)
     try:
         repeat_cfg = RepeatabilityConfig(restarts=restarts)
     except ValueError as e:
@@ -870,7 +880,7 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
     t0 = time.perf_counter()
     result = calibrate_moving(frame, inputs.T_init, speeds, sweep_hz, clockwise, progress=progress,
                               method=method, model=model, schedule=sched, search=search,
-                              hypotheses=hypotheses, tail_restarts=tail_restarts)
+                              hypotheses=hypotheses, tail_restarts=tail_restarts, tail_from_level=tail_from_level)
     apply_restarts(result, repeat_cfg)
     paths: dict[str, Any] = {"out": str(out), "trace": None, "trace_json": None, **inputs.paths,
                              "checkpoint": None if ckpt is None else str(ckpt)}

@@ -117,7 +117,8 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
              size: str | None = None, schedule: str | None = None, rotation_deg: float | None = None,
              translation_m: float | None = None, seed: int = 0, progress: bool = True,
              search: str | None = None, hypotheses: int | None = None, state: str | Path | None = None,
-             resume: bool = False, restarts: int = 0, tail_restarts: int | None = None) -> EvalReport:
+             resume: bool = False, restarts: int = 0, tail_restarts: int | None = None,
+             tail_from_level: int | None = None) -> EvalReport:
     """Evaluate ``method`` on the pairs of ``data`` under ``protocol``; see the module docstring.
 
     size: the protocol size (paper/small), default the checkpoint's training size, else paper; rotation_deg /
@@ -127,7 +128,8 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
     single path); restarts: after an edge stage, restart the edge plan this many times near the result and keep the
     best-rated end (``calibrate.apply_restarts``, as ``calibrate --restarts``; 0 = the plan alone, the default here);
     tail_restarts: reruns of the global stage's last levels averaged into its result (paper protocol; default
-    ``calibrate.GLOBAL_TAIL_RESTARTS``, as calibrate; 0 = off).
+    ``calibrate.GLOBAL_TAIL_RESTARTS``, as calibrate; 0 = off), of the levels from index tail_from_level on (None:
+    TailConfig's default).
     state: a ``.npz`` rewritten atomically after every pair (the per-pair poses and rows, see ``save_state``);
     resume: continue from ``state`` when it exists, skipping its pairs (it must come from the same settings, any
     ``limit``: a longer run extends it).
@@ -143,7 +145,7 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
 
     hypotheses = check_hypotheses(GLOBAL_HYPOTHESES if hypotheses is None else hypotheses)
     tail_restarts = GLOBAL_TAIL_RESTARTS if tail_restarts is None else int(tail_restarts)
-    check_tail_restarts(tail_restarts)
+    tail_cfg = check_tail_restarts(tail_restarts, tail_from_level)
     try:
         repeat_cfg = RepeatabilityConfig(restarts=restarts)
     except ValueError as e:
@@ -174,6 +176,7 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
             raise InputError(None, f"the calib protocol's {name} bound must be > 0, got {v}")
     has_init = protocol == "calib"
     tail_used = 0 if has_init else tail_restarts  # the calib protocol has no global stage
+    tail_level = tail_cfg.from_level if tail_cfg is not None and tail_used else None
     search = check_search(search, has_init, method)
     sched = None if schedule is None else load_schedule(schedule)
     ckpt = resolve_checkpoint(method, checkpoint, has_init)
@@ -204,7 +207,7 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
     gts, inits, stage_ends = [], [], []
     fingerprint = dict(data=str(root), method=method, protocol=protocol, split=split, size=size, search=search,
                        hypotheses=hypotheses, iterations=iterations, ablation=ablation, seed=seed, restarts=restarts,
-                       tail_restarts=tail_used,
+                       tail_restarts=tail_used, **({"tail_from_level": tail_level} if tail_level else {}),
                        checkpoint=None if ckpt is None else file_digest(ckpt),
                        schedule=None if sched is None else sched.to_dict(), protocol_config=cfg.to_dict())
     start, seconds_before = 0, 0.0
@@ -233,7 +236,8 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
                                       n_iterations=iterations, T_gt=T_gt_lidar, net_frame=net,
                                       cost_volume=CostVolumeConfig(**switches) if switches else None,
                                       features=feats, seed=seed, global_search=not has_init, search=search,
-                                      hypotheses=hypotheses, tail_restarts=tail_restarts)
+                                      hypotheses=hypotheses, tail_restarts=tail_restarts,
+                                      tail_from_level=tail_from_level)
                 apply_restarts(res, repeat_cfg)
                 T_pred = res.T_cam_lidar @ to_cloud
                 after = res.iteration_poses() @ to_cloud
@@ -273,7 +277,7 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
     settings = {"data": str(root), "protocol": protocol, "split": split, "size": size, "pairs": n, "search": search,
                 "restarts": restarts,
                 "hypotheses": hypotheses if not has_init else 1,
-                "tail_restarts": tail_used,
+                "tail_restarts": tail_used, "tail_from_level": tail_level,
                 "method": method, "methods": sorted({r["method"] for r in rows if r["method"]}),
                 "stages": [{"scorer": s.scorer, "role": s.role, "schedule": s.schedule.name} for s in stages],
                 "checkpoint": None if ckpt is None else str(ckpt), "iterations": iterations, "ablation": ablation,

@@ -32,7 +32,7 @@ from calib_app.io.images import write_image
 from calib_app.retrieval import edge_scorer as _registers_edge  # noqa: F401  the real "edge" first, so that the
 from calib_app.retrieval import scorers as scorer_registry     # stand-ins patched over it below are not replaced
 from calib_app.retrieval.trace import Trace
-from calib_app.retrieval.tail_consensus import mean_pose
+from calib_app.retrieval.tail_consensus import end_spread, mean_pose
 
 YAW = np.radians(100.0)  # the synthetic LiDAR is mounted turned by 100 deg about its z axis
 
@@ -258,6 +258,8 @@ def test_auto_without_init_runs_global_then_fine_into_one_trace(synth, truth_sco
     assert tr.iterations[9].level.rot_counts == (3, 3, 3)  # the fine stage starts at iteration 9
     # ... from the global stage's tail consensus: the mean of its end and 6 reruns of its last levels, near its end
     assert cal.provenance["stages"][0]["tail_restarts"] == 6 and "tail_restarts" not in cal.provenance["stages"][1]
+    assert cal.provenance["stages"][0]["tail_from_level"] == 5
+    assert cal.provenance["stages"][0]["tail_spread_m"] == pytest.approx(end_spread(np.array(tr.consensus["ends"])))
     assert rte_m(tr.iterations[9].T_center, tr.iterations[8].T_chosen) < 0.2
     cons = tr.consensus  # the merged, saved trace keeps it, placed after the global stage's 9 iterations
     assert cons["after_iteration"] == 9 and len(cons["ends"]) == 7
@@ -527,6 +529,8 @@ BAD = {  # name: (extra argv builder, file that must be named, problem text)
                                    "--search wide refines a rough pose with the edge scorer"),
     "no hypotheses": (lambda s, t: ["--hypotheses", "0"], None, "--hypotheses: must be >= 1, got 0"),
     "negative tail restarts": (lambda s, t: ["--tail-restarts", "-1"], None, "--tail-restarts: must be >= 0, got -1"),
+    "tail from level 0": (lambda s, t: ["--tail-from-level", "0"], None,
+                          "--tail-from-level: must be >= 1 (level 0 is the global first look), got 0"),
     "one restart": (lambda s, t: ["--restarts", "1"], None, "--restarts: restarts must be 0 (off) or >= 2, got 1"),
     "ego speed not a speed": (lambda s, t: ["--ego-speed", "fast"], None, "--ego-speed: expected 'auto' or a speed"),
     "two clouds, one image": (lambda s, t: ["--cloud", str(s["cloud"]), str(s["cloud"])], None,

@@ -198,10 +198,10 @@ def test_eval_ablation_rows_switch_the_cost_volume(toy, checkpoint, tmp_path, ca
 def test_eval_paper_protocol_averages_the_tail_reruns_into_the_result(toy, checkpoint, tmp_path, capsys):
     """--tail-restarts N (default 6, as calibrate): the global stage's result is the mean of its end and N reruns of
     its last levels; 0 gives the path's own end, which is then the last iteration's pose."""
-    sched = tmp_path / "six.yaml"  # 6 levels of 27 candidates: the reruns start at level 4
+    sched = tmp_path / "seven.yaml"  # 7 levels of 27 candidates: the reruns start at level 5
     levels = "".join(f"- {{rot_range_deg: [0, {40 / 2 ** k}, 0], rot_counts: [1, 3, 1], trans_range_m: "
-                     f"[{2.0 / 2 ** k}, 0, {2.0 / 2 ** k}], trans_counts: [3, 1, 3]}}\n" for k in range(6))
-    sched.write_text("name: six\nlevels:\n" + levels)
+                     f"[{2.0 / 2 ** k}, 0, {2.0 / 2 ** k}], trans_counts: [3, 1, 3]}}\n" for k in range(7))
+    sched.write_text("name: seven\nlevels:\n" + levels)
     common = ["eval", "--data", str(toy), "--split", "all", "--method", "learned", "--checkpoint", str(checkpoint),
               "--limit", "1", "--schedule", str(sched), "--no-progress"]
     res = {}
@@ -211,10 +211,17 @@ def test_eval_paper_protocol_averages_the_tail_reruns_into_the_result(toy, check
         capsys.readouterr()
         res[n] = json.loads(out.read_text())
         assert res[n]["settings"]["tail_restarts"] == n
-        assert _csv(out.with_suffix(".csv"))[0]["iterations"] == "6"  # the reruns are not the path's iterations
+        assert _csv(out.with_suffix(".csv"))[0]["iterations"] == "7"  # the reruns are not the path's iterations
     last0 = res[0]["summaries"]["result"]["per_iteration"][-1]
     assert res[0]["summaries"]["result"]["rte_cm_median"] == last0["rte_cm_median"]  # no tail: the path's end
     assert res[2]["summaries"]["result"]["rte_cm_median"] != res[0]["summaries"]["result"]["rte_cm_median"]
+    assert res[2]["settings"]["tail_from_level"] == 5 and res[0]["settings"]["tail_from_level"] is None
+    out = tmp_path / "tail2_from6.json"  # --tail-from-level: only the last level is rerun
+    assert main(common + ["--tail-restarts", "2", "--tail-from-level", "6", "--json", str(out)]) == 0
+    capsys.readouterr()
+    late = json.loads(out.read_text())
+    assert late["settings"]["tail_from_level"] == 6
+    assert late["summaries"]["result"]["rte_cm_median"] != res[2]["summaries"]["result"]["rte_cm_median"]
 
 
 # --------------------------------------------------------------------------------------------------- bad inputs
@@ -237,6 +244,8 @@ BAD = {  # name: (argv after "eval" given (toy, tmp), problem text)
                       "--hypotheses: must be >= 1, got 0"),
     "negative tail restarts": (lambda toy, t: ["--data", str(toy), "--method", "edge", "--tail-restarts", "-1"],
                                "--tail-restarts: must be >= 0, got -1"),
+    "tail from level 0": (lambda toy, t: ["--data", str(toy), "--method", "edge", "--tail-from-level", "0"],
+                          "--tail-from-level: must be >= 1 (level 0 is the global first look), got 0"),
     "one restart": (lambda toy, t: ["--data", str(toy), "--method", "edge", "--restarts", "1"],
                     "--restarts: restarts must be 0 (off) or >= 2, got 1"),
     "json not json": (lambda toy, t: ["--data", str(toy), "--method", "edge", "--json", str(t / "out" / "m.txt")],

@@ -252,16 +252,13 @@ def consensus_at(trace: Any, k: int) -> dict[str, Any] | None:
     (the winning path's end first, then the reruns'), ``mean`` (4, 4) their mean (the stage's result before the
     final guard), ``spread_m`` the RMS distance of the ends' camera centres from the mean's, ``restarts`` and
     ``from_level`` (retrieval.tail_consensus)."""
-    from calib_app.retrieval.tail_consensus import mean_pose
+    from calib_app.retrieval.tail_consensus import end_spread, mean_pose
 
     c = getattr(trace, "consensus", None) or {}
     if not c or int(c.get("after_iteration", trace.n_iterations)) != int(k):
         return None
     ends = np.asarray(c["ends"], dtype=np.float64).reshape(-1, 4, 4)
-    mean = mean_pose(ends)
-    centres = render.candidate_positions(ends)  # (K, 3) camera centres in the LiDAR frame
-    spread = float(np.sqrt(np.mean(np.sum((centres - render.candidate_positions(mean[None])) ** 2, axis=1))))
-    return {"ends": ends, "mean": mean, "spread_m": spread, "restarts": int(c["restarts"]),
+    return {"ends": ends, "mean": mean_pose(ends), "spread_m": end_spread(ends), "restarts": int(c["restarts"]),
             "from_level": int(c["from_level"])}
 
 

@@ -47,6 +47,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--tail-restarts', type=int, default=6, metavar='N',
                    help='global search (no --init): rerun its last levels from N seeded starts near its result and '
                         'average the ends with it (default 6, about 2x the global stage\'s time; 0 = off)')
+    p.add_argument('--tail-from-level', type=int, default=None, metavar='K',
+                   help='the first level those reruns repeat (an index; default 5: the paper schedule\'s last four '
+                        'levels, from +-0.87 m / +-3.8 deg)')
     p.add_argument('--search', choices=['fine', 'wide'], default=None,
                    help='fine (the stages alone) or wide (the edge scorer\'s wide-basin search, about 20x slower, '
                         'just before the edge fine stage: with --init for a rough guess, up to ~10 deg and ~0.5 m '
@@ -92,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
                                       trace=args.trace, progress=progress, ego_speed=args.ego_speed,
                                       sweep_hz=args.sweep_hz, clockwise=args.spin == 'cw', search=args.search,
                                       hypotheses=args.hypotheses, restarts=args.restarts,
-                                      tail_restarts=args.tail_restarts)
+                                      tail_restarts=args.tail_restarts, tail_from_level=args.tail_from_level)
     except CalibrationFailed as e:
         print(f'calib-app calibrate: failed: {e}; nothing was written', file=sys.stderr)
         return 1

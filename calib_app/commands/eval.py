@@ -30,8 +30,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--translation-m', type=float, help='calib protocol: per-axis translation bound (default 0.5)')
     p.add_argument('--seed', type=int, default=0, help='seed of the protocol\'s test transforms (default 0)')
     p.add_argument('--hypotheses', type=int, default=3, metavar='K',
-                   help='global search (paper protocol): follow the K best distinct first-iteration candidates to the end '
-                        'and keep the best-scoring path (default 3, about 3x the time; 1 = the seed\'s single path)')
+                   help='global search (paper protocol): follow the K best distinct first-iteration candidates to the '
+                        'end and keep the best-scoring path (default 3, about 3x the time; 1 = the seed\'s single path)')
     p.add_argument('--search', choices=['fine', 'wide'], default=None,
                    help='fine or wide: the edge scorer\'s wide-basin search before the edge fine stage (calib '
                         'protocol with edge/auto, or paper protocol with auto; ~20x slower). Default: as calibrate '
@@ -39,6 +39,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--tail-restarts', type=int, default=None, metavar='N',
                    help='global search (paper protocol): rerun its last levels from N seeded starts near the result '
                         'and average the ends with it (default 6, as calibrate; 0 = off)')
+    p.add_argument('--tail-from-level', type=int, default=None, metavar='K',
+                   help='the first level those reruns repeat (an index; default 5, as calibrate)')
     p.add_argument('--restarts', type=int, default=0, metavar='N',
                    help='after an edge stage, restart the edge plan N times near the result and keep the best-rated '
                         'end, as calibrate --restarts does (default 0 here: the plan alone)')
@@ -75,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
                       size=args.size, schedule=args.schedule, rotation_deg=args.rotation_deg,
                       translation_m=args.translation_m, seed=args.seed, progress=not args.no_progress,
                       search=args.search, hypotheses=args.hypotheses, state=state, resume=args.resume,
-                      restarts=args.restarts, tail_restarts=args.tail_restarts)
+                      restarts=args.restarts, tail_restarts=args.tail_restarts,
+                      tail_from_level=args.tail_from_level)
     print(format_report(report))
     for p in write_outputs(report, json_path, csv_path):
         print(f'wrote {p}')

@@ -25,11 +25,11 @@ from calib_app.retrieval.schedule import Schedule
 @dataclass(frozen=True)
 class TailConfig(Config):
     """restarts: reruns of the last levels (0 = off); from_level: the first level rerun (index; the paper schedule's
-    level 4 spans +-1.41 m / +-8 deg); offset_frac: start offsets within this fraction of that level's ranges;
+    level 5 spans +-0.87 m / +-3.8 deg); offset_frac: start offsets within this fraction of that level's ranges;
     seed: of the offsets."""
 
     restarts: int = 6
-    from_level: int = 4
+    from_level: int = 5
     offset_frac: float = 0.5
     seed: int = 0
 
@@ -56,6 +56,15 @@ def mean_pose(Ts: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
     T[:3, :3] = R
     T[:3, 3] = -R @ (w @ centres)
     return T
+
+
+def end_spread(Ts: np.ndarray) -> float:
+    """RMS distance (m) of the camera centres of poses Ts (K, 4, 4) from the centre of their ``mean_pose``: how far
+    the ends of a tail consensus scatter (0 for one pose)."""
+    Ts = np.asarray(Ts, dtype=np.float64).reshape(-1, 4, 4)
+    centres = -np.einsum("kba,kb->ka", Ts[:, :3, :3], Ts[:, :3, 3])  # (K, 3)
+    T = mean_pose(Ts)
+    return float(np.sqrt(np.mean(np.sum((centres + T[:3, :3].T @ T[:3, 3]) ** 2, axis=1))))
 
 
 def tail_starts(T: np.ndarray, schedule: Schedule, config: TailConfig) -> np.ndarray:

@@ -8,7 +8,8 @@ from calib_app.geometry.se3 import T_from_xyz_rpy, invert, make_T, rot_y
 from calib_app.retrieval.sampling import offsets_to_T
 from calib_app.retrieval.schedule import paper_schedule
 from calib_app.retrieval.solver import iterations_run, retrieve
-from calib_app.retrieval.tail_consensus import TailConfig, mean_pose, tail_consensus, tail_iterations, tail_starts
+from calib_app.retrieval.tail_consensus import (TailConfig, end_spread, mean_pose, tail_consensus, tail_iterations,
+                                                tail_starts)
 from calib_app.retrieval.trace import Trace
 
 T_GT = T_from_xyz_rpy([0.05, -0.08, -0.27], [-1.58, 0.01, -1.57])
@@ -46,6 +47,12 @@ def test_mean_pose_averages_camera_centres_and_rotations():
     np.testing.assert_allclose(centre(m), (centre(c1) + centre(c2)) / 2, atol=1e-12)
     w = mean_pose(np.stack([c1, c2]), weights=[3.0, 1.0])
     np.testing.assert_allclose(centre(w), 0.75 * centre(c1) + 0.25 * centre(c2), atol=1e-12)
+
+
+def test_end_spread_is_the_rms_distance_of_the_camera_centres_from_their_mean():
+    ends = np.stack([make_T(np.eye(3), [x, 0.0, 0.0]) for x in (-0.3, 0.0, 0.3)])  # centres -x: -0.3 .. 0.3 m
+    assert end_spread(ends) == pytest.approx(np.sqrt(2 * 0.09 / 3))
+    assert end_spread(ends[:1]) == 0.0
 
 
 def test_starts_are_seeded_and_stay_on_the_searched_axes_within_half_the_level():
@@ -107,7 +114,7 @@ def test_retrieve_with_a_tail_records_it_and_counts_its_iterations():
     trace = retrieve(scorer, None, T_init, sched, prepared="no state", hypotheses=2, tail=tail,
                      progress=lambda d, n: calls.append((d, n)))
     total = iterations_run(sched, 2, tail)
-    assert total == iterations_run(sched, 2) + 3 * (9 - 4)
+    assert total == iterations_run(sched, 2) + 3 * (9 - 5)
     assert calls[-1] == (total, total) and len(calls) == total
     assert len(trace.consensus["ends"]) == 4 and len(trace.iterations) == 9
     np.testing.assert_allclose(trace.T_final, mean_pose(np.array(trace.consensus["ends"])), atol=1e-12)
@@ -123,7 +130,7 @@ def test_a_saved_trace_keeps_its_consensus(tmp_path):
     trace = retrieve(scorer, None, T_init, sched, prepared="no state", tail=TailConfig(restarts=2))
     back = Trace.load(trace.save(tmp_path / "run.npz"))
     c, b = trace.consensus, back.consensus
-    assert (b["restarts"], b["from_level"], b["after_iteration"]) == (2, 4, 9)
+    assert (b["restarts"], b["from_level"], b["after_iteration"]) == (2, 5, 9)
     np.testing.assert_allclose(np.array(b["ends"]), np.array(c["ends"]), atol=0)
     assert b["scores"][0] is None and b["scores"][1:] == pytest.approx(c["scores"][1:])
     plain = retrieve(scorer, None, T_init, sched, prepared="no state")
