@@ -258,7 +258,7 @@ def test_auto_without_init_runs_global_then_fine_into_one_trace(synth, truth_sco
     assert tr.iterations[9].level.rot_counts == (3, 3, 3)  # the fine stage starts at iteration 9
     # ... from the global stage's tail consensus: the mean of its end and 6 reruns of its last levels, near its end
     assert cal.provenance["stages"][0]["tail_restarts"] == 6 and "tail_restarts" not in cal.provenance["stages"][1]
-    assert cal.provenance["stages"][0]["tail_from_level"] == 5
+    assert cal.provenance["stages"][0]["tail_from_level"] == 4
     assert cal.provenance["stages"][0]["tail_spread_m"] == pytest.approx(end_spread(np.array(tr.consensus["ends"])))
     assert rte_m(tr.iterations[9].T_center, tr.iterations[8].T_chosen) < 0.2
     cons = tr.consensus  # the merged, saved trace keeps it, placed after the global stage's 9 iterations

@@ -198,7 +198,7 @@ def test_eval_ablation_rows_switch_the_cost_volume(toy, checkpoint, tmp_path, ca
 def test_eval_paper_protocol_averages_the_tail_reruns_into_the_result(toy, checkpoint, tmp_path, capsys):
     """--tail-restarts N (default 6, as calibrate): the global stage's result is the mean of its end and N reruns of
     its last levels; 0 gives the path's own end, which is then the last iteration's pose."""
-    sched = tmp_path / "seven.yaml"  # 7 levels of 27 candidates: the reruns start at level 5
+    sched = tmp_path / "seven.yaml"  # 7 levels of 27 candidates: the reruns start at level 4
     levels = "".join(f"- {{rot_range_deg: [0, {40 / 2 ** k}, 0], rot_counts: [1, 3, 1], trans_range_m: "
                      f"[{2.0 / 2 ** k}, 0, {2.0 / 2 ** k}], trans_counts: [3, 1, 3]}}\n" for k in range(7))
     sched.write_text("name: seven\nlevels:\n" + levels)
@@ -215,7 +215,7 @@ def test_eval_paper_protocol_averages_the_tail_reruns_into_the_result(toy, check
     last0 = res[0]["summaries"]["result"]["per_iteration"][-1]
     assert res[0]["summaries"]["result"]["rte_cm_median"] == last0["rte_cm_median"]  # no tail: the path's end
     assert res[2]["summaries"]["result"]["rte_cm_median"] != res[0]["summaries"]["result"]["rte_cm_median"]
-    assert res[2]["settings"]["tail_from_level"] == 5 and res[0]["settings"]["tail_from_level"] is None
+    assert res[2]["settings"]["tail_from_level"] == 4 and res[0]["settings"]["tail_from_level"] is None
     out = tmp_path / "tail2_from6.json"  # --tail-from-level: only the last level is rerun
     assert main(common + ["--tail-restarts", "2", "--tail-from-level", "6", "--json", str(out)]) == 0
     capsys.readouterr()

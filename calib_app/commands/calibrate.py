@@ -48,8 +48,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help='global search (no --init): rerun its last levels from N seeded starts near its result and '
                         'average the ends with it (default 6, about 2x the global stage\'s time; 0 = off)')
     p.add_argument('--tail-from-level', type=int, default=None, metavar='K',
-                   help='the first level those reruns repeat (an index; default 5: the paper schedule\'s last four '
-                        'levels, from +-0.87 m / +-3.8 deg)')
+                   help='the first level those reruns repeat (an index; default 4: the paper schedule\'s last five '
+                        'levels, from +-1.41 m / +-8 deg)')
     p.add_argument('--search', choices=['fine', 'wide'], default=None,
                    help='fine (the stages alone) or wide (the edge scorer\'s wide-basin search, about 20x slower, '
                         'just before the edge fine stage: with --init for a rough guess, up to ~10 deg and ~0.5 m '

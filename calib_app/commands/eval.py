@@ -40,7 +40,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help='global search (paper protocol): rerun its last levels from N seeded starts near the result '
                         'and average the ends with it (default 6, as calibrate; 0 = off)')
     p.add_argument('--tail-from-level', type=int, default=None, metavar='K',
-                   help='the first level those reruns repeat (an index; default 5, as calibrate)')
+                   help='the first level those reruns repeat (an index; default 4, as calibrate)')
     p.add_argument('--restarts', type=int, default=0, metavar='N',
                    help='after an edge stage, restart the edge plan N times near the result and keep the best-rated '
                         'end, as calibrate --restarts does (default 0 here: the plan alone)')

@@ -25,11 +25,11 @@ from calib_app.retrieval.schedule import Schedule
 @dataclass(frozen=True)
 class TailConfig(Config):
     """restarts: reruns of the last levels (0 = off); from_level: the first level rerun (index; the paper schedule's
-    level 5 spans +-0.87 m / +-3.8 deg); offset_frac: start offsets within this fraction of that level's ranges;
+    level 4 spans +-1.41 m / +-8 deg); offset_frac: start offsets within this fraction of that level's ranges;
     seed: of the offsets."""
 
     restarts: int = 6
-    from_level: int = 5
+    from_level: int = 4
     offset_frac: float = 0.5
     seed: int = 0
 

@@ -185,7 +185,7 @@ def test_a_paper_runs_tail_consensus_is_drawn_at_its_iteration_and_survives_a_re
     assert app.wait_idle(30)
     assert ctl.iteration == 9
     text = app.md_iter.content
-    assert "then tail consensus: levels 6.. rerun 3× near this choice: 4 ends" in text and "error vs GT" in text
+    assert "then tail consensus: levels 5.. rerun 3× near this choice: 4 ends" in text and "error vs GT" in text
     assert "then refinement" not in text  # the consensus is the run's result here: said once
     dots = app._nodes["/consensus"]
     assert dots.visible and len(dots.points) == 4

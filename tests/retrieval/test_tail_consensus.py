@@ -114,7 +114,7 @@ def test_retrieve_with_a_tail_records_it_and_counts_its_iterations():
     trace = retrieve(scorer, None, T_init, sched, prepared="no state", hypotheses=2, tail=tail,
                      progress=lambda d, n: calls.append((d, n)))
     total = iterations_run(sched, 2, tail)
-    assert total == iterations_run(sched, 2) + 3 * (9 - 5)
+    assert total == iterations_run(sched, 2) + 3 * (9 - 4)
     assert calls[-1] == (total, total) and len(calls) == total
     assert len(trace.consensus["ends"]) == 4 and len(trace.iterations) == 9
     np.testing.assert_allclose(trace.T_final, mean_pose(np.array(trace.consensus["ends"])), atol=1e-12)
@@ -130,7 +130,7 @@ def test_a_saved_trace_keeps_its_consensus(tmp_path):
     trace = retrieve(scorer, None, T_init, sched, prepared="no state", tail=TailConfig(restarts=2))
     back = Trace.load(trace.save(tmp_path / "run.npz"))
     c, b = trace.consensus, back.consensus
-    assert (b["restarts"], b["from_level"], b["after_iteration"]) == (2, 5, 9)
+    assert (b["restarts"], b["from_level"], b["after_iteration"]) == (2, 4, 9)
     np.testing.assert_allclose(np.array(b["ends"]), np.array(c["ends"]), atol=0)
     assert b["scores"][0] is None and b["scores"][1:] == pytest.approx(c["scores"][1:])
     plain = retrieve(scorer, None, T_init, sched, prepared="no state")
