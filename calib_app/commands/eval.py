@@ -31,7 +31,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--seed', type=int, default=0, help='seed of the protocol\'s test transforms (default 0)')
     p.add_argument('--hypotheses', type=int, default=3, metavar='K',
                    help='global search (paper protocol): follow the K best distinct first-iteration candidates to the '
-                        'end and keep the best-scoring path (default 3, about 3x the time; 1 = the seed\'s single path)')
+                        'end and keep the best-scoring path (default 3, about 3x the time; 1 = the seed\'s single '
+                        'path)')
     p.add_argument('--search', choices=['fine', 'wide'], default=None,
                    help='fine or wide: the edge scorer\'s wide-basin search before the edge fine stage (calib '
                         'protocol with edge/auto, or paper protocol with auto; ~20x slower). Default: as calibrate '
