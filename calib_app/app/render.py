@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 
 from calib_app.geometry.camera import PinholeCamera
-from calib_app.geometry.se3 import invert, matrix_to_quat
+from calib_app.geometry.se3 import camera_centres, invert, matrix_to_quat
 
 CLOUD_COLOURINGS = ("intensity", "height", "depth")
 OVERLAY_COLOURINGS = ("depth", "intensity")
@@ -81,8 +81,7 @@ def frustum_fov_aspect(camera: PinholeCamera) -> tuple[float, float]:
 
 def candidate_positions(T_cam_lidar: np.ndarray) -> np.ndarray:
     """Camera centres (M, 3) in the LiDAR frame of candidate extrinsics T_cam_lidar (M, 4, 4): -R^T t."""
-    T = np.asarray(T_cam_lidar, dtype=np.float64).reshape(-1, 4, 4)  # (M, 4, 4)
-    return -np.einsum("mji,mj->mi", T[:, :3, :3], T[:, :3, 3])
+    return camera_centres(np.asarray(T_cam_lidar, dtype=np.float64).reshape(-1, 4, 4))
 
 
 def candidate_axes(T_cam_lidar: np.ndarray) -> np.ndarray:

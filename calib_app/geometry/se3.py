@@ -176,6 +176,12 @@ def invert(T: np.ndarray) -> np.ndarray:
     return make_T(Rt, -(Rt @ T[..., :3, 3:4])[..., 0])
 
 
+def camera_centres(T_cam_x: np.ndarray) -> np.ndarray:
+    """Camera positions (M, 3) in frame x of poses T_cam_x (M, 4, 4) (or (3,) for one (4, 4)): -R^T t."""
+    T = np.asarray(T_cam_x, dtype=np.float64)
+    return -np.einsum("...ji,...j->...i", T[..., :3, :3], T[..., :3, 3])
+
+
 def compose(*Ts: np.ndarray) -> np.ndarray:
     """compose(T_a_b, T_b_c, ...) = T_a_b @ T_b_c @ ... (broadcasting over batch dims)."""
     if not Ts:

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from calib_app.config import Config
+from calib_app.geometry.se3 import camera_centres
 from calib_app.retrieval.sampling import offsets_to_T
 from calib_app.retrieval.schedule import Schedule
 
@@ -48,23 +49,19 @@ def mean_pose(Ts: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
     Ts = np.asarray(Ts, dtype=np.float64)
     w = np.ones(len(Ts)) if weights is None else np.asarray(weights, dtype=np.float64)
     w = w / w.sum()
-    R_all, t_all = Ts[:, :3, :3], Ts[:, :3, 3]
-    U, _, Vt = np.linalg.svd(np.einsum("k,kab->ab", w, R_all))
+    U, _, Vt = np.linalg.svd(np.einsum("k,kab->ab", w, Ts[:, :3, :3]))
     R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
-    centres = -np.einsum("kba,kb->ka", R_all, t_all)  # (K, 3): -R^T t, the camera in the x frame
     T = np.eye(4)
     T[:3, :3] = R
-    T[:3, 3] = -R @ (w @ centres)
+    T[:3, 3] = -R @ (w @ camera_centres(Ts))  # the mean camera centre in the x frame
     return T
 
 
 def end_spread(Ts: np.ndarray) -> float:
-    """RMS distance (m) of the camera centres of poses Ts (K, 4, 4) from the centre of their ``mean_pose``: how far
-    the ends of a tail consensus scatter (0 for one pose)."""
-    Ts = np.asarray(Ts, dtype=np.float64).reshape(-1, 4, 4)
-    centres = -np.einsum("kba,kb->ka", Ts[:, :3, :3], Ts[:, :3, 3])  # (K, 3)
-    T = mean_pose(Ts)
-    return float(np.sqrt(np.mean(np.sum((centres + T[:3, :3].T @ T[:3, 3]) ** 2, axis=1))))
+    """RMS distance (m) of the camera centres of poses Ts (K, 4, 4) from their mean (``mean_pose``'s centre): how
+    far the ends of a tail consensus scatter (0 for one pose)."""
+    C = camera_centres(np.asarray(Ts, dtype=np.float64).reshape(-1, 4, 4))  # (K, 3)
+    return float(np.sqrt(np.mean(np.sum((C - C.mean(axis=0)) ** 2, axis=1))))
 
 
 def tail_starts(T: np.ndarray, schedule: Schedule, config: TailConfig) -> np.ndarray:

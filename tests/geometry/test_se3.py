@@ -207,3 +207,10 @@ def test_torch_apply_and_invert_match_numpy():
     rpy = torch.tensor([[0.1, 0.2, 0.3]], requires_grad=True)
     se3.euler_to_matrix_torch(rpy).sum().backward()  # differentiable for the model
     assert rpy.grad is not None and torch.isfinite(rpy.grad).all()
+
+
+def test_camera_centres_are_minus_R_transpose_t_one_or_batched():
+    T = se3.make_T(se3.rot_y(0.3), [1.0, -2.0, 0.5])
+    np.testing.assert_allclose(se3.camera_centres(T), se3.invert(T)[:3, 3], atol=1e-12)  # (3,)
+    Ts = np.stack([T, np.eye(4)])
+    np.testing.assert_allclose(se3.camera_centres(Ts), [se3.invert(T)[:3, 3], np.zeros(3)], atol=1e-12)  # (2, 3)
