@@ -53,6 +53,7 @@ METHODS = ("learned", "edge", "distance", "auto")
 SEARCHES = ("fine", "wide")  # the stages alone, or the wide-basin edge search before the edge fine stage
 GLOBAL_HYPOTHESES = 3  # paths a global (paper-schedule) stage follows from its first iteration (solver.retrieve)
 GLOBAL_TAIL_RESTARTS = 6  # reruns of a global stage's last levels averaged into its result (tail_consensus)
+GLOBAL_TAIL_VIEWS = 2  # image phase views those reruns spread over (phase_views.py; README model section, "Phase views")
 # After a global stage the fine stages may turn the camera at most this far from its result: the global rotation
 # error is within 4 deg on 98% of the successful selection-set pairs (seed 2 + sel2, 3 hypotheses; p95 / p99: run r,
 # shipped when this was set, 2.4 / 5.2 deg; run s 2.7 / 5.5; run w, 100% within 4 deg, 2.3 / 3.3); an edge result
@@ -357,6 +358,7 @@ class CalibrationResult:
             if s.trace.consensus:
                 out[-1]["tail_restarts"] = s.trace.consensus["restarts"]
                 out[-1]["tail_from_level"] = s.trace.consensus["from_level"]
+                out[-1]["tail_views"] = int(s.trace.consensus.get("views", 1))
                 out[-1]["tail_spread_m"] = end_spread(np.asarray(s.trace.consensus["ends"]))  # RMS about the mean
             first += n
         return out
@@ -433,17 +435,20 @@ def check_search(search: str | None, has_init: bool, method: str) -> str:
     return search
 
 
-def check_tail_restarts(restarts: int, from_level: int | None = None):
+def check_tail_restarts(restarts: int, from_level: int | None = None, views: int = GLOBAL_TAIL_VIEWS):
     """A TailConfig with ``restarts`` reruns of the levels from index ``from_level`` on (None: TailConfig's
-    default) -- None for 0 restarts; InputError unless restarts >= 0 and from_level >= 1."""
+    default), spread over ``views`` image phase views -- None for 0 restarts; InputError unless restarts >= 0,
+    from_level >= 1 and views is 1, 2 or 4."""
     from calib_app.retrieval.tail_consensus import TailConfig
 
     if int(restarts) < 0:
         raise InputError("--tail-restarts", f"must be >= 0, got {restarts}")
     if from_level is not None and int(from_level) < 1:
         raise InputError("--tail-from-level", f"must be >= 1 (level 0 is the global first look), got {from_level}")
+    if int(views) not in (1, 2, 4):
+        raise InputError("--tail-views", f"must be 1, 2 or 4, got {views}")
     level = TailConfig.from_level if from_level is None else int(from_level)
-    return TailConfig(restarts=int(restarts), from_level=level) if int(restarts) else None
+    return TailConfig(restarts=int(restarts), from_level=level, views=int(views)) if int(restarts) else None
 
 
 def check_hypotheses(hypotheses: int) -> int:
@@ -496,7 +501,7 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
                     global_search: bool | None = None, search: str | None = None,
                     hypotheses: int = GLOBAL_HYPOTHESES, wide_config: Any = None,
                     start_hypothesis: bool = True, tail_restarts: int = GLOBAL_TAIL_RESTARTS,
-                    tail_from_level: int | None = None) -> CalibrationResult:
+                    tail_from_level: int | None = None, tail_views: int = GLOBAL_TAIL_VIEWS) -> CalibrationResult:
     """Run the stages of ``method`` on one Frame (LiDAR-frame points, full image) and apply the guard.
 
     ``frame`` may also be a retrieval.multi_frame.MultiFrame (several frames of the rig, one extrinsic): only the
@@ -517,7 +522,8 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     always follow one). start_hypothesis: for ``auto`` without T_init and with the wide search, also run the edge
     path from the default start as if it were a rough guess and keep the better of the two (``keep_better_start``).
     tail_restarts: a global stage's result becomes the mean of its end and this many reruns of its last levels
-    (calib_app.retrieval.tail_consensus; 0 = off), those from index tail_from_level on (None: TailConfig's default).
+    (calib_app.retrieval.tail_consensus; 0 = off), those from index tail_from_level on (None: TailConfig's default),
+    spread over tail_views image phase views of a feature scorer (calib_app.retrieval.phase_views; 1 = the image alone).
     Raises CalibrationFailed when every stage's scores were flat.
     """
     from calib_app.geometry.metrics import rre_geodesic_deg
@@ -533,7 +539,8 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
         via_global = calibrate_frame(frame, None, method, model, net_frame=net_frame, cost_volume=cost_volume,
                                      features=features, search=search, hypotheses=hypotheses,
                                      wide_config=wide_config, start_hypothesis=False, progress=half(0),
-                                     tail_restarts=tail_restarts, tail_from_level=tail_from_level, **common)
+                                     tail_restarts=tail_restarts, tail_from_level=tail_from_level,
+                                     tail_views=tail_views, **common)
         via_start = calibrate_frame(frame, T_CAM_LIDAR_AXES, "edge", None, search="wide", progress=half(1),
                                     start_hypothesis=False, **common)
         return keep_better_start(frame, via_global, via_start)
@@ -557,7 +564,7 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     n_wide = 0 if wide_cfg is None else wide_cfg.trans_counts ** 3 + wide_cfg.top_k
     hypotheses = check_hypotheses(hypotheses)
     paths = [hypotheses if s.role == "global" else 1 for s in stages]  # fine stages follow one path
-    tail = check_tail_restarts(tail_restarts, tail_from_level)
+    tail = check_tail_restarts(tail_restarts, tail_from_level, tail_views)
     tails = [tail if s.role == "global" else None for s in stages]
     total = sum(iterations_run(s.schedule, k, tl) for s, k, tl in zip(stages, paths, tails)) + n_wide
     done = [0]
@@ -599,6 +606,10 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
         else:
             scorer = (edge_scorer_for(frame) if isinstance(frame, MultiFrame)
                       else make_scorer(stage.scorer, model, T, cost_volume, features, level=stage.role == "fine"))
+            if stage_tail is not None and stage_tail.views > 1 and stage.scorer in FEATURE_SCORERS and features is None:
+                from calib_app.retrieval.phase_views import PhaseViewScorer, phase_offsets
+
+                scorer = PhaseViewScorer(scorer, phase_offsets(stage_tail.views, model.model.cfg.feature_stride))
             prepared = scorer.prepare(view)
         t_prepare = time.perf_counter() - t0
         timings["prepare_s"] += t_prepare
@@ -812,8 +823,8 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
                   progress: Progress | None = None, ego_speed: str | float | None = None,
                   sweep_hz: float = 10.0, clockwise: bool = True,
                   search: str | None = None, hypotheses: int = GLOBAL_HYPOTHESES, restarts: int = 8,
-                  tail_restarts: int = GLOBAL_TAIL_RESTARTS,
-                  tail_from_level: int | None = None) -> tuple[CalibrationResult, dict[str, Any]]:
+                  tail_restarts: int = GLOBAL_TAIL_RESTARTS, tail_from_level: int | None = None,
+                  tail_views: int = GLOBAL_TAIL_VIEWS) -> tuple[CalibrationResult, dict[str, Any]]:
     """The whole ``calib-app calibrate`` job. Every input is read and checked before anything is written.
 
     cloud / image: one path each, or equally long lists: several frames of one rig (same camera, one extrinsic),
@@ -847,7 +858,7 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
         raise InputError(None, f"--sweep-hz must be > 0, got {sweep_hz}")
     search = check_search(search, init is not None, method)
     check_hypotheses(hypotheses)
-    check_tail_restarts(tail_restarts, tail_from_level)
+    check_tail_restarts(tail_restarts, tail_from_level, tail_views)
     try:
         repeat_cfg = RepeatabilityConfig(restarts=restarts)
     except ValueError as e:
@@ -880,7 +891,8 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
     t0 = time.perf_counter()
     result = calibrate_moving(frame, inputs.T_init, speeds, sweep_hz, clockwise, progress=progress,
                               method=method, model=model, schedule=sched, search=search,
-                              hypotheses=hypotheses, tail_restarts=tail_restarts, tail_from_level=tail_from_level)
+                              hypotheses=hypotheses, tail_restarts=tail_restarts, tail_from_level=tail_from_level,
+                              tail_views=tail_views)
     apply_restarts(result, repeat_cfg)
     paths: dict[str, Any] = {"out": str(out), "trace": None, "trace_json": None, **inputs.paths,
                              "checkpoint": None if ckpt is None else str(ckpt)}

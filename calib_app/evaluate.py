@@ -118,7 +118,7 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
              translation_m: float | None = None, seed: int = 0, progress: bool = True,
              search: str | None = None, hypotheses: int | None = None, state: str | Path | None = None,
              resume: bool = False, restarts: int = 0, tail_restarts: int | None = None,
-             tail_from_level: int | None = None) -> EvalReport:
+             tail_from_level: int | None = None, tail_views: int | None = None) -> EvalReport:
     """Evaluate ``method`` on the pairs of ``data`` under ``protocol``; see the module docstring.
 
     size: the protocol size (paper/small), default the checkpoint's training size, else paper; rotation_deg /
@@ -129,7 +129,7 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
     best-rated end (``calibrate.apply_restarts``, as ``calibrate --restarts``; 0 = the plan alone, the default here);
     tail_restarts: reruns of the global stage's last levels averaged into its result (paper protocol; default
     ``calibrate.GLOBAL_TAIL_RESTARTS``, as calibrate; 0 = off), of the levels from index tail_from_level on (None:
-    TailConfig's default).
+    TailConfig's default), spread over tail_views image phase views (default ``calibrate.GLOBAL_TAIL_VIEWS``).
     state: a ``.npz`` rewritten atomically after every pair (the per-pair poses and rows, see ``save_state``);
     resume: continue from ``state`` when it exists, skipping its pairs (it must come from the same settings, any
     ``limit``: a longer run extends it).
@@ -137,7 +137,7 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
     """
     from tqdm import tqdm
 
-    from calib_app.calibrate import (FEATURE_SCORERS, GLOBAL_HYPOTHESES, GLOBAL_TAIL_RESTARTS, METHODS,
+    from calib_app.calibrate import (FEATURE_SCORERS, GLOBAL_HYPOTHESES, GLOBAL_TAIL_RESTARTS, GLOBAL_TAIL_VIEWS, METHODS,
                                      CalibrationFailed, apply_restarts, calibrate_frame, check_hypotheses,
                                      check_search, check_tail_restarts, load_learned_model, plan_stages,
                                      resolve_checkpoint)
@@ -145,7 +145,8 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
 
     hypotheses = check_hypotheses(GLOBAL_HYPOTHESES if hypotheses is None else hypotheses)
     tail_restarts = GLOBAL_TAIL_RESTARTS if tail_restarts is None else int(tail_restarts)
-    tail_cfg = check_tail_restarts(tail_restarts, tail_from_level)
+    tail_views = GLOBAL_TAIL_VIEWS if tail_views is None else int(tail_views)
+    tail_cfg = check_tail_restarts(tail_restarts, tail_from_level, tail_views)
     try:
         repeat_cfg = RepeatabilityConfig(restarts=restarts)
     except ValueError as e:
@@ -187,6 +188,9 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
     if ablation and stages[0].scorer != "learned":
         raise InputError(None, f"--ablation needs the learned scorer as the first stage; --method {method} runs "
                                f"{'+'.join(s.scorer for s in stages)}")
+    # phase views wrap a global feature scorer that computes its own features (not the ablation's shared ones)
+    views_used = ((tail_cfg.views if stages[0].scorer in FEATURE_SCORERS and not ablation else 1)
+                  if tail_level else None)
     changes: dict[str, Any] = {"seed": seed}
     if rotation_deg is not None:
         changes["calib_rotation_deg"] = float(rotation_deg)
@@ -208,6 +212,7 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
     fingerprint = dict(data=str(root), method=method, protocol=protocol, split=split, size=size, search=search,
                        hypotheses=hypotheses, iterations=iterations, ablation=ablation, seed=seed, restarts=restarts,
                        tail_restarts=tail_used, **({"tail_from_level": tail_level} if tail_level else {}),
+                       **({"tail_views": views_used} if views_used and views_used > 1 else {}),
                        checkpoint=None if ckpt is None else file_digest(ckpt),
                        schedule=None if sched is None else sched.to_dict(), protocol_config=cfg.to_dict())
     start, seconds_before = 0, 0.0
@@ -237,7 +242,7 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
                                       cost_volume=CostVolumeConfig(**switches) if switches else None,
                                       features=feats, seed=seed, global_search=not has_init, search=search,
                                       hypotheses=hypotheses, tail_restarts=tail_restarts,
-                                      tail_from_level=tail_from_level)
+                                      tail_from_level=tail_from_level, tail_views=tail_views)
                 apply_restarts(res, repeat_cfg)
                 T_pred = res.T_cam_lidar @ to_cloud
                 after = res.iteration_poses() @ to_cloud
@@ -277,7 +282,7 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
     settings = {"data": str(root), "protocol": protocol, "split": split, "size": size, "pairs": n, "search": search,
                 "restarts": restarts,
                 "hypotheses": hypotheses if not has_init else 1,
-                "tail_restarts": tail_used, "tail_from_level": tail_level,
+                "tail_restarts": tail_used, "tail_from_level": tail_level, "tail_views": views_used,
                 "method": method, "methods": sorted({r["method"] for r in rows if r["method"]}),
                 "stages": [{"scorer": s.scorer, "role": s.role, "schedule": s.schedule.name} for s in stages],
                 "checkpoint": None if ckpt is None else str(ckpt), "iterations": iterations, "ablation": ablation,

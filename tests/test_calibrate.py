@@ -531,6 +531,7 @@ BAD = {  # name: (extra argv builder, file that must be named, problem text)
     "negative tail restarts": (lambda s, t: ["--tail-restarts", "-1"], None, "--tail-restarts: must be >= 0, got -1"),
     "tail from level 0": (lambda s, t: ["--tail-from-level", "0"], None,
                           "--tail-from-level: must be >= 1 (level 0 is the global first look), got 0"),
+    "three tail views": (lambda s, t: ["--tail-views", "3"], None, "--tail-views: must be 1, 2 or 4, got 3"),
     "one restart": (lambda s, t: ["--restarts", "1"], None, "--restarts: restarts must be 0 (off) or >= 2, got 1"),
     "ego speed not a speed": (lambda s, t: ["--ego-speed", "fast"], None, "--ego-speed: expected 'auto' or a speed"),
     "two clouds, one image": (lambda s, t: ["--cloud", str(s["cloud"]), str(s["cloud"])], None,
@@ -600,3 +601,23 @@ def test_keep_best_restart_takes_a_better_end_only_when_the_guard_allows(synth, 
     k = result.repeatability["kept"]
     assert k > 0 and np.array_equal(result.T_cam_lidar, rep.ends[k - 1])
     assert result.repeatability["self_scores"][k] > result.repeatability["self_scores"][0]
+
+
+def test_a_learned_global_stage_spreads_its_tail_over_phase_views(synth, checkpoint):
+    """tail_views=2 (GLOBAL_TAIL_VIEWS) wraps the network scorer in PhaseViewScorer: the reruns alternate with the shifted image, the
+    stage summary and the trace say so, and the result differs from the one-view run (same starts, other scores)."""
+    import calib_app.calibrate as cal
+
+    inputs = cal.load_inputs(synth["cloud"], synth["image"], synth["intrinsics"], None)
+    model = cal.load_learned_model(checkpoint)
+    run = dict(method="learned", model=model, hypotheses=1, tail_restarts=2, refine=False)
+    one = cal.calibrate_frame(inputs.frame(), None, tail_views=1, **run)
+    two = cal.calibrate_frame(inputs.frame(), None, **run)  # the default: 2 views
+    assert cal.GLOBAL_TAIL_VIEWS == 2
+    assert one.stage_summary()[0]["tail_views"] == 1 and two.stage_summary()[0]["tail_views"] == 2
+    assert "views" not in one.stages[0].trace.consensus and two.stages[0].trace.consensus["views"] == 2
+    ends1, ends2 = (np.array(r.stages[0].trace.consensus["ends"]) for r in (one, two))
+    np.testing.assert_array_equal(ends1[0], ends2[0])  # the winning path read view 0 both times
+    assert not np.allclose(ends1[1], ends2[1])  # rerun 1 read the shifted view
+    with pytest.raises(cal.InputError, match="--tail-views: must be 1, 2 or 4, got 3"):
+        cal.calibrate_frame(inputs.frame(), None, tail_views=3, **run)

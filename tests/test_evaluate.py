@@ -222,6 +222,13 @@ def test_eval_paper_protocol_averages_the_tail_reruns_into_the_result(toy, check
     late = json.loads(out.read_text())
     assert late["settings"]["tail_from_level"] == 6
     assert late["summaries"]["result"]["rte_cm_median"] != res[2]["summaries"]["result"]["rte_cm_median"]
+    out = tmp_path / "tail2_views1.json"  # the default spreads the reruns over 2 phase views; 1 = the image alone
+    assert main(common + ["--tail-restarts", "2", "--tail-views", "1", "--json", str(out)]) == 0
+    capsys.readouterr()
+    views = json.loads(out.read_text())
+    assert views["settings"]["tail_views"] == 1 and res[2]["settings"]["tail_views"] == 2
+    assert res[0]["settings"]["tail_views"] is None  # no reruns, no views
+    assert views["summaries"]["result"]["rte_cm_median"] != res[2]["summaries"]["result"]["rte_cm_median"]
 
 
 # --------------------------------------------------------------------------------------------------- bad inputs

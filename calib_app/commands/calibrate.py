@@ -50,6 +50,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--tail-from-level', type=int, default=None, metavar='K',
                    help='the first level those reruns repeat (an index; default 4: the paper schedule\'s last five '
                         'levels, from +-1.41 m / +-8 deg)')
+    p.add_argument('--tail-views', type=int, default=None, metavar='V',
+                   help='spread those reruns over V views of the network\'s image shifted by half a feature pixel '
+                        '(1, 2 or 4; same time; default GLOBAL_TAIL_VIEWS; 1 = the image alone)')
     p.add_argument('--search', choices=['fine', 'wide'], default=None,
                    help='fine (the stages alone) or wide (the edge scorer\'s wide-basin search, about 20x slower, '
                         'just before the edge fine stage: with --init for a rough guess, up to ~10 deg and ~0.5 m '
@@ -74,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from calib_app.calibrate import CalibrationFailed, run_calibrate
+    from calib_app.calibrate import GLOBAL_TAIL_VIEWS, CalibrationFailed, run_calibrate
     from calib_app.geometry.se3 import invert, rotation_angle
 
     bar = None
@@ -95,7 +98,8 @@ def run(args: argparse.Namespace) -> int:
                                       trace=args.trace, progress=progress, ego_speed=args.ego_speed,
                                       sweep_hz=args.sweep_hz, clockwise=args.spin == 'cw', search=args.search,
                                       hypotheses=args.hypotheses, restarts=args.restarts,
-                                      tail_restarts=args.tail_restarts, tail_from_level=args.tail_from_level)
+                                      tail_restarts=args.tail_restarts, tail_from_level=args.tail_from_level,
+                                      tail_views=GLOBAL_TAIL_VIEWS if args.tail_views is None else args.tail_views)
     except CalibrationFailed as e:
         print(f'calib-app calibrate: failed: {e}; nothing was written', file=sys.stderr)
         return 1

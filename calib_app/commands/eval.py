@@ -42,6 +42,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         'and average the ends with it (default 6, as calibrate; 0 = off)')
     p.add_argument('--tail-from-level', type=int, default=None, metavar='K',
                    help='the first level those reruns repeat (an index; default 4, as calibrate)')
+    p.add_argument('--tail-views', type=int, default=None, metavar='V',
+                   help='spread those reruns over V half-feature-pixel views of the image (1, 2 or 4; default as '
+                        'calibrate)')
     p.add_argument('--restarts', type=int, default=0, metavar='N',
                    help='after an edge stage, restart the edge plan N times near the result and keep the best-rated '
                         'end, as calibrate --restarts does (default 0 here: the plan alone)')
@@ -79,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
                       translation_m=args.translation_m, seed=args.seed, progress=not args.no_progress,
                       search=args.search, hypotheses=args.hypotheses, state=state, resume=args.resume,
                       restarts=args.restarts, tail_restarts=args.tail_restarts,
-                      tail_from_level=args.tail_from_level)
+                      tail_from_level=args.tail_from_level, tail_views=args.tail_views)
     print(format_report(report))
     for p in write_outputs(report, json_path, csv_path):
         print(f'wrote {p}')

@@ -13,6 +13,7 @@ every axis that level searches (the paper schedule: yaw and the ground plane), s
 
 from __future__ import annotations
 
+from contextlib import nullcontext
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,12 +28,14 @@ from calib_app.retrieval.schedule import Schedule
 class TailConfig(Config):
     """restarts: reruns of the last levels (0 = off); from_level: the first level rerun (index; the paper schedule's
     level 4 spans +-1.41 m / +-8 deg); offset_frac: start offsets within this fraction of that level's ranges;
-    seed: of the offsets."""
+    seed: of the offsets; views: image phase views the reruns spread over (1, 2 or 4; phase_views.py: the caller
+    wraps its scorer in a PhaseViewScorer, ``tail_consensus`` reads the views from the prepared state)."""
 
     restarts: int = 6
     from_level: int = 4
     offset_frac: float = 0.5
     seed: int = 0
+    views: int = 1
 
     def __post_init__(self) -> None:
         if int(self.restarts) < 0:
@@ -41,6 +44,8 @@ class TailConfig(Config):
             raise ValueError(f"from_level must be >= 1 (level 0 is the global first look), got {self.from_level}")
         if not 0.0 < float(self.offset_frac) <= 1.0:
             raise ValueError(f"offset_frac must be in (0, 1], got {self.offset_frac}")
+        if int(self.views) not in (1, 2, 4):
+            raise ValueError(f"views must be 1, 2 or 4, got {self.views}")
 
 
 def mean_pose(Ts: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
@@ -87,7 +92,8 @@ def tail_consensus(scorer, prepared, schedule: Schedule, T: np.ndarray, config: 
     """Rerun ``schedule``'s levels from ``from_level`` on from each start of ``tail_starts`` and return the mean
     pose (4, 4) of T and the ends, with a record {"restarts", "from_level", "ends" (R + 1 nested 4x4 lists, T
     first), "scores" (each end's last-level score; T's is None)}. A schedule too short to rerun returns T and {}.
-    progress() is called after every rerun iteration."""
+    With a ``phase_views.PhaseViews`` prepared state, rerun r reads view (r + 1) % n_views (the record gains
+    "views"); the caller's view stays active otherwise. progress() is called after every rerun iteration."""
     from calib_app.retrieval.solver import retrieve
 
     T = np.asarray(T, dtype=np.float64)
@@ -95,11 +101,16 @@ def tail_consensus(scorer, prepared, schedule: Schedule, T: np.ndarray, config: 
         return T.copy(), {}
     tail = schedule.replace(name=f"{schedule.name}-tail", levels=schedule.levels[config.from_level:])
     ends, scores = [T], [None]
-    for S in tail_starts(T, schedule, config):
-        tr = retrieve(scorer, None, S, tail, prepared=prepared,
-                      progress=None if progress is None else (lambda d, n: progress()))
+    n_views = int(getattr(prepared, "n_views", 1))  # phase_views.PhaseViews: rerun r reads view (r + 1) % n_views
+    for r, S in enumerate(tail_starts(T, schedule, config)):
+        with prepared.select((r + 1) % n_views) if n_views > 1 else nullcontext():
+            tr = retrieve(scorer, None, S, tail, prepared=prepared,
+                          progress=None if progress is None else (lambda d, n: progress()))
         ends.append(tr.T_final)  # after the rerun's own guard, as measured
         scores.append(float(tr.iterations[-1].chosen_score))
     T_mean = mean_pose(np.stack(ends))
-    return T_mean, {"restarts": int(config.restarts), "from_level": int(config.from_level),
-                    "ends": [np.asarray(E).tolist() for E in ends], "scores": scores}
+    record = {"restarts": int(config.restarts), "from_level": int(config.from_level),
+              "ends": [np.asarray(E).tolist() for E in ends], "scores": scores}
+    if n_views > 1:
+        record["views"] = n_views
+    return T_mean, record

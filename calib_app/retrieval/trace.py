@@ -265,6 +265,8 @@ class Trace:
                           cons_scores=np.array([np.nan if x is None else x for x in c["scores"]], dtype=np.float64),
                           cons_meta=np.array([c["restarts"], c["from_level"],
                                               c.get("after_iteration", self.n_iterations)], dtype=np.int64))
+            if "views" in c:  # an array of its own: traces written before it load as before
+                arrays["cons_views"] = np.array(int(c["views"]), dtype=np.int64)
         buf = io.BytesIO()
         np.savez_compressed(buf, **arrays)
         with atomic_path(path) as tmp:
@@ -310,6 +312,8 @@ class Trace:
             cons = {"restarts": restarts, "from_level": from_level, "after_iteration": after,
                     "ends": d["cons_T"].tolist(),
                     "scores": [None if not np.isfinite(x) else float(x) for x in d["cons_scores"]]}
+            if "cons_views" in d:
+                cons["views"] = int(d["cons_views"])
         return cls(method=str(d["method"]), schedule=schedule, T_init=d["T_init"], T_final=d["T_final"],
                    iterations=iterations, T_gt=d["T_gt"] if bool(d["has_T_gt"]) else None,
                    guard={"init_score": float(g[0]), "final_score": float(g[1]), "reverted": bool(g[2])},
