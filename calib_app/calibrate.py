@@ -53,7 +53,7 @@ METHODS = ("learned", "edge", "distance", "auto")
 SEARCHES = ("fine", "wide")  # the stages alone, or the wide-basin edge search before the edge fine stage
 GLOBAL_HYPOTHESES = 3  # paths a global (paper-schedule) stage follows from its first iteration (solver.retrieve)
 GLOBAL_TAIL_RESTARTS = 6  # reruns of a global stage's last levels averaged into its result (tail_consensus)
-GLOBAL_TAIL_VIEWS = 2  # image phase views those reruns spread over (phase_views.py; README model section, "Phase views")
+GLOBAL_TAIL_VIEWS = 2  # image phase views those reruns spread over (phase_views.py; README model section)
 # After a global stage the fine stages may turn the camera at most this far from its result: the global rotation
 # error is within 4 deg on 98% of the successful selection-set pairs (seed 2 + sel2, 3 hypotheses; p95 / p99: run r,
 # shipped when this was set, 2.4 / 5.2 deg; run s 2.7 / 5.5; run w, 100% within 4 deg, 2.3 / 3.3); an edge result

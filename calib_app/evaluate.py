@@ -137,8 +137,8 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
     """
     from tqdm import tqdm
 
-    from calib_app.calibrate import (FEATURE_SCORERS, GLOBAL_HYPOTHESES, GLOBAL_TAIL_RESTARTS, GLOBAL_TAIL_VIEWS, METHODS,
-                                     CalibrationFailed, apply_restarts, calibrate_frame, check_hypotheses,
+    from calib_app.calibrate import (FEATURE_SCORERS, GLOBAL_HYPOTHESES, GLOBAL_TAIL_RESTARTS, GLOBAL_TAIL_VIEWS,
+                                     METHODS, CalibrationFailed, apply_restarts, calibrate_frame, check_hypotheses,
                                      check_search, check_tail_restarts, load_learned_model, plan_stages,
                                      resolve_checkpoint)
     from calib_app.retrieval.repeatability import RepeatabilityConfig

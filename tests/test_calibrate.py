@@ -604,8 +604,9 @@ def test_keep_best_restart_takes_a_better_end_only_when_the_guard_allows(synth, 
 
 
 def test_a_learned_global_stage_spreads_its_tail_over_phase_views(synth, checkpoint):
-    """tail_views=2 (GLOBAL_TAIL_VIEWS) wraps the network scorer in PhaseViewScorer: the reruns alternate with the shifted image, the
-    stage summary and the trace say so, and the result differs from the one-view run (same starts, other scores)."""
+    """tail_views=2 (GLOBAL_TAIL_VIEWS) wraps the network scorer in PhaseViewScorer: the reruns alternate with the
+    shifted image, the stage summary and the trace say so, and the result differs from the one-view run (same
+    starts, other scores)."""
     import calib_app.calibrate as cal
 
     inputs = cal.load_inputs(synth["cloud"], synth["image"], synth["intrinsics"], None)

@@ -52,7 +52,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         'levels, from +-1.41 m / +-8 deg)')
     p.add_argument('--tail-views', type=int, default=None, metavar='V',
                    help='spread those reruns over V views of the network\'s image shifted by half a feature pixel '
-                        '(1, 2 or 4; same time; default GLOBAL_TAIL_VIEWS; 1 = the image alone)')
+                        '(1, 2 or 4; one more backbone pass per view; default 2; 1 = the image alone)')
     p.add_argument('--search', choices=['fine', 'wide'], default=None,
                    help='fine (the stages alone) or wide (the edge scorer\'s wide-basin search, about 20x slower, '
                         'just before the edge fine stage: with --init for a rough guess, up to ~10 deg and ~0.5 m '

@@ -5,7 +5,8 @@ where the grid's cells fall on the scene moves each candidate's score, and every
 one image shares that displacement. A view shifts the image by (dx, dy) px and the principal point alike (every
 point keeps its place on the image content), which bins the scene at another phase of the grid; reruns on
 different views then average out part of it. Measured on the paper protocol (README model section, "Phase
-views"): with 2 or 4 views the selection sets' RTE fell on 3 of their 4 whole-set comparisons, by up to 0.048 m.
+views"): with 2 views (calibrate.GLOBAL_TAIL_VIEWS) the test set's RTE went from 0.512 to 0.481 m, the three
+selection sets' down by 0.013-0.036 m, RR unchanged; 4 views did not hold up on the whole selection sets.
 
 The global search itself (its hypotheses, the winner and the guard) reads view 0, the unshifted image: summing the
 views' scores at every level turned one more pair per selection set to the wrong heading.
