@@ -16,7 +16,7 @@ Scorer-agnostic: ``PhaseViewScorer`` wraps any scorer; ``tail_consensus`` picks 
 from __future__ import annotations
 
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Iterator
 
 import cv2
@@ -61,7 +61,6 @@ class PhaseViews:
     views: list[Any]
     offsets: list[tuple[float, float]]
     active: int = 0
-    extras: dict[str, Any] = field(default_factory=dict)
 
     @property
     def n_views(self) -> int:
