@@ -917,9 +917,10 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
 def perturbation_study(frames: list[tuple[str, str, str, str]], n: int = 10, rotation_deg: float = 2.0,
                        translation_m: float = 0.1, seed: int = 0, method: str = "edge",
                        schedule: str | None = None, workdir: str | Path | None = None,
-                       ego_speed: str | None = None) -> dict:
-    """Run ``calib-app calibrate --init <perturbed truth> --restarts 0`` (the CLI itself, in this process) ``n`` times
-    per frame. ``ego_speed`` is passed on as ``--ego-speed``.
+                       ego_speed: str | None = None, restarts: int | None = None) -> dict:
+    """Run ``calib-app calibrate --init <perturbed truth>`` (the CLI itself, in this process) ``n`` times per frame.
+    ``ego_speed`` and ``restarts`` are passed on as ``--ego-speed`` and ``--restarts`` (None: calibrate's defaults,
+    i.e. what a user gets; ``restarts=0`` is the plan alone).
 
     frames: (name, cloud, image, intrinsics) with the truth read from the intrinsics file as an extrinsic (KITTI
     calib files hold both). Perturbation k of frame f: roll, pitch, yaw each U(+-rotation_deg) and x, y, z each
@@ -937,7 +938,7 @@ def perturbation_study(frames: list[tuple[str, str, str, str]], n: int = 10, rot
 
     out: dict[str, Any] = {"settings": {"n": n, "rotation_deg": rotation_deg, "translation_m": translation_m,
                                         "seed": seed, "method": method, "schedule": schedule,
-                                        "ego_speed": ego_speed}, "frames": {}}
+                                        "ego_speed": ego_speed, "restarts": restarts}, "frames": {}}
     with tempfile.TemporaryDirectory(dir=workdir) as tmp:
         for f, (name, cloud, image, intrinsics) in enumerate(frames):
             T_true = read_extrinsic(intrinsics)
@@ -951,8 +952,9 @@ def perturbation_study(frames: list[tuple[str, str, str, str]], n: int = 10, rot
                 init_path.write_text("\n".join(" ".join(repr(float(x)) for x in row) for row in T_init) + "\n")
                 out_path = Path(tmp) / f"{name}_{k}.yaml"
                 argv = ["calibrate", "--cloud", str(cloud), "--image", str(image), "--intrinsics", str(intrinsics),
-                        "--init", str(init_path), "--method", method, "--out", str(out_path),
-                        "--restarts", "0"]  # the plan alone, as the study's README rows were measured
+                        "--init", str(init_path), "--method", method, "--out", str(out_path)]
+                if restarts is not None:
+                    argv += ["--restarts", str(int(restarts))]
                 if schedule is not None:
                     argv += ["--schedule", schedule]
                 if ego_speed is not None:
@@ -968,6 +970,7 @@ def perturbation_study(frames: list[tuple[str, str, str, str]], n: int = 10, rot
                 runs.append({"k": k, "rc": rc, "seconds": seconds, "score": cal.score,
                              "reverted": bool(cal.provenance.get("reverted")),
                              "ego_speed_mps": cal.provenance.get("ego_speed_mps"),
+                             "restarts": int((cal.provenance.get("repeatability") or {}).get("restarts", 0)),
                              "start_rot_deg": float(rre_geodesic_deg(T_init, T_true)),
                              "start_trans_cm": 100 * float(rte_m(T_init, T_true)),
                              "rot_deg": float(rre_geodesic_deg(T, T_true)),
@@ -1001,15 +1004,25 @@ def _study_main(argv: list[str] | None = None) -> int:
     p.add_argument("--method", default="edge")
     p.add_argument("--schedule")
     p.add_argument("--ego-speed", help="passed on to calibrate (0, a speed in m/s, or auto)")
+    p.add_argument("--restarts", type=int, help="passed on to calibrate (default: calibrate's; 0 = the plan alone)")
     p.add_argument("--json")
     a = p.parse_args(argv)
-    frames = []
-    for d in map(Path, a.frames):
-        i = d.name
-        frames.append((i, str(d / "velodyne" / f"{i}.bin"), str(d / "image_2" / f"{i}.png"),
-                       str(d / "calib" / f"{i}.txt")))
+    try:
+        if a.n < 1:
+            raise InputError(None, f"--n must be >= 1, got {a.n}")
+        frames = []
+        for d in map(Path, a.frames):
+            i = d.name
+            files = (d / "velodyne" / f"{i}.bin", d / "image_2" / f"{i}.png", d / "calib" / f"{i}.txt")
+            for f in files:
+                if not f.is_file():
+                    raise InputError(f, "missing (expected DIR/velodyne/ID.bin, DIR/image_2/ID.png, DIR/calib/ID.txt)")
+            frames.append((i, *map(str, files)))
+    except InputError as e:
+        print(f"python -m calib_app.calibrate: error: {e}", file=sys.stderr)
+        return 2
     res = perturbation_study(frames, a.n, a.rotation_deg, a.translation_m, a.seed, a.method, a.schedule,
-                             ego_speed=a.ego_speed)
+                             ego_speed=a.ego_speed, restarts=a.restarts)
     print(f"{'frame':<8} {'runs':>4} {'start med':>16} {'median':>16} {'max':>16} {'worse':>5} {'reverted':>8}")
     for name, r in res["frames"].items():
         print(f"{name:<8} {r['ok']:>4} {r['start_median_rot_deg']:7.3f}° {r['start_median_trans_cm']:5.2f} cm "

@@ -622,3 +622,23 @@ def test_a_learned_global_stage_spreads_its_tail_over_phase_views(synth, checkpo
     assert not np.allclose(ends1[1], ends2[1])  # rerun 1 read the shifted view
     with pytest.raises(cal.InputError, match="--tail-views: must be 1, 2 or 4, got 3"):
         cal.calibrate_frame(inputs.frame(), None, tail_views=3, **run)
+
+
+def test_perturbation_study_runs_calibrate_with_its_restarts_and_rejects_missing_frames(kitti_frame, capsys):
+    from calib_app.calibrate import _study_main, perturbation_study
+
+    folder = kitti_frame.cloud.parent.parent
+    frames = [(kitti_frame.id, str(kitti_frame.cloud), str(kitti_frame.image), str(kitti_frame.calib))]
+    plan = perturbation_study(frames, n=1, restarts=0)
+    default = perturbation_study(frames, n=1)  # calibrate's default restarts
+    a, b = plan["frames"][kitti_frame.id], default["frames"][kitti_frame.id]
+    assert plan["settings"]["restarts"] == 0 and default["settings"]["restarts"] is None
+    assert a["ok"] == b["ok"] == 1
+    assert a["runs"][0]["start_trans_cm"] == b["runs"][0]["start_trans_cm"] > 0  # the same seeded start
+    assert a["runs"][0]["restarts"] == 0 and b["runs"][0]["restarts"] == 8  # calibrate's default restarts ran
+    assert b["median_rot_deg"] < b["start_median_rot_deg"]
+
+    capsys.readouterr()  # calibrate's own notes
+    assert _study_main([str(folder / "nope")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "nope.bin: missing" in err[0]
