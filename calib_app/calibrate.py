@@ -888,6 +888,11 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
     if checkpoint is not None and not any(s.scorer in FEATURE_SCORERS for s in plan):
         print(f"calib-app calibrate: note: --checkpoint is not used by --method {method}"
               f"{' with --init' if inputs.T_init is not None else ''}", file=sys.stderr)
+    if inputs.T_init is not None and any(s.scorer in FEATURE_SCORERS for s in plan):
+        # measured: from the true pose itself the shipped network's fine stage ends ~0.5 m off (README model section)
+        print(f"calib-app calibrate: note: --method {method} refines with the network, which places the camera only to "
+              f"a few tenths of a metre, coarser than most initial guesses; --method edge (or auto, the default) "
+              f"refines a guess to centimetres", file=sys.stderr)
     t0 = time.perf_counter()
     result = calibrate_moving(frame, inputs.T_init, speeds, sweep_hz, clockwise, progress=progress,
                               method=method, model=model, schedule=sched, search=search,

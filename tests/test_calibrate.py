@@ -488,7 +488,9 @@ def test_learned_method_runs_from_a_checkpoint(synth, checkpoint, tmp_path, caps
     out = tmp_path / "calib.yaml"
     assert main(_argv(synth, out, "--method", "learned", "--checkpoint", str(checkpoint), "--schedule", str(sched),
                       "--json")) == 0
-    res = json.loads(capsys.readouterr().out)
+    captured = capsys.readouterr()
+    res = json.loads(captured.out)
+    assert "note: --method learned refines with the network" in captured.err  # a guess is better served by edge
     assert res["method"] == "mafreei2p-learned" and res["iterations"] == 2 and res["stages"][0]["schedule"] == "two"
     assert res["score"] >= res["start_score"]
     assert res["paths"]["checkpoint"] == str(checkpoint)
