@@ -8,8 +8,8 @@ once per frame and is not part of the retrieval time.
 
 Reported: per-iteration latency split into projection (+ culling), scatter (+ the factored first layer) and scoring
 (F_s after its first layer); candidates/s; the process's peak RSS; scaling with the number of points and of
-candidates; a float32 GEMM (torch.matmul) giving the FLOP/s bound, and the scoring part's FLOP/s (conv FLOPs counted
-analytically) as a fraction of it.
+candidates; a float32 GEMM (the faster of torch.matmul and the same product as a 1x1 convolution, ``gemm_gflops``)
+giving the FLOP/s bound, and the scoring part's FLOP/s (conv FLOPs counted analytically) as a fraction of it.
 """
 
 from __future__ import annotations
@@ -139,15 +139,29 @@ def conv_flops(module: Callable[[torch.Tensor], torch.Tensor], example: torch.Te
 
 
 def gemm_gflops(n: int = 2048, repeats: int = 5) -> dict:
-    """Best-of-``repeats`` float32 torch.matmul of two (n, n) matrices."""
+    """The float32 matrix-product bound: best-of-``repeats`` torch.matmul of two (n, n) matrices, and the same kind
+    of product run as a 1x1 convolution (n/4 channels in and out over (n/32)^2 pixels). The two go through
+    different libraries (MKL's sgemm, oneDNN's convolution), and on some CPUs one is far slower than the machine
+    allows (measured: MKL's sgemm on an AMD Zen 5 at half oneDNN's rate), so the bound is the faster of the two."""
     a, b = torch.randn(n, n), torch.randn(n, n)
-    a @ b
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        a @ b
-        best = min(best, time.perf_counter() - t0)
-    return {"n": n, "seconds": best, "gflops": 2.0 * n**3 / best / 1e9}
+    c, hw = max(1, n // 4), max(1, n // 32)
+    x, conv = torch.randn(1, c, hw, hw), nn.Conv2d(c, c, 1, bias=False)
+
+    def best_of(fn) -> float:
+        fn()
+        best = float("inf")
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn()
+            best = min(best, time.perf_counter() - t0)
+        return best
+
+    matmul_s = best_of(lambda: a @ b)
+    with torch.inference_mode():
+        conv_s = best_of(lambda: conv(x))
+    matmul, conv1x1 = 2.0 * n**3 / matmul_s / 1e9, 2.0 * c * c * hw * hw / conv_s / 1e9
+    return {"n": n, "seconds": matmul_s, "matmul_gflops": matmul, "conv1x1_channels": c, "conv1x1_pixels": hw * hw,
+            "conv1x1_seconds": conv_s, "conv1x1_gflops": conv1x1, "gflops": max(matmul, conv1x1)}
 
 
 def _rss_mb() -> float:
@@ -348,13 +362,19 @@ def run_bench(*, n_points: int = 40960, f: int = 32, image_size: tuple[int, int]
     return out
 
 
+def gemm_pair(res: dict, key: str) -> str:
+    """'a / b' GFLOP/s of one GEMM kind measured before and after the retrieval ('?' in older reports)."""
+    return " / ".join(f"{res[k][key]:.0f}" if key in res.get(k, {}) else "?" for k in ("gemm_before", "gemm_after"))
+
+
 def format_report(res: dict) -> str:
     """A short human-readable summary of ``run_bench``'s result."""
     r, s = res["retrieval"], res["setup"]
     lines = [f"calib-app bench: {s['points']} points, image {s['image'][0]}x{s['image'][1]}, f={s['f']}, "
              f"model: {s['model']}, torch threads {res['machine']['torch_threads']}, "
              f"projection: {'fused C kernel' if s.get('fused_kernel') else 'torch path'}",
-             f"GEMM float32: {r['gemm_gflops']:.0f} GFLOP/s",
+             f"GEMM float32: {r['gemm_gflops']:.0f} GFLOP/s (the faster of matmul {gemm_pair(res, 'matmul_gflops')} "
+             f"and a 1x1 convolution {gemm_pair(res, 'conv1x1_gflops')}, before / after the retrieval)",
              f"retrieval ({s['schedule']}, {s['iterations']} it, {r['candidates']} candidates): {r['total_s']:.2f} s "
              f"(projection+scatter {r['project_scatter_s']:.2f} s, scoring {r['score_s']:.2f} s), "
              f"{r['candidates_per_s']:.0f} candidates/s, CPU {r['cpu_s']:.2f} s, peak RSS {r['peak_rss_mb']:.0f} MB, "

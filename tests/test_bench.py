@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from calib_app.bench import BenchSimilarity, conv_flops, run_bench, synthetic_scan
+from calib_app.bench import BenchSimilarity, conv_flops, format_report, run_bench, synthetic_scan
 from calib_app.cli import main
 from calib_app.retrieval import native
 
@@ -38,6 +38,10 @@ def test_bench_smoke_tiny_sizes(tmp_path):
     assert r["candidates"] == 9 * 729 and len(r["iterations"]) == 9 and r["runs"] == 2
     assert r["total_s"] > 0 and r["score_s"] > 0 and r["project_scatter_s"] > 0
     assert 0 < r["scoring_fraction_of_gemm"] and r["peak_rss_mb"] > 0
+    for g in (res["gemm_before"], res["gemm_after"]):  # the bound is the faster of both matrix products
+        assert g["gflops"] == max(g["matmul_gflops"], g["conv1x1_gflops"]) > 0
+    assert r["gemm_gflops"] == max(res["gemm_before"]["gflops"], res["gemm_after"]["gflops"])
+    assert "GEMM float32" in format_report(res) and "1x1 convolution" in format_report(res)
     assert res["model"]["scored_flops_per_unit"] > 0
     assert res["setup"]["fused_kernel"] == (native.library() is not None)  # which projection path was timed
     assert [row["points"] for row in res["scaling"]["points"]] == [1000, 2000]
