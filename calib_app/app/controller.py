@@ -58,8 +58,22 @@ def load_scene(session: Session) -> SceneData:
             raise InputError(session.path / "session.json", "session has no intrinsics")
         camera = read_intrinsics(inputs["intrinsics"], image_size=(image.shape[1], image.shape[0]))
     check_image_matches(camera, image, inputs["image"], inputs.get("intrinsics", "session.json"))
-    return SceneData(cloud.points, cloud.intensity, image, camera, session.matrix("T_init"), session.matrix("T_gt"),
+    points, motion = cloud.points, session_deskew(session)
+    if motion is not None:  # every view of the cloud (drawing, runs, live score, checks) is the de-skewed one
+        from calib_app.retrieval.deskew import deskew
+
+        points = deskew(points, motion["ego_speed_mps"], motion["sweep_hz"], motion["clockwise"])
+    return SceneData(points, cloud.intensity, image, camera, session.matrix("T_init"), session.matrix("T_gt"),
                      cloud.ring)
+
+
+def session_deskew(session: Session) -> dict[str, Any] | None:
+    """The session's sweep de-skew, ``{"ego_speed_mps", "sweep_hz", "clockwise"}`` (``serve --ego-speed``), or None
+    for a static rig."""
+    motion = session.state.get("extra", {}).get("deskew")
+    return None if not motion or float(motion.get("ego_speed_mps", 0.0)) == 0.0 else {
+        "ego_speed_mps": float(motion["ego_speed_mps"]), "sweep_hz": float(motion.get("sweep_hz", 10.0)),
+        "clockwise": bool(motion.get("clockwise", True))}
 
 
 def camera_frame_error(T_cam_lidar: np.ndarray, T_gt: np.ndarray) -> dict[str, float]:
@@ -71,6 +85,13 @@ def camera_frame_error(T_cam_lidar: np.ndarray, T_gt: np.ndarray) -> dict[str, f
     return {"pitch_deg": float(rv[0]), "yaw_deg": float(rv[1]), "roll_deg": float(rv[2]),
             "x_m": float(D[0, 3]), "y_m": float(D[1, 3]), "z_m": float(D[2, 3]),
             "rte_m": float(rte_m(T_cam_lidar, T_gt)), "rre_deg": float(rre_geodesic_deg(T_cam_lidar, T_gt))}
+
+
+def _deskew_provenance(motion: dict[str, Any] | None) -> dict[str, Any]:
+    """The ego speed the cloud was de-skewed for (``ego_speed_mps``, as ``calib-app calibrate`` writes it) and the
+    sweep model; nothing for a static rig."""
+    return {} if motion is None else {"ego_speed_mps": motion["ego_speed_mps"], "sweep_hz": motion["sweep_hz"],
+                                      "spin": "cw" if motion["clockwise"] else "ccw"}
 
 
 class SessionController:
@@ -303,7 +324,8 @@ class SessionController:
         calib = Calibration(T, self.scene.camera, method=method, score=None if run is None else run.get("score"),
                             provenance=make_provenance(inputs, session=self.session.name,
                                                        run=self.run_id, accepted=self.T_accepted is not None,
-                                                       repeatability=self.check_for(T)))
+                                                       repeatability=self.check_for(T),
+                                                       **_deskew_provenance(session_deskew(self.session))))
         path = write_calibration(self.session.calibration_path, calib)
         rec = self.session.log("save", path=str(path), T_cam_lidar=T)
         self.session.state["saved"] = {"path": str(path), "time": rec["time"], "T_cam_lidar": T.tolist()}

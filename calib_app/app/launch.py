@@ -8,6 +8,8 @@ import threading
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from calib_app.errors import InputError
 
 _BLAS_SETTERS = ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads", "openblas_set_num_threads64_",
@@ -45,12 +47,16 @@ from calib_app.sessions import Session, validate_session_name
 def create_session_from_files(name: str | None, *, cloud: str | Path, image: str | Path, intrinsics: str | Path,
                               init: str | Path | None = None, gt: str | Path | None = None,
                               method: str | None = None, schedule: str | None = None, copy_inputs: bool = False,
-                              root: str | Path | None = None) -> Session:
+                              root: str | Path | None = None, ego_speed: str | float | None = None,
+                              sweep_hz: float = 10.0, spin: str = "cw") -> Session:
     """Read and check every input (InputError naming the bad file), then create the session.
 
     name defaults to ``session_YYYYmmdd_HHMMSS``; schedule defaults to ``fine`` with an initial guess and to the
     global ``paper`` schedule without one; method defaults to ``engine.default_method``: ``edge`` with an initial
-    guess, else ``learned`` when the shipped checkpoint is there, else ``edge``.
+    guess, else ``learned`` when the shipped checkpoint is there, else ``edge``. ``ego_speed`` (m/s, the rig's
+    forward speed when the scan was taken; None or 0: standing still) makes the session de-skew the cloud for it
+    (``retrieval.deskew``, a ``sweep_hz`` LiDAR spinning ``spin`` cw / ccw seen from above), as ``calibrate
+    --ego-speed``; the app needs the one known speed (calibrate's ``auto`` tries several per run).
     """
     from calib_app.app import engine
     from calib_app.io.clouds import read_cloud
@@ -71,13 +77,35 @@ def create_session_from_files(name: str | None, *, cloud: str | Path, image: str
     schedule = schedule or ("fine" if T_init is not None else "paper")
     if schedule not in engine.available_schedules() and not Path(schedule).is_file():
         raise InputError(schedule, f"unknown schedule; use one of {', '.join(engine.available_schedules())}")
+    motion = check_deskew(ego_speed, sweep_hz, spin)
     method = method or engine.default_method(T_init is not None)
     if method not in engine.available_methods():
         raise InputError(None, f"--method {method!r} is not available here; use one of "
                                f"{', '.join(engine.available_methods())}")
     return Session.create(name, cloud=cloud, image=image, intrinsics=intrinsics, init=init, gt=gt, camera=camera,
                           T_init=T_init, T_gt=T_gt, method=method,
-                          schedule=schedule, copy_inputs=copy_inputs, root=root)
+                          schedule=schedule, copy_inputs=copy_inputs, root=root,
+                          extra=None if motion is None else {"deskew": motion})
+
+
+def check_deskew(ego_speed: str | float | None, sweep_hz: float = 10.0, spin: str = "cw") -> dict | None:
+    """A session's de-skew settings (``controller.session_deskew``) or None for a static rig; InputError naming
+    the option for anything but one finite speed, a positive sweep rate and cw / ccw."""
+    from calib_app.retrieval.deskew import parse_speeds
+
+    if ego_speed is None:
+        return None
+    if isinstance(ego_speed, str) and ego_speed.strip().lower() == "auto":
+        raise InputError(None, "--ego-speed: the app de-skews for one known speed (m/s); 'auto' is calibrate's")
+    try:
+        (speed,) = parse_speeds(ego_speed)
+    except ValueError as e:
+        raise InputError(None, f"--ego-speed: {e}") from None
+    if not (np.isfinite(sweep_hz) and sweep_hz > 0):
+        raise InputError(None, f"--sweep-hz must be > 0, got {sweep_hz}")
+    if spin not in ("cw", "ccw"):
+        raise InputError(None, f"--spin must be cw or ccw, got {spin!r}")
+    return None if speed == 0.0 else {"ego_speed_mps": speed, "sweep_hz": float(sweep_hz), "clockwise": spin == "cw"}
 
 
 def start_app(session: Session, *, host: str = "127.0.0.1", port: int = 8080,

@@ -24,7 +24,7 @@ import numpy as np
 import viser
 
 from calib_app.app import engine, render
-from calib_app.app.controller import SessionController
+from calib_app.app.controller import SessionController, session_deskew
 from calib_app.app.state import NUDGE_AXES, ROTATION_STEPS_DEG, TRANSLATION_STEPS_M, delta_between
 from calib_app.geometry.se3 import invert, make_T, quat_to_matrix
 from calib_app.sessions import Session, list_sessions
@@ -550,6 +550,10 @@ class CalibApp:
         cam = ctl.scene.camera
         lines.append(f"- {len(ctl.scene.points)} points, image {cam.width}×{cam.height}, fx {cam.fx:.1f}")
         lines.append(f"- ground truth: {'known' if ctl.scene.T_gt is not None else 'unknown'}")
+        motion = session_deskew(ctl.session)
+        lines.append("- rig standing still (no de-skew)" if motion is None else
+                     f"- cloud de-skewed for {motion['ego_speed_mps']:g} m/s ({motion['sweep_hz']:g} Hz sweep, "
+                     f"{'cw' if motion['clockwise'] else 'ccw'})")
         self.md_session.content = "\n".join(lines)
         names = list_sessions(self.sessions_root) or [ctl.session.name]
         self.dd_session.options = names

@@ -10,6 +10,7 @@ HELP = 'Serve a calibration session in the browser.'
 DESCRIPTION = '''Opens (or creates) a session under sessions/NAME and serves the web app with viser.
   calib-app serve --session NAME                                 reopen a session exactly as it was left
   calib-app serve [--session NAME] --cloud F --image F --intrinsics F [--init F] [--gt F]   start a new one
+      [--ego-speed M_PER_S]                                      (a scan taken driving: de-skew the cloud)
 Sessions live under $CALIB_APP_SESSIONS (default ./sessions). The URL is printed; Ctrl-C stops the server.'''
 
 
@@ -25,6 +26,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--method', help='scorer for Run (default: edge with --init; without it learned when the shipped checkpoint '
                         'exists, else edge)')
     p.add_argument('--schedule', help='fine (default with --init) or paper (default without)')
+    p.add_argument('--ego-speed', metavar='M_PER_S', help='new session: the rig\'s forward speed when the scan was '
+                        'taken; the cloud is de-skewed for it in everything the app does (default 0: standing still)')
+    p.add_argument('--sweep-hz', type=float, help='LiDAR sweep rate for --ego-speed (default 10)')
+    p.add_argument('--spin', choices=('cw', 'ccw'), help='LiDAR spin seen from above for --ego-speed (default cw)')
     p.add_argument('--copy-inputs', action='store_true', help='copy the input files into the session folder')
     p.add_argument('--sessions-root', help='folder holding the sessions (default $CALIB_APP_SESSIONS or ./sessions)')
 
@@ -40,9 +45,10 @@ def run(args: argparse.Namespace) -> int:
     if not given:
         if not args.session:
             raise InputError(None, "give --session NAME, or --cloud, --image and --intrinsics for a new session")
-        for k in ("init", "gt", "method", "schedule"):
-            if getattr(args, k):
-                raise InputError(None, f"--{k} only applies to a new session (with --cloud/--image/--intrinsics)")
+        for k in ("init", "gt", "method", "schedule", "ego_speed", "sweep_hz", "spin"):
+            if getattr(args, k) is not None and getattr(args, k) is not False:
+                raise InputError(None, f"--{k.replace('_', '-')} only applies to a new session (with "
+                                       f"--cloud/--image/--intrinsics)")
         session = Session.open(args.session, args.sessions_root)
     else:
         missing = [k for k in files if not files[k]]
@@ -51,6 +57,8 @@ def run(args: argparse.Namespace) -> int:
                                    + ", ".join(f"--{k}" for k in missing))
         session = create_session_from_files(args.session, **files, init=args.init, gt=args.gt, method=args.method,
                                             schedule=args.schedule, copy_inputs=args.copy_inputs,
-                                            root=args.sessions_root)
+                                            root=args.sessions_root, ego_speed=args.ego_speed,
+                                            sweep_hz=10.0 if args.sweep_hz is None else args.sweep_hz,
+                                            spin=args.spin or "cw")
     app = start_app(session, host=args.host, port=args.port, root=args.sessions_root)
     return serve_forever(app)

@@ -18,7 +18,8 @@ def run(tmp_path: Path, *args: str) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.slow
-def test_bad_inputs_exit_2_without_traceback(tmp_path: Path) -> None:
+def test_bad_inputs_exit_2_without_traceback(tmp_path: Path, kitti_frame) -> None:
+    k = ["--cloud", str(kitti_frame.cloud), "--image", str(kitti_frame.image), "--intrinsics", str(kitti_frame.calib)]
     (tmp_path / "a.bin").write_bytes(b"x" * 13)  # not a multiple of 16 bytes
     (tmp_path / "b.png").write_bytes(b"not a png")
     cases = ((["serve"], "give --session"),
@@ -29,6 +30,9 @@ def test_bad_inputs_exit_2_without_traceback(tmp_path: Path) -> None:
                str(tmp_path / "c.yaml")], "a.bin"),
              (["serve", "--session", "x", "--init", "t.txt"], "--init only applies to a new session"),
              (["serve", "--session", "x", "--port", "70000"], "--port must be"),
+             (["serve", "--session", "x", "--ego-speed", "9"], "--ego-speed only applies to a new session"),
+             (["serve", *k, "--ego-speed", "auto"], "one known speed"),
+             (["serve", *k, "--ego-speed", "9", "--sweep-hz", "0"], "--sweep-hz must be > 0"),
              (["demo", "--session", "a/b"], "not allowed"),
              (["serve", "--cloud", str(REPO / "nope.bin"), "--image", "x", "--intrinsics", "y"], "nope.bin"))
     for args, needle in cases:

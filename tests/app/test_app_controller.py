@@ -269,3 +269,32 @@ def test_a_cloud_with_a_ring_field_reaches_the_engine_with_its_rings(new_session
     frame = engine.make_frame(ctl.scene)
     np.testing.assert_array_equal(frame.ring, ring)
     assert engine.make_frame(base.scene).ring is None  # the demo's .bin: rings from the scan order
+
+
+def test_a_session_of_a_moving_rig_works_on_the_deskewed_cloud(kitti_frame, sessions_root) -> None:
+    from calib_app.app.launch import create_session_from_files
+    from calib_app.errors import InputError
+    from calib_app.io.clouds import read_cloud
+    from calib_app.retrieval.deskew import deskew
+
+    f = kitti_frame
+    s = create_session_from_files("moving", cloud=f.cloud, image=f.image, intrinsics=f.calib, init=f.calib,
+                                  gt=f.calib, method="edge", root=sessions_root, ego_speed="9")
+    ctl = SessionController.open(Session.open("moving", sessions_root))
+    raw = read_cloud(f.cloud).points
+    np.testing.assert_array_equal(ctl.scene.points, deskew(raw, 9.0))  # what is drawn, run and scored
+    assert np.abs(ctl.scene.points - raw).max() > 0.4  # up to 9 m/s x 0.05 s behind the rig, where the sweep ends
+    assert s.state["extra"]["deskew"] == {"ego_speed_mps": 9.0, "sweep_hz": 10.0, "clockwise": True}
+    prov = read_calibration(ctl.save_calibration()).provenance
+    assert prov["ego_speed_mps"] == 9.0 and prov["sweep_hz"] == 10.0 and prov["spin"] == "cw"
+
+    still = create_session_from_files("still", cloud=f.cloud, image=f.image, intrinsics=f.calib, root=sessions_root,
+                                      ego_speed="0")
+    np.testing.assert_array_equal(SessionController.open(still).scene.points, raw)
+    assert "deskew" not in still.state["extra"]
+    assert "ego_speed_mps" not in read_calibration(SessionController.open(still).save_calibration()).provenance
+    for bad, text in (("auto", "one known speed"), ("fast", "--ego-speed"), ("100", "--ego-speed")):
+        with pytest.raises(InputError, match=text):
+            create_session_from_files(f"bad_{bad}", cloud=f.cloud, image=f.image, intrinsics=f.calib,
+                                      root=sessions_root, ego_speed=bad)
+    assert not (sessions_root / "bad_auto").exists()  # checked before anything is written

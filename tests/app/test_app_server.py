@@ -199,3 +199,18 @@ def test_a_paper_runs_tail_consensus_is_drawn_at_its_iteration_and_survives_a_re
     assert reopened.run_id == ctl.run_id and reopened.trace.consensus["after_iteration"] == 9
     np.testing.assert_allclose(np.array(reopened.trace.consensus["ends"]), np.array(trace.consensus["ends"]))
     assert "4 ends" in first
+
+
+def test_the_session_panel_says_whether_the_cloud_is_deskewed(new_session, oracle) -> None:
+    from calib_app.app.server import CalibApp
+
+    still = new_session("still")
+    moving = new_session("moving", extra={"deskew": {"ego_speed_mps": 7.5, "sweep_hz": 20.0, "clockwise": False}})
+    for session, text in ((still, "rig standing still (no de-skew)"),
+                          (moving, "cloud de-skewed for 7.5 m/s (20 Hz sweep, ccw)")):
+        session.claim()
+        a = CalibApp(SessionController.open(session), host="127.0.0.1", port=0)
+        try:
+            assert text in a.md_session.content
+        finally:
+            a.stop()
