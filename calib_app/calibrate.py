@@ -318,7 +318,7 @@ class CalibrationResult:
     wide: dict | None = None  # the wide-basin search's summary (search="wide"), see calib_app.retrieval.wide
     T_guard: np.ndarray | None = None  # the guard's reference pose (None = T_start)
     guard_note: str = ""  # why the reference was kept, when the scores were not the reason
-    ego_speed_mps: float = 0.0  # the forward speed the cloud was de-skewed for (calib_app.retrieval.deskew)
+    ego_speed_mps: float | list = 0.0  # the forward speed the cloud was de-skewed for (retrieval.deskew); per frame
     ego_speed_scores: dict | None = None  # with several speeds tried: {speed: edge score of its result}
     start_choice: dict | None = None  # auto without a guess: which path was kept (``keep_better_start``)
     repeatability: dict | None = None  # the edge plan restarted near the result: spread, kept end (apply_restarts)
@@ -762,14 +762,14 @@ def calibrate_moving(frame, T_init: np.ndarray | None = None, speeds: tuple[floa
                      **kwargs) -> CalibrationResult:
     """``calibrate_frame`` on the cloud de-skewed for a rig moving forward (calib_app.retrieval.deskew).
 
-    speeds: forward speeds in m/s; one speed runs once, several run once each and the result whose outlines the
+    speeds: the settings to try, each a forward speed in m/s for every frame or a tuple with one per frame
+    (``deskew.parse_frame_speeds``); one setting runs once, several run once each and the result whose outlines the
     edge scorer rates best (``deskew.pick_by_edge_score``) is kept. kwargs go to ``calibrate_frame``."""
-    from calib_app.retrieval.deskew import deskewed_frame, pick_by_edge_score
-    from calib_app.retrieval.multi_frame import edge_scorer_for, map_frames
+    from calib_app.retrieval.deskew import deskewed_frames, pick_by_edge_score
+    from calib_app.retrieval.multi_frame import edge_scorer_for
 
-    speeds = tuple(float(v) for v in speeds) or (0.0,)
-    # several frames: each speed de-skews every frame (one rig speed per run, measured in README targetless)
-    views = [map_frames(frame, lambda f, v=v: deskewed_frame(f, v, sweep_hz, clockwise)) for v in speeds]
+    speeds = tuple(tuple(float(x) for x in v) if isinstance(v, tuple) else float(v) for v in speeds) or (0.0,)
+    views = [deskewed_frames(frame, v, sweep_hz, clockwise) for v in speeds]
     results = []
     for k, view in enumerate(views):
         step = None if progress is None else (lambda d, n, k=k: progress(k * n + d, len(views) * n))
@@ -781,7 +781,8 @@ def calibrate_moving(frame, T_init: np.ndarray | None = None, speeds: tuple[floa
         best, s = pick_by_edge_score(scorer, [(p, r.T_cam_lidar) for p, r in zip(states, results)])
         scores = {str(v): sc for v, sc in zip(speeds, s)}
     result = results[best]
-    result.ego_speed_mps, result.ego_speed_scores = speeds[best], scores
+    chosen = speeds[best]
+    result.ego_speed_mps, result.ego_speed_scores = list(chosen) if isinstance(chosen, tuple) else chosen, scores
     result.timings["total_s"] = float(sum(r.timings.get("total_s", 0.0) for r in results))
     return result
 
@@ -831,15 +832,15 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
     calibrated together by the edge scorer (calib_app.retrieval.multi_frame).
 
     search: fine, wide or None (``default_search``), hypotheses, tail_restarts, tail_from_level: of a global stage (see
-    ``calibrate_frame``); ego_speed: None / 0 (a static rig), a forward speed in m/s, or
-    'auto' (try deskew.AUTO_SPEEDS_MPS and keep the best-scoring result); sweep_hz / clockwise describe the spinning
-    LiDAR (KITTI's Velodyne: 10 Hz, clockwise); restarts: after an edge stage, the edge plan restarted this many
+    ``calibrate_frame``); ego_speed: None / 0 (a static rig), a forward speed in m/s, one per frame comma-separated
+    ('9,7.5'), or 'auto' (try deskew.AUTO_SPEEDS_MPS and keep the best-scoring result); sweep_hz / clockwise
+    describe the spinning LiDAR (KITTI's Velodyne: 10 Hz, clockwise); restarts: after an edge stage, the edge plan restarted this many
     times near the result, the best-rated end kept and the spread reported (``apply_restarts``; 0 = off).
 
     Returns (result, paths) where paths = {out, trace, trace_json, inputs...}. Raises InputError (bad input,
     nothing written) or CalibrationFailed (nothing written)."""
     from calib_app.io.calibration import Calibration, make_provenance, write_calibration
-    from calib_app.retrieval.deskew import parse_speeds
+    from calib_app.retrieval.deskew import parse_frame_speeds
     from calib_app.retrieval.repeatability import RepeatabilityConfig
     from calib_app.retrieval.schedule import load_schedule
 
@@ -850,8 +851,9 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
         raise InputError(trace_path, "--trace and its .json summary must differ from --out")
     if method not in METHODS:
         raise InputError(None, f"unknown --method {method!r}; expected one of {', '.join(METHODS)}")
+    n_frames = 1 if isinstance(cloud, (str, Path)) else len(list(cloud))
     try:
-        speeds = parse_speeds(ego_speed)
+        speeds = parse_frame_speeds(ego_speed, n_frames)
     except ValueError as e:
         raise InputError(None, f"--ego-speed: {e}") from None
     if not (np.isfinite(sweep_hz) and sweep_hz > 0):

@@ -644,3 +644,29 @@ def test_perturbation_study_runs_calibrate_with_its_restarts_and_rejects_missing
     assert _study_main([str(folder / "nope")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "nope.bin: missing" in err[0]
+
+
+def test_several_frames_take_one_ego_speed_each(synth, tmp_path, capsys, monkeypatch):
+    """--ego-speed 0,6 with two frames: the first frame's cloud as read, the second de-skewed for 6 m/s."""
+    import calib_app.calibrate as cal
+    from calib_app.retrieval.deskew import deskew
+    from calib_app.retrieval.multi_frame import MultiFrame
+
+    seen, real = [], cal.calibrate_frame
+    monkeypatch.setattr(cal, "calibrate_frame", lambda frame, *a, **k: seen.append(frame) or real(frame, *a, **k))
+    out = tmp_path / "two.yaml"
+    pairs = ["--cloud", str(synth["cloud"]), str(synth["cloud"]), "--image", str(synth["image"]), str(synth["image"])]
+    assert main(_argv(synth, out, "--method", "edge", "--ego-speed", "0, 6", "--restarts", "0", *pairs)) == 0
+    assert "clouds de-skewed for 0, 6 m/s" in capsys.readouterr().out
+    (frame,) = seen
+    assert isinstance(frame, MultiFrame) and len(frame) == 2
+    raw = frame.frames[0].points
+    np.testing.assert_array_equal(frame.frames[1].points, deskew(raw, 6.0))
+    assert not np.array_equal(frame.frames[1].points, raw)
+    assert read_calibration(out).provenance["ego_speed_mps"] == [0.0, 6.0]
+    for speeds, text in (("1,2,3", "3 comma-separated speeds for 2 frame(s)"), ("auto,3", "give it alone"),
+                         ("3,fast", "expected 'auto' or a speed")):
+        assert main(_argv(synth, tmp_path / "bad.yaml", "--method", "edge", "--ego-speed", speeds, *pairs)) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and text in err[0] and "--ego-speed" in err[0]
+    assert not (tmp_path / "bad.yaml").exists()

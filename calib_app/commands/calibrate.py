@@ -58,9 +58,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         'just before the edge fine stage: with --init for a rough guess, up to ~10 deg and ~0.5 m '
                         'per axis; with --method auto and no --init, around the global stage\'s result). Default: '
                         'wide for auto without --init, else fine')
-    p.add_argument('--ego-speed', default='0', metavar='auto|M_PER_S',
+    p.add_argument('--ego-speed', default='0', metavar='auto|M_PER_S[,M_PER_S...]',
                    help='forward speed of the rig while the LiDAR swept, to de-skew the cloud: 0 = static (default), '
-                        'a speed in m/s, or auto (try 0, 3, 6, 9, 12 m/s and keep the best-scoring result; 5x slower)')
+                        'a speed in m/s, one per frame comma-separated (9,7.5 for two --cloud/--image pairs), or auto '
+                        '(try 0, 3, 6, 9, 12 m/s for every frame and keep the best-scoring result; 5x slower)')
     p.add_argument('--restarts', type=int, default=8, metavar='N',
                    help='after an edge stage, restart the edge plan N times near the result, keep the best-rated of '
                         'the result and the restarts (if it passes the guard against the start), and report how far '
@@ -131,7 +132,14 @@ def run(args: argparse.Namespace) -> int:
     print(f'wrote {paths["out"]}: {result.method}, score {result.score:.6g} (start {result.start_score:.6g}), '
           f'{stages}, {result.timings["total_s"]:.1f} s; moved {moved_deg:.3f} deg, {moved_m:.4f} m from the start'
           + (' (reverted to the start)' if result.reverted else '')
-          + (f'; cloud de-skewed for {result.ego_speed_mps:g} m/s' if result.ego_speed_mps else ''))
+          + deskew_text(result.ego_speed_mps))
     if paths['trace']:
         print(f'wrote {paths["trace"]} and {paths["trace_json"]}')
     return 0
+
+
+def deskew_text(speed) -> str:
+    """'; cloud de-skewed for 9 m/s' (per frame: 'clouds de-skewed for 9, 0 m/s'); '' for a static rig."""
+    if isinstance(speed, (list, tuple)):
+        return f"; clouds de-skewed for {', '.join(f'{v:g}' for v in speed)} m/s" if any(speed) else ""
+    return f"; cloud de-skewed for {speed:g} m/s" if speed else ""

@@ -64,6 +64,34 @@ def parse_speeds(value: str | float | None) -> tuple[float, ...]:
     return (v,)
 
 
+def parse_frame_speeds(value: str | float | None, n_frames: int) -> tuple:
+    """``--ego-speed`` for ``n_frames`` frames: 'auto' / one speed as ``parse_speeds`` (every frame de-skewed
+    alike), or one comma-separated speed per frame ('9,7.5'), which gives one setting: ((9.0, 7.5),).
+    Raises ValueError."""
+    if not (isinstance(value, str) and "," in value):
+        return parse_speeds(value)
+    parts = [v.strip() for v in value.split(",")]
+    if len(parts) != n_frames:
+        raise ValueError(f"{len(parts)} comma-separated speeds for {n_frames} frame(s); give one per frame")
+    if any(p.lower() == "auto" for p in parts):
+        raise ValueError("'auto' applies to every frame; give it alone")
+    return (tuple(parse_speeds(p)[0] for p in parts),)
+
+
+def deskewed_frames(frame, speed, sweep_hz: float = 10.0, clockwise: bool = True):
+    """``deskewed_frame`` on one frame or on every frame of a MultiFrame; ``speed`` is one speed (m/s) for all,
+    or a tuple with one per frame."""
+    from calib_app.retrieval.multi_frame import MultiFrame, map_frames
+
+    if isinstance(speed, tuple):
+        frames = frame.frames if isinstance(frame, MultiFrame) else (frame,)
+        if len(speed) != len(frames):
+            raise ValueError(f"{len(speed)} speeds for {len(frames)} frame(s)")
+        out = tuple(deskewed_frame(f, v, sweep_hz, clockwise) for f, v in zip(frames, speed))
+        return dataclasses.replace(frame, frames=out) if isinstance(frame, MultiFrame) else out[0]
+    return map_frames(frame, lambda f: deskewed_frame(f, speed, sweep_hz, clockwise))
+
+
 def deskewed_frame(frame, speed_mps: float, sweep_hz: float = 10.0, clockwise: bool = True):
     """The engine's Frame with its points de-skewed (``deskew``), every other field (intensity, ring, ...) kept; the
     frame itself when speed_mps is 0."""

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from calib_app.cli import main
-from calib_app.retrieval.deskew import (AUTO_SPEEDS_MPS, deskew, deskewed_frame, parse_speeds, pick_by_edge_score,
-                                        sweep_time_offsets)
+from calib_app.retrieval.deskew import (AUTO_SPEEDS_MPS, deskew, deskewed_frame, deskewed_frames, parse_frame_speeds,
+                                        parse_speeds, pick_by_edge_score, sweep_time_offsets)
 from calib_app.retrieval.edge_scorer import EdgeScorer
 from calib_app.retrieval.scorers import Frame
 
@@ -34,6 +34,32 @@ def test_parse_speeds():
     for bad in ("fast", "nan", "100"):
         with pytest.raises(ValueError):
             parse_speeds(bad)
+
+
+def test_parse_frame_speeds_gives_one_setting_with_a_speed_per_frame():
+    assert parse_frame_speeds("9", 2) == (9.0,) and parse_frame_speeds("auto", 3) == AUTO_SPEEDS_MPS
+    assert parse_frame_speeds("9, 7.5", 2) == ((9.0, 7.5),) and parse_frame_speeds(None, 2) == (0.0,)
+    for bad, n in (("9,7.5", 1), ("1,2,3", 2), ("auto,3", 2), ("3,nan", 2)):
+        with pytest.raises(ValueError):
+            parse_frame_speeds(bad, n)
+
+
+def test_deskewed_frames_moves_each_frame_by_its_own_speed():
+    from calib_app.geometry.camera import PinholeCamera
+    from calib_app.retrieval.multi_frame import MultiFrame
+
+    rng = np.random.default_rng(0)
+    camera = PinholeCamera(6, 4, np.array([[5.0, 0, 3], [0, 5.0, 2], [0, 0, 1]]))
+    f = Frame(points=rng.normal(size=(50, 3)).astype(np.float32) * 10, image=np.zeros((4, 6, 3), np.uint8),
+              camera=camera)
+    both = deskewed_frames(MultiFrame((f, f)), (0.0, 6.0))
+    np.testing.assert_array_equal(both.frames[0].points, f.points)
+    np.testing.assert_array_equal(both.frames[1].points, deskew(f.points, 6.0))
+    alike = deskewed_frames(MultiFrame((f, f)), 6.0)
+    assert all(np.array_equal(g.points, deskew(f.points, 6.0)) for g in alike.frames)
+    np.testing.assert_array_equal(deskewed_frames(f, (6.0,)).points, deskew(f.points, 6.0))
+    with pytest.raises(ValueError, match="2 speeds for 1 frame"):
+        deskewed_frames(f, (1.0, 2.0))
 
 
 @pytest.fixture(scope="module")
