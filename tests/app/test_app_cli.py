@@ -18,8 +18,8 @@ def run(tmp_path: Path, *args: str) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.slow
-def test_bad_inputs_exit_2_without_traceback(tmp_path: Path, kitti_frame) -> None:
-    k = ["--cloud", str(kitti_frame.cloud), "--image", str(kitti_frame.image), "--intrinsics", str(kitti_frame.calib)]
+def test_bad_inputs_exit_2_without_traceback(tmp_path: Path, demo_inputs) -> None:
+    k = [f"--{kind}={demo_inputs.state['inputs'][kind]}" for kind in ("cloud", "image", "intrinsics")]  # valid files
     (tmp_path / "a.bin").write_bytes(b"x" * 13)  # not a multiple of 16 bytes
     (tmp_path / "b.png").write_bytes(b"not a png")
     cases = ((["serve"], "give --session"),
