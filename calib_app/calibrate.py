@@ -834,13 +834,14 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
     search: fine, wide or None (``default_search``), hypotheses, tail_restarts, tail_from_level: of a global stage (see
     ``calibrate_frame``); ego_speed: None / 0 (a static rig), a forward speed in m/s, one per frame comma-separated
     ('9,7.5'), or 'auto' (try deskew.AUTO_SPEEDS_MPS and keep the best-scoring result); sweep_hz / clockwise
-    describe the spinning LiDAR (KITTI's Velodyne: 10 Hz, clockwise); restarts: after an edge stage, the edge plan restarted this many
-    times near the result, the best-rated end kept and the spread reported (``apply_restarts``; 0 = off).
+    describe the spinning LiDAR (KITTI's Velodyne: 10 Hz, clockwise); restarts: after an edge stage, the edge plan
+    restarted this many times near the result, the best-rated end kept and the spread reported
+    (``apply_restarts``; 0 = off).
 
     Returns (result, paths) where paths = {out, trace, trace_json, inputs...}. Raises InputError (bad input,
     nothing written) or CalibrationFailed (nothing written)."""
     from calib_app.io.calibration import Calibration, make_provenance, write_calibration
-    from calib_app.retrieval.deskew import parse_frame_speeds
+    from calib_app.retrieval.deskew import check_sweep_hz, parse_frame_speeds
     from calib_app.retrieval.repeatability import RepeatabilityConfig
     from calib_app.retrieval.schedule import load_schedule
 
@@ -856,8 +857,7 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
         speeds = parse_frame_speeds(ego_speed, n_frames)
     except ValueError as e:
         raise InputError(None, f"--ego-speed: {e}") from None
-    if not (np.isfinite(sweep_hz) and sweep_hz > 0):
-        raise InputError(None, f"--sweep-hz must be > 0, got {sweep_hz}")
+    check_sweep_hz(sweep_hz)
     search = check_search(search, init is not None, method)
     check_hypotheses(hypotheses)
     check_tail_restarts(tail_restarts, tail_from_level, tail_views)

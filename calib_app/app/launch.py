@@ -8,8 +8,6 @@ import threading
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from calib_app.errors import InputError
 
 _BLAS_SETTERS = ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads", "openblas_set_num_threads64_",
@@ -91,7 +89,7 @@ def create_session_from_files(name: str | None, *, cloud: str | Path, image: str
 def check_deskew(ego_speed: str | float | None, sweep_hz: float = 10.0, spin: str = "cw") -> dict | None:
     """A session's de-skew settings (``controller.session_deskew``) or None for a static rig; InputError naming
     the option for anything but one finite speed, a positive sweep rate and cw / ccw."""
-    from calib_app.retrieval.deskew import parse_speeds
+    from calib_app.retrieval.deskew import check_sweep_hz, parse_speeds
 
     if ego_speed is None:
         return None
@@ -101,11 +99,10 @@ def check_deskew(ego_speed: str | float | None, sweep_hz: float = 10.0, spin: st
         (speed,) = parse_speeds(ego_speed)
     except ValueError as e:
         raise InputError(None, f"--ego-speed: {e}") from None
-    if not (np.isfinite(sweep_hz) and sweep_hz > 0):
-        raise InputError(None, f"--sweep-hz must be > 0, got {sweep_hz}")
+    sweep_hz = check_sweep_hz(sweep_hz)
     if spin not in ("cw", "ccw"):
         raise InputError(None, f"--spin must be cw or ccw, got {spin!r}")
-    return None if speed == 0.0 else {"ego_speed_mps": speed, "sweep_hz": float(sweep_hz), "clockwise": spin == "cw"}
+    return None if speed == 0.0 else {"ego_speed_mps": speed, "sweep_hz": sweep_hz, "clockwise": spin == "cw"}
 
 
 def start_app(session: Session, *, host: str = "127.0.0.1", port: int = 8080,

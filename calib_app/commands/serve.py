@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
         if not args.session:
             raise InputError(None, "give --session NAME, or --cloud, --image and --intrinsics for a new session")
         for k in ("init", "gt", "method", "schedule", "ego_speed", "sweep_hz", "spin"):
-            if getattr(args, k) is not None and getattr(args, k) is not False:
+            if getattr(args, k) is not None:
                 raise InputError(None, f"--{k.replace('_', '-')} only applies to a new session (with "
                                        f"--cloud/--image/--intrinsics)")
         session = Session.open(args.session, args.sessions_root)

@@ -64,6 +64,15 @@ def parse_speeds(value: str | float | None) -> tuple[float, ...]:
     return (v,)
 
 
+def check_sweep_hz(sweep_hz: float) -> float:
+    """``--sweep-hz`` as a float; InputError unless it is finite and > 0."""
+    from calib_app.errors import InputError
+
+    if not (np.isfinite(sweep_hz) and sweep_hz > 0):
+        raise InputError(None, f"--sweep-hz must be > 0, got {sweep_hz}")
+    return float(sweep_hz)
+
+
 def parse_frame_speeds(value: str | float | None, n_frames: int) -> tuple:
     """``--ego-speed`` for ``n_frames`` frames: 'auto' / one speed as ``parse_speeds`` (every frame de-skewed
     alike), or one comma-separated speed per frame ('9,7.5'), which gives one setting: ((9.0, 7.5),).
