@@ -164,6 +164,12 @@ def collate(items: list[dict]) -> dict:
 
 
 # ----------------------------------------------------------------------------------------------------------- steps
+def batch_to_device(batch: dict, device: torch.device | str) -> dict:
+    """The batch's tensors on ``device``, except the truth and K_feat: stage 2 reads them as numpy on the host."""
+    return {k: (v.to(device) if isinstance(v, torch.Tensor) and k not in ("T_cam_cloud", "K_feat") else v)
+            for k, v in batch.items()}
+
+
 def stage1_losses(model: torch.nn.Module, batch: dict, cfg: TrainConfig, gen: torch.Generator | None = None,
                   out: dict | None = None) -> dict[str, torch.Tensor]:
     """Backbone step: forward a batch, circle loss on up to ``circle_samples`` in-frustum points per pair, focal
@@ -509,8 +515,7 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, resume: 
             step = skip
             t0 = time.time()
             for batch in bar:
-                batch = {k: (v.to(rt.device) if isinstance(v, torch.Tensor) and k not in ("T_cam_cloud", "K_feat")
-                             else v) for k, v in batch.items()}
+                batch = batch_to_device(batch, rt.device)
                 if st == 1:
                     model.train()
                     losses = stage1_losses(module, batch, cfg)

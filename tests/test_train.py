@@ -317,3 +317,84 @@ def test_average_checkpoints_is_the_elementwise_mean_and_refuses_other_networks(
     with pytest.raises(InputError, match="model config differs"):
         average_checkpoints([paths[0], bad], tmp_path / "no.pt")
     assert not (tmp_path / "no.pt").exists()
+
+
+# --------------------------------------------------------------------------------------------------------- CUDA
+# The same training on a GPU. CI has none, so these run only where torch sees CUDA (`make test` on a GPU machine);
+# on a machine without one the CUDA request itself must fail cleanly (last test).
+needs_cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+
+
+@needs_cuda
+def test_one_step_on_cuda_lowers_each_stage_loss(toy):
+    from calib_app.train import batch_to_device
+
+    cfg = tiny_cfg(device="cuda", fs_train_backbone=True, fs_stage1_weight=0.1)
+    ds = make_dataset(toy, "paper", "small", split="test", num_points=1024, test_sequences=(1,))
+    batch = batch_to_device(collate([ds[0], ds[1]]), "cuda")
+    assert batch["image"].is_cuda and not batch["T_cam_cloud"].is_cuda  # the truth stays on the host
+    torch.manual_seed(0)
+    model = MaFreeI2P(TINY).cuda().train()
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    before = stage1_losses(model, batch, cfg, torch.Generator().manual_seed(0))
+    assert before["loss"].is_cuda
+    opt.zero_grad()
+    before["loss"].backward()
+    opt.step()
+    after = stage1_losses(model, batch, cfg, torch.Generator().manual_seed(0))
+    assert float(after["loss"].detach()) < float(before["loss"].detach())
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)  # end to end: F_s and the backbone through the cost volume
+    before = stage2_losses(model, model.similarity, batch, cfg, np.random.default_rng(1))
+    opt.zero_grad()
+    before["loss"].backward()
+    assert all(p.grad is None or p.grad.is_cuda for p in model.parameters())
+    opt.step()
+    after = stage2_losses(model, model.similarity, batch, cfg, np.random.default_rng(1))
+    assert float(after["loss"].detach()) < float(before["loss"].detach())
+
+
+@needs_cuda
+@pytest.mark.slow
+@pytest.mark.parametrize("end_to_end", [False, True])
+def test_train_on_cuda_resumes_and_its_checkpoint_loads_on_the_cpu(toy, tmp_path, end_to_end):
+    cfg = tiny_cfg(device="cuda", stage1_epochs=2, fs_train_backbone=end_to_end, fs_stage1_weight=0.1)
+    full = train(cfg, toy, tmp_path / "full", progress=False, log=lambda s: None)
+    assert train(cfg, toy, tmp_path / "part", progress=False, log=lambda s: None, max_steps=3)["stopped"]
+    done = train(cfg, toy, tmp_path / "part", resume=True, progress=False, log=lambda s: None)
+    a = torch.load(full["final"], weights_only=True, map_location="cpu")
+    b = torch.load(done["final"], weights_only=True, map_location="cpu")
+    assert a["global_step"] == b["global_step"] == 2 * 2 + 2
+    for k in a["model"]:  # cuDNN need not be bit-exact, so close rather than equal
+        assert torch.allclose(a["model"][k].float(), b["model"][k].float(), atol=1e-4), k
+    assert all(np.isfinite(h["loss"]) for h in b["history"] if "loss" in h)
+    # the GPU-trained network loads where there is no GPU (weights_only) and computes the same features there
+    ds = make_dataset(toy, "paper", "small", split="test", num_points=1024, test_sequences=(1,))
+    item = ds[0]
+    with torch.no_grad():
+        on_cpu = load_model(done["final"]).features(item["image"][None], item["points"])
+        on_gpu = load_model(done["final"], "cuda").features(item["image"][None].cuda(), item["points"].cuda())
+    for k in ("F2d", "F3d"):
+        assert torch.allclose(on_cpu[k], on_gpu[k].cpu(), atol=1e-4), k
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(torch.cuda.device_count() < 2, reason="needs two CUDA devices")
+def test_ddp_two_processes_on_two_gpus(toy, tmp_path):
+    import socket
+
+    import torch.multiprocessing as mp
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cfg = tiny_cfg(steps_per_epoch=1, device="cuda")  # nccl, one GPU per process (LOCAL_RANK)
+    mp.spawn(_ddp_worker, args=(2, port, cfg.to_dict(), str(toy), str(tmp_path / "ddp")), nprocs=2, join=True)
+    assert torch.load(tmp_path / "ddp" / "final.pt", weights_only=True)["global_step"] == 2
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="a CUDA device is present")
+def test_cli_train_on_cuda_without_a_gpu_exits_2_and_writes_nothing(toy, tmp_path, capsys):
+    assert main(["train", "--data", str(toy), "--out", str(tmp_path / "o"), "--device", "cuda"]) == 2
+    err = capsys.readouterr().err
+    assert "CUDA is not available" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()
