@@ -321,6 +321,7 @@ class CalibrationResult:
     ego_speed_mps: float | list = 0.0  # the forward speed the cloud was de-skewed for (retrieval.deskew); per frame
     ego_speed_scores: dict | None = None  # with several speeds tried: {speed: edge score of its result}
     start_choice: dict | None = None  # auto without a guess: which path was kept (``keep_better_start``)
+    heading_choice: dict | None = None  # auto's global path or that camera turned round (``keep_better_heading``)
     repeatability: dict | None = None  # the edge plan restarted near the result: spread, kept end (apply_restarts)
     note: str = ""  # for the user, e.g. Repeatability.note()
     edge_state: tuple | None = field(default=None, repr=False)  # (EdgeScorer, prepared) of the last edge stage
@@ -395,7 +396,8 @@ class CalibrationResult:
                 "T_guard": None if self.T_guard is None else self.T_guard.tolist(), "guard_note": self.guard_note,
                 "stages": self.stage_summary(), "refine": self.refine, "timings": dict(self.timings),
                 "wide": self.wide, "ego_speed_mps": self.ego_speed_mps, "ego_speed_scores": self.ego_speed_scores,
-                "start_choice": self.start_choice, "repeatability": self.repeatability, "note": self.note,
+                "start_choice": self.start_choice, "heading_choice": self.heading_choice,
+                "repeatability": self.repeatability, "note": self.note,
                 "paths": {k: None if v is None else path_text(v) for k, v in (paths or {}).items()}}
 
 
@@ -494,14 +496,20 @@ def _is_edge_scorer(scorer) -> bool:
     return isinstance(scorer, (EdgeScorer, MultiFrameEdgeScorer))
 
 
+def _half_bar(progress: Progress | None, k: int) -> Progress | None:
+    """For path k (0, 1) of two run one after the other: its half of one progress bar (their totals differ)."""
+    return None if progress is None else (lambda d, n: progress(k * 1000 + (1000 * d) // max(n, 1), 2000))
+
+
 def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto", model: LearnedModel | None = None,
                     schedule: Any = None, *, n_iterations: int | None = None, T_gt: np.ndarray | None = None,
                     net_frame=None, cost_volume: Any = None, features: dict | None = None, seed: int = 0,
                     progress: Progress | None = None, refine: bool = True,
                     global_search: bool | None = None, search: str | None = None,
                     hypotheses: int = GLOBAL_HYPOTHESES, wide_config: Any = None,
-                    start_hypothesis: bool = True, tail_restarts: int = GLOBAL_TAIL_RESTARTS,
-                    tail_from_level: int | None = None, tail_views: int = GLOBAL_TAIL_VIEWS) -> CalibrationResult:
+                    start_hypothesis: bool = True, heading_flip: bool = True,
+                    tail_restarts: int = GLOBAL_TAIL_RESTARTS, tail_from_level: int | None = None,
+                    tail_views: int = GLOBAL_TAIL_VIEWS) -> CalibrationResult:
     """Run the stages of ``method`` on one Frame (LiDAR-frame points, full image) and apply the guard.
 
     ``frame`` may also be a retrieval.multi_frame.MultiFrame (several frames of the rig, one extrinsic): only the
@@ -521,6 +529,8 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     hypotheses: paths a global stage follows from its first iteration (1 = the seed's single path; fine stages
     always follow one). start_hypothesis: for ``auto`` without T_init and with the wide search, also run the edge
     path from the default start as if it were a rough guess and keep the better of the two (``keep_better_start``).
+    heading_flip: for ``auto`` with a global stage and the wide search, also run the edge path from the result
+    turned 180 deg about the camera's own y axis and keep the better (``keep_better_heading``).
     tail_restarts: a global stage's result becomes the mean of its end and this many reruns of its last levels
     (calib_app.retrieval.tail_consensus; 0 = off), those from index tail_from_level on (None: TailConfig's default),
     spread over tail_views image phase views of a feature scorer (calib_app.retrieval.phase_views; 1 = the image alone).
@@ -532,18 +542,34 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
 
     if (T_init is None and start_hypothesis and method == "auto" and not isinstance(frame, MultiFrame)
             and global_search in (None, True) and check_search(search, False, method) == "wide"):
-        def half(k: int) -> Progress | None:  # each path fills its half of one bar (their totals differ)
-            return None if progress is None else (lambda d, n: progress(k * 1000 + (1000 * d) // max(n, 1), 2000))
-
         common = dict(schedule=schedule, n_iterations=n_iterations, T_gt=T_gt, seed=seed, refine=refine)
         via_global = calibrate_frame(frame, None, method, model, net_frame=net_frame, cost_volume=cost_volume,
                                      features=features, search=search, hypotheses=hypotheses,
-                                     wide_config=wide_config, start_hypothesis=False, progress=half(0),
-                                     tail_restarts=tail_restarts, tail_from_level=tail_from_level,
-                                     tail_views=tail_views, **common)
-        via_start = calibrate_frame(frame, T_CAM_LIDAR_AXES, "edge", None, search="wide", progress=half(1),
-                                    start_hypothesis=False, **common)
+                                     wide_config=wide_config, start_hypothesis=False, heading_flip=heading_flip,
+                                     progress=_half_bar(progress, 0), tail_restarts=tail_restarts,
+                                     tail_from_level=tail_from_level, tail_views=tail_views, **common)
+        via_start = calibrate_frame(frame, T_CAM_LIDAR_AXES, "edge", None, search="wide",
+                                    progress=_half_bar(progress, 1), start_hypothesis=False, **common)
         return keep_better_start(frame, via_global, via_start)
+    if (heading_flip and method == "auto" and not isinstance(frame, MultiFrame)
+            and (T_init is None if global_search is None else global_search)
+            and check_search(search, False, method) == "wide"):
+        common = dict(schedule=schedule, n_iterations=n_iterations, T_gt=T_gt, seed=seed, refine=refine,
+                      start_hypothesis=False, heading_flip=False)
+        found = calibrate_frame(frame, T_init, method, model, net_frame=net_frame, cost_volume=cost_volume,
+                                features=features, global_search=global_search, search=search,
+                                hypotheses=hypotheses, wide_config=wide_config, progress=_half_bar(progress, 0),
+                                tail_restarts=tail_restarts, tail_from_level=tail_from_level,
+                                tail_views=tail_views, **common)
+        try:
+            turned = calibrate_frame(frame, turned_round(found.T_cam_lidar), "edge", None, search="wide",
+                                     progress=_half_bar(progress, 1), **common)
+        except CalibrationFailed:  # nothing of the scan in view behind (a forward-looking LiDAR): keep the found one
+            found.heading_choice = {"kept": "found", "edge_self_scores": None, "other_T_cam_lidar": None}
+            if progress is not None:
+                progress(2000, 2000)
+            return found
+        return keep_better_heading(frame, found, turned)
     t_all = time.perf_counter()
     T_start = T_CAM_LIDAR_AXES.copy() if T_init is None else np.asarray(T_init, dtype=np.float64)
     global_search = T_init is None if global_search is None else bool(global_search)
@@ -732,28 +758,57 @@ def apply_restarts(result: CalibrationResult, config=None):
     return rep
 
 
+def _pick_by_edge(frame, results: tuple[CalibrationResult, CalibrationResult]) -> tuple[int, list[float]]:
+    """Which of two results of one frame the edge scorer rates best (``deskew.pick_by_edge_score``: the fraction of
+    each pose's outline weight on image edges, each anchored at itself), and both scores; reuses an edge stage's
+    prepared frame when one ran."""
+    from calib_app.retrieval.deskew import pick_by_edge_score
+    from calib_app.retrieval.multi_frame import edge_scorer_for
+
+    state = results[1].edge_state or results[0].edge_state
+    scorer, prepared = state if state is not None else (edge_scorer_for(frame), None)
+    prepared = scorer.prepare(frame) if prepared is None else prepared
+    return pick_by_edge_score(scorer, [(prepared, r.T_cam_lidar) for r in results])
+
+
 def keep_better_start(frame, via_global: CalibrationResult, via_start: CalibrationResult) -> CalibrationResult:
-    """Of ``auto``'s two paths without a guess, the one whose result the edge scorer rates best, each pose anchored
-    at itself (``deskew.pick_by_edge_score``: the fraction of its outline weight on image edges).
+    """Of ``auto``'s two paths without a guess, the one whose result the edge scorer rates best (``_pick_by_edge``).
 
     via_global: the learned (or edge) global stage, the wide search around its result, the edge plan; via_start:
     the wide search and the edge plan around the default start T_CAM_LIDAR_AXES (camera along LiDAR +x), as for a
     rough guess. On synthetic scenes the first finds the pose from anywhere; on the real KITTI frames the shipped
     network, trained on synthetic scenes only, ends 12-81 deg off while their cameras do look along LiDAR +x
     (README, calibrate section). The kept result says which it was in ``start_choice``."""
-    from calib_app.retrieval.deskew import pick_by_edge_score
-    from calib_app.retrieval.multi_frame import edge_scorer_for
-
-    state = via_start.edge_state or via_global.edge_state
-    scorer, prepared = state if state is not None else (edge_scorer_for(frame), None)
-    prepared = scorer.prepare(frame) if prepared is None else prepared
-    best, scores = pick_by_edge_score(scorer, [(prepared, via_global.T_cam_lidar), (prepared, via_start.T_cam_lidar)])
+    best, scores = _pick_by_edge(frame, (via_global, via_start))
     kept = (via_global, via_start)[best]
     kept.start_choice = {"kept": ("global", "start")[best], "edge_self_scores": {"global": scores[0],
                                                                                   "start": scores[1]},
                          "other_T_cam_lidar": (via_start, via_global)[best].T_cam_lidar.tolist()}
     kept.T_init = None  # the default start was not the user's guess
     kept.timings["total_s"] = float(via_global.timings.get("total_s", 0.0) + via_start.timings.get("total_s", 0.0))
+    return kept
+
+
+def turned_round(T_cam_lidar: np.ndarray) -> np.ndarray:
+    """(4, 4) the same camera centre, the camera turned 180 deg about its own y axis (down): looking behind."""
+    return np.diag([-1.0, 1.0, -1.0, 1.0]) @ np.asarray(T_cam_lidar, dtype=np.float64)
+
+
+def keep_better_heading(frame, found: CalibrationResult, turned: CalibrationResult) -> CalibrationResult:
+    """Of ``auto``'s global path and the edge path from its result turned round, the one the edge scorer rates best
+    (``_pick_by_edge``).
+
+    A street or a parking lot looks alike ahead and behind at the network's 20x64 maps: on two unseen synthetic
+    sets every paper-protocol failure of the learned global stage (12 of 100 each) ends 146-179 deg off (README
+    model section), with the camera centre near the truth. The edge scorer, at full resolution, tells the two
+    headings apart. The kept result says which it was in ``heading_choice``; T_init stays the caller's."""
+    best, scores = _pick_by_edge(frame, (found, turned))
+    kept = (found, turned)[best]
+    kept.heading_choice = {"kept": ("found", "turned")[best], "edge_self_scores": {"found": scores[0],
+                                                                                    "turned": scores[1]},
+                           "other_T_cam_lidar": (turned, found)[best].T_cam_lidar.tolist()}
+    kept.T_init = found.T_init
+    kept.timings["total_s"] = float(found.timings.get("total_s", 0.0) + turned.timings.get("total_s", 0.0))
     return kept
 
 
@@ -911,7 +966,7 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
         command="calibrate", method_requested=method, stages=result.stage_summary(), reverted=result.reverted,
         start_score=result.start_score, T_start=result.T_start.tolist(), refine=result.refine,
         ego_speed_mps=result.ego_speed_mps, ego_speed_scores=result.ego_speed_scores, wide=result.wide,
-        start_choice=result.start_choice, repeatability=result.repeatability,
+        start_choice=result.start_choice, heading_choice=result.heading_choice, repeatability=result.repeatability,
         T_guard=None if result.T_guard is None else result.T_guard.tolist(), guard_note=result.guard_note,
         seconds=time.perf_counter() - t0,
         trace=paths["trace"])

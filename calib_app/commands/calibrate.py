@@ -119,6 +119,10 @@ def run(args: argparse.Namespace) -> int:
         kept = "the global stage's" if c["kept"] == "global" else "the default start's (camera along LiDAR +x)"
         print(f'calib-app calibrate: note: without --init, kept {kept} path (edge self-scores: global stage '
               f'{sc["global"]:.3f}, default start {sc["start"]:.3f})', file=sys.stderr)
+    if result.heading_choice and result.heading_choice["kept"] == "turned":
+        sc = result.heading_choice["edge_self_scores"]
+        print(f'calib-app calibrate: note: the global stage ended with the camera looking the wrong way; kept the '
+              f'camera turned round (edge self-scores {sc["turned"]:.3f} against {sc["found"]:.3f})', file=sys.stderr)
     if result.note:
         print(f'calib-app calibrate: note: {result.note}', file=sys.stderr)
     if args.json:

@@ -25,6 +25,12 @@ BOXES = [
     ((20.0, -8.0, GROUND_Z, 22.0, -5.0, 2.5), (200, 120, 40), 0.35),     # kiosk
     ((10.0, -7.0, GROUND_Z, 10.4, -6.6, 1.5), (240, 240, 240), 0.70),    # post
 ]
+# behind the rig (only in a full-circle scan): a scene unlike the one ahead, so a camera turned round sees other outlines
+BOXES_BEHIND = [
+    ((-26.0, -30.0, GROUND_Z, -25.0, 30.0, 4.0), (110, 110, 110), 0.30),  # wall
+    ((-9.0, -5.0, GROUND_Z, -7.0, -1.5, 1.0), (90, 60, 160), 0.45),       # van
+    ((-14.0, 3.0, GROUND_Z, -13.6, 3.4, 3.0), (230, 230, 90), 0.60),      # pole
+]
 STRIPES = ((1.6, 1.75), (-1.75, -1.6))  # lane paint on the road: |y| bands, x > 3 m
 SKY = (200, 220, 250)
 ASPHALT, PAINT = (70, 70, 75), (235, 235, 235)
@@ -40,11 +46,11 @@ def toy_T_cam_lidar() -> np.ndarray:
     return make_T(R, -R @ c)
 
 
-def cast(origin: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def cast(origin: np.ndarray, dirs: np.ndarray, boxes: list = BOXES) -> tuple[np.ndarray, np.ndarray]:
     """Ray cast (R, 3) unit directions from origin (3,): distance t (R,) (inf: no hit) and material id (R,):
-    box index, len(BOXES) = asphalt, len(BOXES) + 1 = paint, -1 = sky."""
-    lo = np.array([b[0][:3] for b in BOXES])  # (B, 3)
-    hi = np.array([b[0][3:] for b in BOXES])
+    box index, len(boxes) = asphalt, len(boxes) + 1 = paint, -1 = sky."""
+    lo = np.array([b[0][:3] for b in boxes])  # (B, 3)
+    hi = np.array([b[0][3:] for b in boxes])
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = 1.0 / np.where(np.abs(dirs) < 1e-12, 1e-12, dirs)  # (R, 3)
         t1 = (lo[None] - origin) * inv[:, None]  # (R, B, 3)
@@ -64,19 +70,22 @@ def cast(origin: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     paint = np.zeros(len(dirs), dtype=bool)
     for a, b in STRIPES:
         paint |= (p[:, 1] > a) & (p[:, 1] < b) & (p[:, 0] > 3.0)
-    mat = np.where(g, np.where(paint, len(BOXES) + 1, len(BOXES)), mat)
+    mat = np.where(g, np.where(paint, len(boxes) + 1, len(boxes)), mat)
     return t, mat
 
 
-def toy_scan(az_step_deg: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
-    """points (N, 3) float32 and intensity (N,) float32, ring by ring (top ring first), azimuth falling."""
+def toy_scan(az_step_deg: float = 0.2, full_circle: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """points (N, 3) float32 and intensity (N,) float32, ring by ring (top ring first), azimuth falling; the 120 deg
+    ahead, or with ``full_circle`` the whole circle and the boxes behind."""
+    boxes = BOXES + BOXES_BEHIND if full_circle else BOXES
     el = np.radians(np.linspace(2.0, -24.8, 64))[:, None]  # (64, 1)
-    az = np.radians(np.arange(60.0, -60.0, -az_step_deg))[None]  # (1, C)
+    az = np.radians(np.arange(180.0, -180.0, -az_step_deg) if full_circle
+                    else np.arange(60.0, -60.0, -az_step_deg))[None]  # (1, C)
     dirs = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el) * np.ones_like(az)], axis=-1)
     dirs = dirs.reshape(-1, 3)  # (64 * C, 3)
-    t, mat = cast(np.zeros(3), dirs)
+    t, mat = cast(np.zeros(3), dirs, boxes)
     ok = np.isfinite(t) & (t < 80.0)
-    refl = np.array([b[2] for b in BOXES] + [0.12, 0.85])
+    refl = np.array([b[2] for b in boxes] + [0.12, 0.85])
     return (t[ok, None] * dirs[ok]).astype(np.float32), refl[mat[ok]].astype(np.float32)
 
 
@@ -97,9 +106,9 @@ def toy_image(camera: PinholeCamera, T_cam_lidar: np.ndarray) -> np.ndarray:
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
 
-def toy_frame() -> tuple[Frame, np.ndarray]:
-    """(Frame, T_cam_lidar truth)."""
+def toy_frame(full_circle: bool = False) -> tuple[Frame, np.ndarray]:
+    """(Frame, T_cam_lidar truth); ``full_circle``: the scan also covers the scene behind (``toy_scan``)."""
     cam = toy_camera()
     T = toy_T_cam_lidar()
-    points, intensity = toy_scan()
+    points, intensity = toy_scan(full_circle=full_circle)
     return Frame(points=points, image=toy_image(cam, T), camera=cam, intensity=intensity), T

@@ -1,5 +1,7 @@
 """The wide-basin edge search: recovers a rough guess that the edge plan alone cannot, and its calibrate wiring."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from edge_toy import toy_frame
@@ -88,7 +90,7 @@ def test_auto_without_an_init_runs_the_wide_search_after_the_global_stage_by_def
 
     monkeypatch.setattr(wide_module, "wide_search", spy)
     ticks = []
-    res = calibrate_frame(frame, T0, method="auto", global_search=True, wide_config=SMALL,
+    res = calibrate_frame(frame, T0, method="auto", global_search=True, wide_config=SMALL, heading_flip=False,
                           n_iterations=1, hypotheses=1, progress=lambda d, n: ticks.append((d, n)))
     glob, fine = res.stages
     assert (glob.stage.role, fine.stage.role) == ("global", "fine")
@@ -125,7 +127,7 @@ def test_auto_without_an_init_also_tries_the_default_start_and_keeps_the_better(
 
     monkeypatch.setattr(wide_module, "wide_search", spy)
     ticks = []
-    res = calibrate_frame(seen, None, method="auto", n_iterations=1, hypotheses=1,
+    res = calibrate_frame(seen, None, method="auto", n_iterations=1, hypotheses=1, heading_flip=False,
                           progress=lambda d, n: ticks.append((d, n)))
     assert len(starts) == 2 and np.array_equal(starts[1], T_CAM_LIDAR_AXES)  # the global path's, then the start's
     choice = res.start_choice
@@ -139,7 +141,8 @@ def test_auto_without_an_init_also_tries_the_default_start_and_keeps_the_better(
     assert res.T_init is None and np.array_equal(res.T_start, T_CAM_LIDAR_AXES)
     done = [d for d, _ in ticks]
     assert done == sorted(done) and ticks[-1][0] == ticks[-1][1]  # one progress bar through both paths
-    plain = calibrate_frame(seen, None, method="auto", n_iterations=1, hypotheses=1, start_hypothesis=False)
+    plain = calibrate_frame(seen, None, method="auto", n_iterations=1, hypotheses=1, start_hypothesis=False,
+                            heading_flip=False)
     assert plain.start_choice is None and len(starts) == 3
 
 
@@ -158,8 +161,87 @@ def test_the_default_grid_is_wider_after_a_global_stage(rough, monkeypatch):
         return wide_search(scorer, prepared, T_init, SMALL)
 
     monkeypatch.setattr(wide_module, "wide_search", spy)
-    calibrate_frame(frame, T0, method="auto", global_search=True, n_iterations=1, hypotheses=1)
+    calibrate_frame(frame, T0, method="auto", global_search=True, n_iterations=1, hypotheses=1, heading_flip=False)
     calibrate_frame(frame, T0, method="edge", search="wide", n_iterations=1)
     assert configs == [after_global_config(), WideConfig()]
     assert (configs[0].trans_counts, configs[0].trans_range_m) == (7, 0.825)
     assert configs[0].trans_range_m / 3 == pytest.approx(WideConfig().trans_range_m / 2)  # the same grid step
+
+
+def test_auto_with_a_global_stage_also_tries_the_camera_turned_round(rough, monkeypatch):
+    """After the global path (global stage, wide search, edge plan) auto runs the wide search and the edge plan from
+    its result turned 180 deg about the camera's y axis, and keeps the one the edge scorer rates best."""
+    import calib_app.calibrate as calibrate_module
+    import calib_app.retrieval.wide as wide_module
+    from calib_app.calibrate import calibrate_frame, turned_round
+    from calib_app.retrieval.schedule import Level, Schedule
+
+    _, T_gt, _, _, _ = rough
+    frame, _ = toy_frame(full_circle=True)  # the scan covers the scene behind too
+    # a start the wide search recovers and within 4 deg of the truth (a global result's fine stages may not turn
+    # the camera further: calibrate's guard)
+    T0 = offsets_to_T(np.array([[np.radians(1.5), np.radians(-2), np.radians(1.5), 0.25, -0.2, 0.3]]))[0] @ T_gt
+    starts = []
+
+    def spy(scorer, prepared, T_init, config=WideConfig(), progress=None):
+        starts.append(np.array(T_init))
+        return wide_search(scorer, prepared, T_init, SMALL, progress=progress)
+
+    plan = calibrate_module.plan_stages
+
+    def global_stage_stays(*args, **kwargs):  # the global stage keeps its start: where the path ends is set here
+        stages = plan(*args, **kwargs)
+        still = Schedule(name="still", levels=(Level(), Level()))
+        return [dataclasses.replace(s, schedule=still) if s.role == "global" else s for s in stages]
+
+    monkeypatch.setattr(wide_module, "wide_search", spy)
+    monkeypatch.setattr(calibrate_module, "plan_stages", global_stage_stays)
+    for T_start, kept in ((T0, "found"), (turned_round(T0), "turned")):
+        starts.clear()
+        ticks = []
+        res = calibrate_frame(frame, T_start, method="auto", global_search=True, n_iterations=1, hypotheses=1,
+                              progress=lambda d, n: ticks.append((d, n)))
+        choice = res.heading_choice
+        assert choice["kept"] == kept and len(starts) == 2
+        s = choice["edge_self_scores"]
+        assert s[kept] > s[{"found": "turned", "turned": "found"}[kept]]
+        # the second path starts from the first one's result turned round: same centre, looking the other way
+        found = res.T_cam_lidar if kept == "found" else np.array(choice["other_T_cam_lidar"])
+        np.testing.assert_allclose(starts[1], turned_round(found), atol=1e-12)
+        centre = lambda T: -T[:3, :3].T @ T[:3, 3]  # noqa: E731
+        np.testing.assert_allclose(centre(starts[1]), centre(found), atol=1e-9)
+        assert rre_geodesic_deg(starts[1], found) == pytest.approx(180.0, abs=1e-6)
+        assert rre_geodesic_deg(res.T_cam_lidar, T_gt) < 1.0 and rte_m(res.T_cam_lidar, T_gt) < 0.1
+        np.testing.assert_array_equal(res.T_init, T_start)
+        done = [d for d, _ in ticks]
+        assert done == sorted(done) and ticks[-1][0] == ticks[-1][1]  # one progress bar through both paths
+    # without a wide search there is no second path
+    plain = calibrate_frame(frame, T0, method="auto", global_search=True, search="fine", n_iterations=1,
+                            hypotheses=1)
+    assert plain.heading_choice is None and len(starts) == 2
+    # a scan of the view ahead only (a forward-looking LiDAR): behind, the scores are flat; the found path is kept
+    ahead, _, _, _, _ = rough
+    res = calibrate_frame(ahead, T0, method="auto", global_search=True, n_iterations=1, hypotheses=1)
+    assert res.heading_choice == {"kept": "found", "edge_self_scores": None, "other_T_cam_lidar": None}
+    assert rre_geodesic_deg(res.T_cam_lidar, T_gt) < 1.0 and len(starts) == 4
+
+
+def test_keep_better_heading_keeps_the_pose_whose_outlines_lie_on_image_edges(rough):
+    from calib_app.calibrate import CalibrationResult, keep_better_heading, turned_round
+
+    frame, T_gt, _, _, _ = rough
+
+    def result(T, seconds):
+        return CalibrationResult(T_cam_lidar=T, T_start=T, T_init=T, score=0.0, start_score=0.0, reverted=False,
+                                 stages=[], timings={"total_s": seconds})
+
+    wrong = turned_round(T_gt)
+    kept = keep_better_heading(frame, result(wrong, 1.0), result(T_gt, 2.0))  # the global path ended turned round
+    assert kept.heading_choice["kept"] == "turned" and np.array_equal(kept.T_cam_lidar, T_gt)
+    np.testing.assert_array_equal(kept.T_init, wrong)  # the caller's T_init, not the second path's start
+    np.testing.assert_array_equal(kept.heading_choice["other_T_cam_lidar"], wrong)
+    assert kept.timings["total_s"] == 3.0
+    kept = keep_better_heading(frame, result(T_gt, 1.0), result(wrong, 2.0))
+    assert kept.heading_choice["kept"] == "found" and np.array_equal(kept.T_cam_lidar, T_gt)
+    s = kept.heading_choice["edge_self_scores"]
+    assert s["found"] > s["turned"]
