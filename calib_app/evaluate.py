@@ -39,7 +39,8 @@ ABLATION = (("baseline", dict(zoif=False, use_w2d=False, use_w3d=False)),
             ("+W3d", dict(zoif=True, use_w2d=True, use_w3d=True)))
 CSV_FIELDS = ("variant", "method", "index", "sequence", "frame", "camera", "success", "rte_m", "rre_deg",
               "rre_geodesic_deg", "roll_deg", "pitch_deg", "yaw_deg", "x_m", "y_m", "z_m", "init_rte_m",
-              "init_rre_geodesic_deg", "score", "start_score", "reverted", "failed", "iterations", "seconds")
+              "init_rre_geodesic_deg", "score", "start_score", "reverted", "heading", "failed", "iterations",
+              "seconds")  # heading: auto after a global stage, which path was kept (found / turned round)
 
 
 @dataclass
@@ -247,7 +248,8 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
                 T_pred = res.T_cam_lidar @ to_cloud
                 after = res.iteration_poses() @ to_cloud
                 info = dict(method=res.method, score=res.score, start_score=res.start_score,
-                            reverted=res.reverted, iterations=res.iterations)
+                            reverted=res.reverted, iterations=res.iterations,
+                            heading=res.heading_choice["kept"] if res.heading_choice else "")
                 if not stage_ends:
                     stage_ends = [s["iterations"][1] for s in res.stage_summary()]
             except CalibrationFailed:
@@ -256,7 +258,8 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
                 K = sum(s.schedule.n_iterations if iterations is None else min(iterations, s.schedule.n_iterations)
                         for s in stages)
                 after = np.repeat(T_pred[None], K, axis=0)
-                info = dict(method="", score=float("nan"), start_score=float("nan"), reverted=False, iterations=K)
+                info = dict(method="", score=float("nan"), start_score=float("nan"), reverted=False, iterations=K,
+                            heading="")
             per_variant[name]["pred"].append(T_pred)
             per_variant[name]["after"].append(after)
             axes = per_axis_errors(T_pred, T_gt_cloud)

@@ -65,6 +65,7 @@ def test_eval_calib_protocol_prints_metrics_and_writes_json_and_csv(toy, tmp_pat
     rows = _csv(out.with_suffix(".csv"))
     assert len(rows) == 3 and [r["variant"] for r in rows] == ["result"] * 3
     assert [r["camera"] for r in rows] == ["2", "3", "2"] and all(r["iterations"] == "2" for r in rows)
+    assert all(r["heading"] == "" for r in rows)  # only auto after a global stage tries the camera turned round
     # the CSV's errors are the ones the summary was computed from
     assert np.isclose(np.median([float(r["rre_geodesic_deg"]) for r in rows]), result["rre_geodesic_deg_median"])
     assert np.isclose(np.median([float(r["init_rte_m"]) for r in rows]) * 100, start["rte_cm_median"])
@@ -229,6 +230,17 @@ def test_eval_paper_protocol_averages_the_tail_reruns_into_the_result(toy, check
     assert views["settings"]["tail_views"] == 1 and res[2]["settings"]["tail_views"] == 2
     assert res[0]["settings"]["tail_views"] is None  # no reruns, no views
     assert views["summaries"]["result"]["rte_cm_median"] != res[2]["summaries"]["result"]["rte_cm_median"]
+
+
+@pytest.mark.slow
+def test_eval_auto_paper_protocol_records_which_heading_was_kept(toy, checkpoint, tmp_path, capsys):
+    out = tmp_path / "auto.json"
+    assert main(["eval", "--data", str(toy), "--split", "all", "--method", "auto", "--checkpoint", str(checkpoint),
+                 "--protocol", "paper", "--limit", "1", "--iterations", "1", "--hypotheses", "1", "--tail-restarts",
+                 "0", "--json", str(out), "--no-progress"]) == 0
+    capsys.readouterr()
+    row = _csv(out.with_suffix(".csv"))[0]
+    assert row["heading"] in ("found", "turned") and row["method"].startswith("mafreei2p-")
 
 
 # --------------------------------------------------------------------------------------------------- bad inputs
