@@ -670,3 +670,27 @@ def test_several_frames_take_one_ego_speed_each(synth, tmp_path, capsys, monkeyp
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and text in err[0] and "--ego-speed" in err[0]
     assert not (tmp_path / "bad.yaml").exists()
+
+
+def test_calibrate_says_when_it_kept_the_camera_turned_round(synth, monkeypatch, tmp_path, capsys):
+    """auto after a global stage: a note on stderr when the turned-round path was kept; the JSON has the choice."""
+    import calib_app.calibrate as calibrate_module
+    from calib_app.calibrate import CalibrationResult
+
+    choice = {"kept": "turned", "edge_self_scores": {"found": 0.21, "turned": 0.76}, "other_T_cam_lidar": None}
+
+    def fake_run(*args, **kwargs):
+        res = CalibrationResult(T_cam_lidar=synth["T_true"], T_start=np.eye(4), T_init=None, score=1.0,
+                                start_score=0.0, reverted=False, stages=[], timings={"total_s": 1.0},
+                                heading_choice=choice)
+        return res, {"out": str(tmp_path / "c.yaml"), "trace": None, "trace_json": None}
+
+    monkeypatch.setattr(calibrate_module, "run_calibrate", fake_run)
+    assert main(_argv(synth, tmp_path / "c.yaml", "--json", init=False)) == 0
+    cap = capsys.readouterr()
+    assert "note: the global stage ended with the camera looking the wrong way; kept the camera turned round " \
+           "(edge self-scores 0.760 against 0.210)" in cap.err
+    assert json.loads(cap.out)["heading_choice"] == choice
+    choice["kept"] = "found"
+    assert main(_argv(synth, tmp_path / "c.yaml", "--json", init=False)) == 0
+    assert "turned round" not in capsys.readouterr().err  # nothing to say when the found one was kept
