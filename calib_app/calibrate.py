@@ -801,9 +801,15 @@ def keep_better_heading(frame, found: CalibrationResult, turned: CalibrationResu
     A street or a parking lot looks alike ahead and behind at the network's 20x64 maps: on two unseen synthetic
     sets every paper-protocol failure of the learned global stage (12 of 100 each) ends 146-179 deg off (README
     model section), with the camera centre near the truth. The edge scorer, at full resolution, tells the two
-    headings apart. The kept result says which it was in ``heading_choice``; T_init stays the caller's."""
+    headings apart. The kept result says which it was in ``heading_choice``; T_init stays the caller's, and a kept
+    turned path's stages begin with the global stage it was turned from, so its iterations are the found path's
+    in number (the trace steps from the global stage's end to the turned start)."""
     best, scores = _pick_by_edge(frame, (found, turned))
     kept = (found, turned)[best]
+    if best:  # the run is the global stage, then the edge path from its result turned round (traces, eval's rows)
+        kept.stages = [s for s in found.stages if s.stage.role == "global"] + kept.stages
+        kept.T_guard = kept.T_start if kept.T_guard is None else kept.T_guard  # what its guard compared with
+        kept.T_start = found.T_start
     kept.heading_choice = {"kept": ("found", "turned")[best], "edge_self_scores": {"found": scores[0],
                                                                                     "turned": scores[1]},
                            "other_T_cam_lidar": (turned, found)[best].T_cam_lidar.tolist()}

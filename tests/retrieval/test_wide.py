@@ -213,6 +213,12 @@ def test_auto_with_a_global_stage_also_tries_the_camera_turned_round(rough, monk
         assert rre_geodesic_deg(starts[1], found) == pytest.approx(180.0, abs=1e-6)
         assert rre_geodesic_deg(res.T_cam_lidar, T_gt) < 1.0 and rte_m(res.T_cam_lidar, T_gt) < 0.1
         np.testing.assert_array_equal(res.T_init, T_start)
+        np.testing.assert_array_equal(res.T_start, T_start)
+        # a kept turned path begins with the global stage it was turned from: as many iterations as the found path
+        assert [r.stage.role for r in res.stages] == ["global", "fine"] and res.iteration_poses().shape == (2, 4, 4)
+        if kept == "turned":
+            np.testing.assert_allclose(res.T_guard, turned_round(found), atol=1e-12)  # the turned path's reference
+            assert res.method == "mafreei2p-edge+wide+edge+refine"
         done = [d for d, _ in ticks]
         assert done == sorted(done) and ticks[-1][0] == ticks[-1][1]  # one progress bar through both paths
     # without a wide search there is no second path
