@@ -25,7 +25,7 @@ BOXES = [
     ((20.0, -8.0, GROUND_Z, 22.0, -5.0, 2.5), (200, 120, 40), 0.35),     # kiosk
     ((10.0, -7.0, GROUND_Z, 10.4, -6.6, 1.5), (240, 240, 240), 0.70),    # post
 ]
-# behind the rig (only in a full-circle scan): a scene unlike the one ahead, so a camera turned round sees other outlines
+# behind the rig (only in a full-circle scan): unlike the scene ahead, so a camera turned round sees other outlines
 BOXES_BEHIND = [
     ((-26.0, -30.0, GROUND_Z, -25.0, 30.0, 4.0), (110, 110, 110), 0.30),  # wall
     ((-9.0, -5.0, GROUND_Z, -7.0, -1.5, 1.0), (90, 60, 160), 0.45),       # van
