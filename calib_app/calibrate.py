@@ -808,7 +808,7 @@ def keep_better_heading(frame, found: CalibrationResult, turned: CalibrationResu
     kept = (found, turned)[best]
     if best:  # the run is the global stage, then the edge path from its result turned round (traces, eval's rows)
         kept.stages = [s for s in found.stages if s.stage.role == "global"] + kept.stages
-        kept.T_guard = kept.T_start if kept.T_guard is None else kept.T_guard  # what its guard compared with
+        kept.T_guard = kept.T_start  # the turned start: what its guard compared with (it has no global stage)
         kept.T_start = found.T_start
     kept.heading_choice = {"kept": ("found", "turned")[best], "edge_self_scores": {"found": scores[0],
                                                                                     "turned": scores[1]},

@@ -218,9 +218,8 @@ def _ddp_worker(rank, world, port, cfg_dict, data, out):
     torch.distributed.destroy_process_group()
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("end_to_end", [False, True])
-def test_ddp_two_processes_on_cpu(toy, tmp_path, end_to_end):
+def _spawn_ddp(cfg: TrainConfig, data, out) -> None:
+    """Train ``cfg`` in 2 processes joined as torchrun would (env vars, a free local port)."""
     import socket
 
     import torch.multiprocessing as mp
@@ -228,8 +227,14 @@ def test_ddp_two_processes_on_cpu(toy, tmp_path, end_to_end):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    cfg = tiny_cfg(steps_per_epoch=1, fs_train_backbone=end_to_end, fs_stage1_weight=0.1)
-    mp.spawn(_ddp_worker, args=(2, port, cfg.to_dict(), str(toy), str(tmp_path / "ddp")), nprocs=2, join=True)
+    mp.spawn(_ddp_worker, args=(2, port, cfg.to_dict(), str(data), str(out)), nprocs=2, join=True)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("end_to_end", [False, True])
+def test_ddp_two_processes_on_cpu(toy, tmp_path, end_to_end):
+    _spawn_ddp(tiny_cfg(steps_per_epoch=1, fs_train_backbone=end_to_end, fs_stage1_weight=0.1), toy,
+               tmp_path / "ddp")
     ck = torch.load(tmp_path / "ddp" / "final.pt", weights_only=True)
     assert ck["global_step"] == 2
     s1 = torch.load(tmp_path / "ddp" / "stage1.pt", weights_only=True)["model"]
@@ -380,15 +385,7 @@ def test_train_on_cuda_resumes_and_its_checkpoint_loads_on_the_cpu(toy, tmp_path
 @pytest.mark.slow
 @pytest.mark.skipif(torch.cuda.device_count() < 2, reason="needs two CUDA devices")
 def test_ddp_two_processes_on_two_gpus(toy, tmp_path):
-    import socket
-
-    import torch.multiprocessing as mp
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    cfg = tiny_cfg(steps_per_epoch=1, device="cuda")  # nccl, one GPU per process (LOCAL_RANK)
-    mp.spawn(_ddp_worker, args=(2, port, cfg.to_dict(), str(toy), str(tmp_path / "ddp")), nprocs=2, join=True)
+    _spawn_ddp(tiny_cfg(steps_per_epoch=1, device="cuda"), toy, tmp_path / "ddp")  # nccl, a GPU per LOCAL_RANK
     assert torch.load(tmp_path / "ddp" / "final.pt", weights_only=True)["global_step"] == 2
 
 
