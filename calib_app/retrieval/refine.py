@@ -121,10 +121,7 @@ def edge_match_maps(prepared: EdgePrepared) -> EdgeMatchMaps:
         norm = np.maximum(np.hypot(nx, ny), 1e-6)
         nx, ny = nx / norm, ny / norm
         # sub-pixel: parabola through the gradient magnitude at -1, 0, +1 px along the normal
-        def mag_at(du: np.ndarray, dv: np.ndarray) -> np.ndarray:
-            return cv2.remap(mag, (xs + du).astype(np.float32)[None], (ys + dv).astype(np.float32)[None],
-                             cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[0]
-        m0, mm, mp = mag[ys, xs], mag_at(-nx, -ny), mag_at(nx, ny)
+        m0, mm, mp = mag[ys, xs], sample_bilinear(mag, xs - nx, ys - ny), sample_bilinear(mag, xs + nx, ys + ny)
         den = mm - 2 * m0 + mp
         off = np.where(den < -1e-6, np.clip(0.5 * (mm - mp) / np.where(den < -1e-6, den, -1.0), -0.5, 0.5), 0.0)
         pos = np.stack([xs + off * nx, ys + off * ny], axis=1).astype(np.float32)  # (K, 2)
@@ -219,6 +216,27 @@ def refine_point_to_line(scorer: EdgeScorer, prepared: EdgePrepared, T_start: np
 
 
 # ----------------------------------------------------------------------------------------------------- internals
+_REMAP_WIDTH = 4096  # cv2.remap takes maps under 32767 wide: the K sample positions go in rows of this width
+
+
+def sample_bilinear(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Bilinear samples of a float32 image (H, W) at K positions x, y (K,) (pixels, edges replicated) -> (K,).
+
+    The positions are laid out as a (ceil(K / 4096), 4096) map for cv2.remap, whose maps must stay under 32767
+    pixels in each direction (a 1.4 MP camera has more edge pixels than that)."""
+    k = int(np.size(x))
+    if k == 0:
+        return np.zeros(0, np.float32)
+    rows = -(-k // _REMAP_WIDTH)
+    width = min(k, _REMAP_WIDTH)
+    mx = np.zeros(rows * width, np.float32)
+    my = np.zeros(rows * width, np.float32)
+    mx[:k], my[:k] = x, y
+    out = cv2.remap(np.asarray(image, np.float32), mx.reshape(rows, width), my.reshape(rows, width),
+                    cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(-1)[:k]
+
+
 def _delta(x: np.ndarray) -> np.ndarray:
     return make_T(euler_to_matrix(x[:3]), x[3:])
 

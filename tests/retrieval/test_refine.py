@@ -65,3 +65,44 @@ def test_edge_method_from_a_kitti_sized_perturbation(toy):
     assert out.refine is not None and len(out.trace.iterations) == 3
     skip = retrieve_and_refine(scorer, None, T0, prepared=prepared, refine=RefineConfig(gates_px=()))
     assert skip.refine is None and np.array_equal(skip.T_cam_lidar, skip.trace.T_final)
+
+
+def test_sample_bilinear_takes_more_positions_than_cv2_remap_width():
+    """An HD camera has more than 32767 edge pixels: the sub-pixel lookup must not hit cv2.remap's map limit."""
+    from calib_app.retrieval.refine import sample_bilinear
+
+    H, W = 1200, 1920
+    yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+    image = 2.0 * xx + 3.0 * yy  # bilinear interpolation reproduces a linear ramp exactly
+    rng = np.random.default_rng(0)
+    k = 70001
+    x = rng.uniform(0, W - 1, k).astype(np.float32)
+    y = rng.uniform(0, H - 1, k).astype(np.float32)
+    out = sample_bilinear(image, x, y)
+    assert out.shape == (k,)
+    np.testing.assert_allclose(out, 2.0 * x + 3.0 * y, rtol=0, atol=0.05)
+    assert sample_bilinear(image, x[:0], y[:0]).shape == (0,)
+
+
+def test_edge_match_maps_on_a_1920x1200_image_with_many_edge_pixels():
+    """The whole lookup runs on an HD image whose edge set exceeds 32767 pixels (it used to raise in cv2.remap)."""
+    import cv2
+
+    from calib_app.geometry.camera import PinholeCamera
+    from calib_app.retrieval.edge_scorer import EdgeScorer
+    from calib_app.retrieval.refine import edge_match_maps
+    from calib_app.retrieval.scorers import Frame
+
+    H, W = 1200, 1920
+    rng = np.random.default_rng(1)
+    img = (rng.random((H // 8, W // 8)) > 0.5).astype(np.uint8) * 255
+    img = cv2.resize(img, (W, H), interpolation=cv2.INTER_NEAREST)
+    image = np.repeat(img[..., None], 3, axis=2)
+    pts = rng.uniform([-20, -20, -2], [20, 20, 2], (5000, 3)).astype(np.float32)
+    cam = PinholeCamera(width=W, height=H, K=np.array([[1000.0, 0, W / 2], [0, 1000.0, H / 2], [0, 0, 1]]))
+    frame = Frame(image=image, points=pts, camera=cam, intensity=np.ones(len(pts), np.float32))
+    prepared = EdgeScorer().prepare(frame)
+    assert int((prepared.distance == 0).sum()) > 32767
+    maps = edge_match_maps(prepared)
+    assert maps.nearest.shape[1:] == (H, W, 2)
+    assert np.isfinite(maps.nearest).all()
