@@ -48,6 +48,7 @@ import numpy as np
 
 from calib_app.errors import InputError
 from calib_app.geometry.camera import PinholeCamera
+from calib_app.io.paths import check_output
 
 METHODS = ("learned", "edge", "distance", "auto")
 SEARCHES = ("fine", "wide")  # the stages alone, or the wide-basin edge search before the edge fine stage
@@ -849,22 +850,6 @@ def calibrate_moving(frame, T_init: np.ndarray | None = None, speeds: tuple[floa
 
 
 # ------------------------------------------------------------------------------------------------------------- job
-def check_output(path: str | Path, suffixes: tuple[str, ...], what: str) -> Path:
-    """An output path we may write: the right extension, not a folder, and a parent that is (or can be made) a
-    folder. Missing parent folders are created when writing."""
-    path = Path(path)
-    if path.suffix.lower() not in suffixes:
-        raise InputError(path, f"{what} must end in {' or '.join(suffixes)}")
-    if path.is_dir():
-        raise InputError(path, f"{what} is a folder; give a file name")
-    for parent in path.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise InputError(path, f"cannot create it: {parent} is not a folder")
-            break
-    return path
-
-
 def _save_trace(result: CalibrationResult, path: Path) -> Path:
     """The merged trace (.npz + .json); the JSON summary also gets the stage list (which iterations each ran)."""
     from calib_app.io.atomic import atomic_write_text
@@ -964,8 +949,8 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
     apply_restarts(result, repeat_cfg)
     paths: dict[str, Any] = {"out": str(out), "trace": None, "trace_json": None, **inputs.paths,
                              "checkpoint": None if ckpt is None else str(ckpt)}
-    if trace_path is not None:
-        paths["trace_json"] = str(_save_trace(result, trace_path))
+    if trace_path is not None:  # named in the YAML; written only once the YAML is on disk
+        paths["trace_json"] = str(trace_path.with_suffix(".json"))
         paths["trace"] = str(trace_path)
     provenance = make_provenance(
         {k: v for k, v in {**inputs.paths, "checkpoint": paths["checkpoint"]}.items() if v is not None},
@@ -978,6 +963,8 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
         trace=paths["trace"])
     write_calibration(out, Calibration(result.T_cam_lidar, inputs.camera, method=result.method, score=result.score,
                                        provenance=provenance))
+    if trace_path is not None:
+        _save_trace(result, trace_path)
     return result, paths
 
 

@@ -14,6 +14,7 @@ import sys
 
 from calib_app import __version__
 from calib_app.errors import InputError
+from calib_app.io.paths import os_error
 
 COMMANDS = ("demo", "serve", "calibrate", "overlay", "synth", "train", "eval", "bench")
 
@@ -45,6 +46,9 @@ def main(argv: list[str] | None = None) -> int:
         return int(args._run(args) or 0)
     except InputError as e:
         print(f"calib-app {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # the file system said no (permissions, a full disk, a folder where a file was expected)
+        print(f"calib-app {args.command}: error: {os_error(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"calib-app {args.command}: interrupted", file=sys.stderr)

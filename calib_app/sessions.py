@@ -5,6 +5,7 @@ Layout of ``<root>/NAME/``::
     session.json        inputs (absolute paths, or copies under inputs/), intrinsics, T_init / T_gt, method,
                         schedule, the runs, and the view state (run and iteration being viewed, the nudged
                         T_cam_lidar with its undo / redo stacks, what was accepted and saved)
+    session.json.bak    the session.json before the last save (a hard link, so keeping it costs no copy)
     history.jsonl       one JSON object a line for every nudge, undo, redo, reset, accept, save and run
                         (appended and fsync'ed; a torn last line from a killed process is skipped on read)
     traces/run_XXX.*    every run's trace (calib_app.retrieval.trace.Trace.save)
@@ -12,7 +13,9 @@ Layout of ``<root>/NAME/``::
     .lock               fcntl lock taken around every write, so two servers (or tabs) never interleave writes
     .serve.lock         held for the lifetime of a server that has the session open (``Session.claim``)
 
-``session.json`` is replaced atomically (calib_app.io.atomic). The root is, in order: the ``root`` argument, the
+``session.json`` is replaced atomically (calib_app.io.atomic). A session.json that is damaged (unreadable, not JSON, or
+failing the field-by-field check of ``calib_app.session_state``) is replaced on open by the last good copy or,
+failing that, rebuilt from history.jsonl; the damaged file is kept beside it and ``Session.notes`` says so. The root is, in order: the ``root`` argument, the
 ``CALIB_APP_SESSIONS`` environment variable, ``./sessions``. This module never imports viser.
 """
 
@@ -34,15 +37,15 @@ import numpy as np
 
 from calib_app.errors import InputError
 from calib_app.io.atomic import atomic_write_text
+from calib_app.io.paths import os_error
+from calib_app.session_state import FORMAT_VERSION, INPUT_KINDS, check_state, rebuild_state
 
 SESSIONS_ENV = "CALIB_APP_SESSIONS"
 SESSION_FILE = "session.json"
 HISTORY_FILE = "history.jsonl"
 CALIBRATION_FILE = "calibration.yaml"
-FORMAT_VERSION = 1
+LAST_GOOD_FILE = "session.json.bak"
 _NAME_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
-INPUT_KINDS = ("cloud", "image", "intrinsics", "init", "gt")
-
 
 
 class _FolderLock:
@@ -148,6 +151,7 @@ class Session:
         self.name = self.path.name
         self.state = state
         self._claim_fd: int | None = None
+        self.notes: list[str] = []   # what opening had to repair, for the user
         with _THREAD_LOCKS_GUARD:
             self._flock = _THREAD_LOCKS.setdefault(str(self.path.resolve()), _FolderLock())
 
@@ -168,13 +172,20 @@ class Session:
         path = sessions_root(root) / name
         files = {"cloud": cloud, "image": image, "intrinsics": intrinsics, "init": init, "gt": gt}
         for kind, f in files.items():
+            if f is not None and Path(f).is_dir():
+                raise InputError(f, f"is a folder, not a file (given as the {kind})")
             if f is not None and not Path(f).is_file():
                 raise InputError(f, f"no such file (given as the {kind})")
-        path.parent.mkdir(parents=True, exist_ok=True)
+        _make_root(path.parent)
         try:
             path.mkdir()
         except FileExistsError:
-            raise InputError(path, f"session {name!r} already exists; open it with --session {name}") from None
+            if (path / SESSION_FILE).is_file() or (path / HISTORY_FILE).is_file():
+                raise InputError(path, f"session {name!r} already exists; open it with --session {name}") from None
+            raise InputError(path, "this folder exists but holds no session (a creation that was interrupted?): "
+                                   "remove it or pick another name") from None
+        except OSError as e:
+            raise os_error(e, path) from None
         state = _default_state(name)
         for kind, f in files.items():
             if f is None:
@@ -196,23 +207,26 @@ class Session:
 
     @classmethod
     def open(cls, name: str, root: str | Path | None = None) -> "Session":
-        """Open ``<root>/name``; InputError when it does not exist or its session.json is unreadable."""
+        """Open ``<root>/name``; InputError when it does not exist. A damaged session.json is repaired (see the
+        module docstring); InputError only when neither the last good copy nor the history can rebuild it."""
         validate_session_name(name)
         path = sessions_root(root) / name
         file = path / SESSION_FILE
-        if not file.is_file():
+        if not file.is_file() and not (path / HISTORY_FILE).is_file():
             known = ", ".join(list_sessions(root)) or "none"
             raise InputError(path, f"no session {name!r} here (sessions: {known})")
+        notes: list[str] = []
         try:
-            state = json.loads(file.read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise InputError(file, f"unreadable session file ({e})") from None
-        if not isinstance(state, dict) or state.get("format") != FORMAT_VERSION:
-            found = state.get("format") if isinstance(state, dict) else None
-            raise InputError(file, f"not a calib_app session (format {found!r}, expected {FORMAT_VERSION})")
+            state = _read_state(file)
+        except InputError as damage:
+            state = _repair(path, name, damage, notes)
         merged = _default_state(name)
         merged.update(state)
-        return cls(path, merged)
+        session = cls(path, merged)
+        session.notes = notes
+        if notes:
+            session.save()
+        return session
 
     @classmethod
     def exists(cls, name: str, root: str | Path | None = None) -> bool:
@@ -268,7 +282,9 @@ class Session:
         """Write session.json atomically (temp file, fsync, rename) under the lock."""
         with self.lock():
             self.state["updated"] = now_iso()
-            return atomic_write_text(self.path / SESSION_FILE, json.dumps(self.state, indent=1) + "\n")
+            text = json.dumps(self.state, indent=1, allow_nan=False) + "\n"
+            _keep_last_good(self.path)
+            return atomic_write_text(self.path / SESSION_FILE, text)
 
     def update(self, **fields: Any) -> Path:
         """Set top-level state fields (matrices may be numpy arrays) and save."""
@@ -383,3 +399,71 @@ def _jsonable(v: Any) -> Any:
     if isinstance(v, (list, tuple)):
         return [_jsonable(x) for x in v]
     return v
+
+
+def _make_root(root: Path) -> None:
+    """Create the sessions root if needed; InputError naming it when it cannot hold sessions."""
+    if root.exists() and not root.is_dir():
+        raise InputError(root, "the sessions folder is a file, not a folder")
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise os_error(e, root, "cannot create the sessions folder") from None
+    if not os.access(root, os.W_OK | os.X_OK):
+        raise InputError(root, "the sessions folder is not writable")
+
+
+def _read_state(file: Path) -> dict[str, Any]:
+    try:
+        text = file.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(file, "missing") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(file, f"unreadable ({e})") from None
+    try:
+        state = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise InputError(file, f"not JSON ({e})") from None
+    return check_state(state, file)
+
+
+def _repair(path: Path, name: str, damage: InputError, notes: list[str]) -> dict[str, Any]:
+    """A state for a session whose session.json failed to read: the last good copy, else the history."""
+    file = path / SESSION_FILE
+    if file.exists():
+        kept = path / f"{SESSION_FILE}.damaged-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"
+        with contextlib.suppress(OSError):
+            os.replace(file, kept)
+        where = f"; the damaged file is kept as {kept.name}"
+    else:
+        where = ""
+    try:
+        state = _read_state(path / LAST_GOOD_FILE)
+        notes.append(f"{damage.problem}: restored the last good copy ({LAST_GOOD_FILE}){where}")
+        return state
+    except InputError:
+        pass
+    probe = Session(path, _default_state(name))
+    try:
+        state = rebuild_state(name, probe.history(), _default_state(name))
+    except ValueError as e:
+        raise InputError(file, f"{damage.problem}, and it cannot be rebuilt: {e}") from None
+    notes.append(f"{damage.problem}: rebuilt from {HISTORY_FILE} (the undo history starts afresh){where}")
+    return state
+
+
+def _keep_last_good(path: Path) -> None:
+    """Make session.json.bak the current session.json (a hard link; the file itself is replaced next)."""
+    current, bak = path / SESSION_FILE, path / LAST_GOOD_FILE
+    if not current.is_file():
+        return
+    tmp = path / f".{LAST_GOOD_FILE}.{os.getpid()}.{threading.get_ident()}"
+    try:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        os.link(current, tmp)
+        os.replace(tmp, bak)
+    except OSError:  # a file system without hard links: keep a copy instead
+        with contextlib.suppress(OSError):
+            shutil.copyfile(current, tmp)
+            os.replace(tmp, bak)

@@ -17,7 +17,7 @@ from typing import Any, Callable
 import numpy as np
 
 from calib_app.app import engine
-from calib_app.app.state import NUDGE_AXES, PoseEditor, delta_between
+from calib_app.app.state import NUDGE_AXES, ROTATION_STEPS_DEG, TRANSLATION_STEPS_M, PoseEditor, delta_between
 from calib_app.errors import InputError
 from calib_app.geometry.camera import PinholeCamera
 from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
@@ -108,15 +108,17 @@ class SessionController:
             T_start = engine.start_pose(scene)
         self.editor = PoseEditor(T_start, [np.asarray(T) for T in st.get("undo", [])],
                                  [np.asarray(T) for T in st.get("redo", [])])
-        self.rotation_step_deg = float(st["extra"].get("rotation_step_deg", 0.1))
-        self.translation_step_m = float(st["extra"].get("translation_step_m", 0.01))
+        self.notes: list[str] = list(session.notes)  # what opening had to repair or leave out, for the user
+        self.rotation_step_deg = self._stored_step("rotation_step_deg", 0.1, ROTATION_STEPS_DEG)
+        self.translation_step_m = self._stored_step("translation_step_m", 0.01, TRANSLATION_STEPS_M)
         self.method = st.get("method") or engine.default_method(scene.T_init is not None)
         self.schedule = st.get("schedule") or "fine"
-        self.run_id: str | None = st["view"].get("run")
+        self._own = (self.method, self.schedule)    # the session's own method / schedule: always allowed
+        self.unavailable: dict[str, str] = {}       # run id -> why its trace cannot be read
+        self.run_id: str | None = None
         self.trace: Any = None
         self.iteration = int(st["view"].get("iteration", 0))
-        if self.run_id is not None:
-            self._load_trace(self.run_id)
+        self._open_view(st["view"].get("run"))
         self.iteration = min(max(self.iteration, 0), self.n_iterations)
 
     @classmethod
@@ -142,7 +144,8 @@ class SessionController:
         return 0 if self.trace is None else engine.n_iterations(self.trace)
 
     def runs(self) -> list[str]:
-        return [r["id"] for r in self.session.state["runs"]]
+        """The session's runs that can be viewed (a run whose trace is missing or damaged is left out)."""
+        return [r["id"] for r in self.session.state["runs"] if r["id"] not in self.unavailable]
 
     def pose_at(self, k: int) -> np.ndarray:
         """T_cam_lidar after k iterations of the viewed run (k = 0: where it started)."""
@@ -208,6 +211,12 @@ class SessionController:
         return True
 
     def set_steps(self, rotation_step_deg: float | None = None, translation_step_m: float | None = None) -> None:
+        """New nudge step sizes: each one of the offered ROTATION_STEPS_DEG / TRANSLATION_STEPS_M (ValueError
+        otherwise, and nothing changes)."""
+        for value, steps, what in ((rotation_step_deg, ROTATION_STEPS_DEG, "rotation step (deg)"),
+                                   (translation_step_m, TRANSLATION_STEPS_M, "translation step (m)")):
+            if value is not None and float(value) not in steps:
+                raise ValueError(f"{what} must be one of {', '.join(f'{v:g}' for v in steps)}, got {value!r}")
         if rotation_step_deg is not None:
             self.rotation_step_deg = float(rotation_step_deg)
         if translation_step_m is not None:
@@ -216,7 +225,18 @@ class SessionController:
                                            translation_step_m=self.translation_step_m)
         self.session.save()
 
+    def allowed_methods(self) -> list[str]:
+        return list(dict.fromkeys([*engine.available_methods(), self._own[0]]))
+
+    def allowed_schedules(self) -> list[str]:
+        """The schedule names a run may use: the built-in ones and the session's own (which may be a schedule file
+        given on the command line when the session was made; never a path from the browser)."""
+        return list(dict.fromkeys([*engine.available_schedules(), self._own[1]]))
+
     def set_method(self, method: str | None = None, schedule: str | None = None) -> None:
+        """Make ``method`` / ``schedule`` the session's (each one of ``allowed_*``; ValueError otherwise and
+        nothing changes)."""
+        self.check_method(method, schedule)
         if method is not None:
             self.method = method
         if schedule is not None:
@@ -232,11 +252,46 @@ class SessionController:
         return k
 
     def select_run(self, run_id: str) -> None:
-        if self.session.run(run_id) is None:
-            raise ValueError(f"no run {run_id!r} in session {self.session.name!r}")
+        if run_id not in self.runs():
+            why = self.unavailable.get(run_id, "no such run")
+            raise ValueError(f"run {run_id!r} of session {self.session.name!r} cannot be viewed: {why}")
         self._load_trace(run_id)
         self.iteration = self.n_iterations
         self._save_view()
+
+    def check_method(self, method: str | None, schedule: str | None) -> None:
+        if method is not None and method not in self.allowed_methods():
+            raise ValueError(f"unknown method {method!r}; use one of {', '.join(self.allowed_methods())}")
+        if schedule is not None and schedule not in self.allowed_schedules():
+            raise ValueError(f"unknown schedule {str(schedule)[:40]!r}; use one of "
+                             f"{', '.join(engine.available_schedules())}")
+
+    def _stored_step(self, key: str, default: float, steps: tuple[float, ...]) -> float:
+        value = self.session.state["extra"].get(key, default)
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and float(value) in steps:
+            return float(value)
+        self.notes.append(f"the stored {key.replace('_', ' ')} {value!r} is not one of the offered steps; "
+                          f"using {default:g}")
+        return default
+
+    def _open_view(self, run_id: str | None) -> None:
+        """Check every run's trace (a missing or damaged one is marked unavailable, with a note) and load the
+        viewed one (else the latest that can be read)."""
+        for run in self.session.state["runs"]:
+            path = self.session.path / run["trace"]
+            if not path.is_file():
+                self.unavailable[run["id"]] = f"its trace {run['trace']} is missing"
+        if run_id is not None and run_id not in self.runs():
+            run_id = (self.runs() or [None])[-1]
+        while run_id is not None:
+            try:
+                self._load_trace(run_id)
+                break
+            except Exception as e:  # a truncated or foreign .npz: the session still opens
+                self.unavailable[run_id] = f"its trace cannot be read ({type(e).__name__}: {str(e)[:80]})"
+                run_id = (self.runs() or [None])[-1]
+        for rid, why in self.unavailable.items():
+            self.notes.append(f"{rid} is unavailable: {why}")
 
     def _load_trace(self, run_id: str) -> None:
         run = self.session.run(run_id)
@@ -254,6 +309,7 @@ class SessionController:
                       T_start: np.ndarray | None = None) -> tuple[Any, float]:
         """Run the retrieval (blocking; meant for a worker thread) from T_start (default: the initial guess, else
         the camera looking along the LiDAR's +x axis). Returns (trace, seconds). Touches no controller state."""
+        self.check_method(method, schedule)
         T0 = engine.start_pose(self.scene) if T_start is None else T_start
         t0 = time.perf_counter()
         trace = engine.run(method, schedule, self.scene, T0, progress=progress)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime as _dt
+import os
 import signal
 import threading
 from pathlib import Path
@@ -105,17 +106,20 @@ def check_deskew(ego_speed: str | float | None, sweep_hz: float = 10.0, spin: st
     return None if speed == 0.0 else {"ego_speed_mps": speed, "sweep_hz": sweep_hz, "clockwise": spin == "cw"}
 
 
-def start_app(session: Session, *, host: str = "127.0.0.1", port: int = 8080,
-              root: str | Path | None = None) -> Any:
-    """Claim the session (refused if another server has it), load it and start serving; returns the CalibApp."""
+def start_app(session: Session, *, host: str = "127.0.0.1", port: int = 8080, root: str | Path | None = None,
+              allow_origins: tuple[str, ...] = ()) -> Any:
+    """Claim the session (refused if another server has it), load it and start serving; returns the CalibApp.
+    InputError when the session folder is not writable (nothing could be saved) or the port is taken."""
     from calib_app.app.controller import SessionController
     from calib_app.app.server import CalibApp
 
     limit_blas_threads(1)
+    if not os.access(session.path, os.W_OK | os.X_OK):
+        raise InputError(session.path, "the session folder is not writable: nothing could be saved")
     session.claim()
     try:
         controller = SessionController.open(session)
-        return CalibApp(controller, host=host, port=port, sessions_root=root)
+        return CalibApp(controller, host=host, port=port, sessions_root=root, allow_origins=allow_origins)
     except BaseException:
         session.release()
         raise
@@ -126,8 +130,9 @@ def serve_forever(app: Any, what: str = "session") -> int:
     stop = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
     print(f"calib-app: serving {what} {app.ctl.session.name!r} at {app.url}  (Ctrl-C to stop)", flush=True)
-    if app.host not in ("127.0.0.1", "localhost", "::1"):
-        print(f"calib-app: listening on {app.host}: anyone who can reach this address can use the app", flush=True)
+    if app.access.token is not None:
+        print(f"calib-app: listening on {app.host}: open the URL above, token included; anyone who has it can use "
+              "the app", flush=True)
     try:
         while not stop.wait(0.5):
             pass

@@ -17,6 +17,9 @@ and auto stay in the Method menu. It prints the method and why. The scene is kep
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--port', type=int, default=8080, help='port to listen on (default 8080; 0 picks a free one)')
     p.add_argument('--host', default='127.0.0.1', help='address to listen on (default 127.0.0.1: this machine only)')
+    p.add_argument('--allow-origin', action='append', default=[], metavar='ORIGIN',
+                   help='another browser origin allowed to connect, e.g. http://localhost:9000 for an ssh tunnel '
+                        '(repeatable); without it only the address the server listens on is accepted')
     p.add_argument('--session', default='demo', help='session name (default demo)')
     p.add_argument('--seed', type=int, default=0, help='simulator seed of the scene (default 0)')
     p.add_argument('--small', action='store_true',
@@ -39,5 +42,6 @@ def run(args: argparse.Namespace) -> int:
                                   max_points=args.max_points, fresh=args.fresh)
     method = session.state["method"]
     print(f"calib-app demo: method {method} ({engine.default_method_reason(method, True)})", flush=True)
-    app = start_app(session, host=args.host, port=args.port, root=args.sessions_root)
+    app = start_app(session, host=args.host, port=args.port, root=args.sessions_root,
+                    allow_origins=tuple(args.allow_origin))
     return serve_forever(app, "demo session")

@@ -31,18 +31,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from calib_app.errors import InputError
     from calib_app.io.clouds import read_cloud
     from calib_app.io.extrinsics import read_extrinsic
     from calib_app.io.images import read_image, write_image
     from calib_app.io.intrinsics import check_image_matches, read_intrinsics
+    from calib_app.io.paths import check_output
     from calib_app.overlay import draw_overlay, project_cloud
 
-    out = Path(args.out)
-    if out.suffix.lower() not in ('.png', '.jpg', '.jpeg'):
-        raise InputError(out, 'output must be a .png or .jpg file')
+    out = check_output(args.out, ('.png', '.jpg', '.jpeg'), '--out')
     if args.radius < 0 or args.radius > 50:
         raise InputError(None, f'--radius must be 0..50, got {args.radius}')
     # Read and check every input before writing anything.

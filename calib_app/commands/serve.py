@@ -16,6 +16,9 @@ Sessions live under $CALIB_APP_SESSIONS (default ./sessions). The URL is printed
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--host', default='127.0.0.1', help='address to listen on (default 127.0.0.1: this machine only)')
+    p.add_argument('--allow-origin', action='append', default=[], metavar='ORIGIN',
+                   help='another browser origin allowed to connect, e.g. http://localhost:9000 for an ssh tunnel '
+                        '(repeatable); without it only the address the server listens on is accepted')
     p.add_argument('--port', type=int, default=8080, help='port (default 8080; 0 picks a free one)')
     p.add_argument('--session', help='session name ([A-Za-z0-9_-], up to 64): reopen it, or the name of a new one')
     p.add_argument('--cloud', help='point cloud: KITTI .bin, .pcd, .ply, .npy or .npz')
@@ -60,5 +63,6 @@ def run(args: argparse.Namespace) -> int:
                                             root=args.sessions_root, ego_speed=args.ego_speed,
                                             sweep_hz=10.0 if args.sweep_hz is None else args.sweep_hz,
                                             spin=args.spin or "cw")
-    app = start_app(session, host=args.host, port=args.port, root=args.sessions_root)
+    app = start_app(session, host=args.host, port=args.port, root=args.sessions_root,
+                    allow_origins=tuple(args.allow_origin))
     return serve_forever(app)

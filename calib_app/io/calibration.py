@@ -25,6 +25,7 @@ from calib_app.io.atomic import atomic_write_text
 from calib_app.io.extrinsics import rigid_or_error
 from calib_app.io.intrinsics import camera_info_from_mapping
 from calib_app.io.kitti import format_kitti_line
+from calib_app.io.paths import require_file
 
 FORMAT = "calib_app/calibration/v1"
 
@@ -165,8 +166,7 @@ def write_calibration(path: str | Path, calib: Calibration) -> Path:
 def read_calibration(path: str | Path) -> Calibration:
     """Read a calibration YAML written by write_calibration (T_cam_lidar and the camera block are required)."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "no such file")
+    require_file(path)
     try:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as e:

@@ -23,6 +23,7 @@ import numpy as np
 
 from calib_app.errors import InputError
 from calib_app.io.atomic import atomic_path, atomic_write_bytes
+from calib_app.io.paths import require_file
 
 CLOUD_SUFFIXES = (".bin", ".pcd", ".ply", ".npy", ".npz")
 log = logging.getLogger(__name__)
@@ -76,8 +77,7 @@ def read_cloud(path: str | Path) -> Cloud:
     if suffix not in CLOUD_SUFFIXES:
         raise InputError(path, f"unknown point-cloud extension {path.suffix or '(none)'!r}; "
                                f"expected one of {', '.join(CLOUD_SUFFIXES)}")
-    if not path.is_file():
-        raise InputError(path, "no such file")
+    require_file(path)
     ring = None
     if suffix == ".bin":
         points, intensity = _read_kitti_bin(path)

@@ -9,6 +9,7 @@ import numpy as np
 
 from calib_app.errors import InputError
 from calib_app.io.atomic import atomic_write_bytes
+from calib_app.io.paths import require_file
 
 log = logging.getLogger(__name__)
 
@@ -22,8 +23,7 @@ def read_image(path: str | Path) -> np.ndarray:
     import cv2
 
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "no such file")
+    require_file(path)
     data = np.fromfile(path, dtype=np.uint8)
     bgr = cv2.imdecode(data, cv2.IMREAD_COLOR | cv2.IMREAD_ANYDEPTH) if data.size else None  # 3 channels
     if bgr is None or bgr.size == 0:
