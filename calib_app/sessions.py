@@ -15,7 +15,8 @@ Layout of ``<root>/NAME/``::
 
 ``session.json`` is replaced atomically (calib_app.io.atomic). A session.json that is damaged (unreadable, not JSON, or
 failing the field-by-field check of ``calib_app.session_state``) is replaced on open by the last good copy or,
-failing that, rebuilt from history.jsonl; the damaged file is kept beside it and ``Session.notes`` says so. The root is, in order: the ``root`` argument, the
+failing that, rebuilt from history.jsonl; the damaged file is kept beside it and ``Session.notes`` says so.
+The root is, in order: the ``root`` argument, the
 ``CALIB_APP_SESSIONS`` environment variable, ``./sessions``. This module never imports viser.
 """
 

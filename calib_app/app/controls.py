@@ -74,7 +74,15 @@ class Press:
         return True
 
 
-Spec = Choice | Number | Toggle | Press
+@dataclass(frozen=True)
+class ShowOnly:
+    """A handle with a value that only the server sets (a progress bar)."""
+
+    def check(self, value: Any) -> Any:
+        raise Rejected("is set by the server only")
+
+
+Spec = Choice | Number | Toggle | Press | ShowOnly
 
 
 def fixed(*options: str) -> Callable[[], tuple[str, ...]]:

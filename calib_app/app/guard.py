@@ -136,11 +136,14 @@ class Access:
 
     def problem(self, request: Any) -> str | None:
         """Why this request (a websockets ``Request``) is refused, or None when it may go on."""
-        host_header = request.headers.get("Host", "")
+        hosts, origins = request.headers.get_all("Host"), request.headers.get_all("Origin")
+        if len(hosts) != 1 or len(origins) > 1:
+            return "expected one Host header and at most one Origin header"
+        host_header = hosts[0]
         name, port = _split_host(host_header)
         if not name or not self._host_ok(name, port):
             return f"host {host_header!r} is not the address this server listens on"
-        origin = request.headers.get("Origin")
+        origin = origins[0] if origins else None
         if origin is not None and not self._origin_ok(origin, host_header):
             return f"origin {origin!r} is not allowed (start calib-app with --allow-origin {origin} to allow it)"
         if not self._token_ok(request):

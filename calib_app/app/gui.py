@@ -14,7 +14,7 @@ from typing import Any
 import viser
 
 from calib_app.app import engine, render
-from calib_app.app.controls import Choice, Controls, Number, Press, Toggle
+from calib_app.app.controls import Choice, Controls, Number, Press, ShowOnly, Toggle
 from calib_app.app.state import NUDGE_AXES, ROTATION_STEPS_DEG, TRANSLATION_STEPS_M
 from calib_app.sessions import list_sessions
 
@@ -113,7 +113,7 @@ def _run_panel(g: Gui, ctl: Any) -> None:
             schedules = [ctl.schedule, *schedules]
         g.dd_schedule = g.dropdown("Schedule", schedules, initial_value=ctl.schedule)
         g.btn_run = g.button("Run", icon=viser.Icon.PLAYER_PLAY)
-        g.progress = g.gui.add_progress_bar(0.0, animated=False)
+        g.progress = g.controls.add(g.gui.add_progress_bar(0.0, animated=False), ShowOnly())
         g.md_run = g.gui.add_markdown("")
 
 

@@ -196,7 +196,8 @@ class Views:
             if self._edge_cache is None or self._edge_cache[0] is not sc:
                 self._edge_cache = (sc, *engine.edge_maps(sc, img))
             _, img_edges, lidar_edge_pts = self._edge_cache
-            out = render.edge_view(img_edges, img, lidar_edge_pts, cam, T, radius=max(int(self.g.sl_psize.value) - 1, 0))
+            radius = max(int(self.g.sl_psize.value) - 1, 0)
+            out = render.edge_view(img_edges, img, lidar_edge_pts, cam, T, radius=radius)
         else:
             colour = self.g.dd_ov_colour.value
             if colour == "intensity" and sc.intensity is None:

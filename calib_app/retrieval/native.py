@@ -8,6 +8,10 @@ engine uses the torch path, which gives the same hits and sums (tested in tests/
 
 The library is built once per source version into ``$CALIB_APP_CACHE`` (default ``~/.cache/calib_app``) under a name
 holding the source's hash, written to a temporary name and renamed, so concurrent first uses cannot load half a file.
+Loading a library runs its code, so the cache is trusted only when it is private: the folder is made 0700, and a
+cached library is loaded only when the folder and the file belong to this user, neither is writable by group or
+others, and the file's SHA-256 matches the ``.sha256`` written beside it at build time. Otherwise it is rebuilt (in
+a fresh private temporary folder when the cache folder itself is not trusted), with a logged note.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import logging
 import os
 import shlex
 import shutil
+import stat
 import subprocess
 import tempfile
 import threading
@@ -43,12 +48,60 @@ def enabled() -> bool:
     return os.environ.get("CALIB_APP_NATIVE", "1").strip().lower() not in ("0", "false", "no", "off")
 
 
+def _file_sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def untrusted(path: Path, is_dir: bool = False) -> str | None:
+    """Why ``path`` (a cache folder or file) must not be trusted, or None: it must be a real folder / file (no
+    symlink), owned by this user and not writable by group or others."""
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return "missing"
+    if (stat.S_ISDIR(st.st_mode) if is_dir else stat.S_ISREG(st.st_mode)) is False:
+        return "not a " + ("folder" if is_dir else "regular file")
+    if st.st_uid != os.geteuid():
+        return f"owned by uid {st.st_uid}, not by this user ({os.geteuid()})"
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        return f"writable by group or others (mode {stat.S_IMODE(st.st_mode):o})"
+    return None
+
+
+def private_dir(path: Path) -> Path:
+    """``path`` made (0700) if missing; RuntimeError when it exists but is not this user's private folder."""
+    try:
+        path.mkdir(mode=0o700, parents=True)
+    except FileExistsError:
+        pass
+    why = untrusted(path, is_dir=True)
+    if why is not None:
+        raise RuntimeError(f"the kernel cache {path} is {why}")
+    return path
+
+
+def cached_library(target: Path) -> Path | None:
+    """``target`` when it may be loaded (trusted folder and file, content hash as recorded), else None."""
+    digest = target.with_suffix(".sha256")
+    for p in (target, digest):
+        why = untrusted(p)
+        if why is not None:
+            if why != "missing":
+                log.warning("refusing the cached kernel %s: %s", p, why)
+            return None
+    if digest.read_text().strip() != _file_sha256(target):
+        log.warning("refusing the cached kernel %s: its content does not match %s", target, digest.name)
+        return None
+    return target
+
+
 def _build(target: Path) -> None:
+    """Compile into ``target`` (its folder private), then write its SHA-256 beside it."""
     cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     if not cc:
         raise RuntimeError("no C compiler (cc) on PATH")
     compiler = shlex.split(cc)  # $CC may carry a wrapper or flags ("ccache gcc")
-    target.parent.mkdir(parents=True, exist_ok=True)
+    private_dir(target.parent)
     fd, tmp = tempfile.mkstemp(prefix=target.name + ".", suffix=".tmp", dir=target.parent)
     os.close(fd)
     try:
@@ -56,10 +109,34 @@ def _build(target: Path) -> None:
         if r.returncode != 0:
             first = ((r.stderr or r.stdout).strip().splitlines() or ["no output"])[0]
             raise RuntimeError(f"{cc} failed: {first}")
+        os.chmod(tmp, 0o700)
+        digest = _file_sha256(Path(tmp))
         os.replace(tmp, target)
+        fd, tmp = tempfile.mkstemp(prefix=target.name + ".", suffix=".tmp", dir=target.parent)
+        with os.fdopen(fd, "w") as f:
+            f.write(digest + "\n")
+        os.replace(tmp, target.with_suffix(".sha256"))
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+
+
+def _trusted_build(target: Path) -> Path:
+    """A library for ``target``'s source and flags that may be loaded: the cached one, else a fresh build (in a
+    private temporary folder when the cache folder is not trusted)."""
+    try:
+        private_dir(target.parent)
+    except (RuntimeError, OSError) as e:
+        log.warning("%s; building the kernel in a private temporary folder instead", e)
+        target = Path(tempfile.mkdtemp(prefix="calib_app-kernel-")) / target.name
+    found = cached_library(target)
+    if found is not None:
+        return found
+    _build(target)
+    found = cached_library(target)
+    if found is None:
+        raise RuntimeError(f"the kernel just built at {target} did not pass its own checks")
+    return found
 
 
 def library() -> ctypes.CDLL | None:
@@ -73,9 +150,7 @@ def library() -> ctypes.CDLL | None:
         target = cache_dir() / f"project_scatter-{digest}.so"  # a new source or flags: a new file
         lib = None
         try:
-            if not target.is_file():
-                _build(target)
-            lib = ctypes.CDLL(str(target))
+            lib = ctypes.CDLL(str(_trusted_build(target)))
             fn = lib.project_scatter_mean
             p, i64, f32 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_float
             fn.argtypes = [p, p, p, p, i64, p, i64, f32, f32, f32, f32, i64, i64, f32, p, i64, i64, i64, p,
