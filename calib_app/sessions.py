@@ -283,7 +283,7 @@ class Session:
         """Write session.json atomically (temp file, fsync, rename) under the lock."""
         with self.lock():
             self.state["updated"] = now_iso()
-            text = json.dumps(self.state, indent=1, allow_nan=False) + "\n"
+            text = json.dumps(self.state, indent=1) + "\n"
             _keep_last_good(self.path)
             return atomic_write_text(self.path / SESSION_FILE, text)
 
@@ -462,9 +462,13 @@ def _keep_last_good(path: Path) -> None:
     try:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
-        os.link(current, tmp)
-        os.replace(tmp, bak)
-    except OSError:  # a file system without hard links: keep a copy instead
-        with contextlib.suppress(OSError):
+        try:
+            os.link(current, tmp)
+        except OSError:  # a file system without hard links: keep a copy instead
             shutil.copyfile(current, tmp)
-            os.replace(tmp, bak)
+        os.replace(tmp, bak)
+    except OSError:
+        pass  # the last good copy is a spare: failing to keep it must not fail the save
+    finally:
+        with contextlib.suppress(OSError):
+            tmp.unlink()

@@ -88,7 +88,8 @@ def test_open_missing_and_corrupt(tmp_path: Path, inputs: dict[str, Path]) -> No
         Session.open("ghost", root=tmp_path)
     s = make(tmp_path, inputs)
     (s.path / "session.json").write_text("{not json")
-    with pytest.raises(InputError, match="unreadable"):
+    (s.path / "history.jsonl").unlink()  # nothing to rebuild it from (tests/test_sessions_repair.py: with it)
+    with pytest.raises(InputError, match="not JSON.*cannot be rebuilt"):
         Session.open("s1", root=tmp_path / "sessions")
 
 

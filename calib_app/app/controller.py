@@ -272,6 +272,7 @@ class SessionController:
             return float(value)
         self.notes.append(f"the stored {key.replace('_', ' ')} {value!r} is not one of the offered steps; "
                           f"using {default:g}")
+        self.session.state["extra"][key] = default
         return default
 
     def _open_view(self, run_id: str | None) -> None:
