@@ -139,6 +139,12 @@ def _trusted_build(target: Path) -> Path:
     return found
 
 
+def library_path() -> Path:
+    """Where the library for this source and these flags is cached (a new source or flags: a new file)."""
+    digest = hashlib.sha256(SOURCE.read_bytes() + " ".join(FLAGS).encode()).hexdigest()[:16]
+    return cache_dir() / f"project_scatter-{digest}.so"
+
+
 def library() -> ctypes.CDLL | None:
     """The loaded kernel, building it if needed; None (and one logged note) when it cannot be built."""
     if not enabled():
@@ -146,8 +152,7 @@ def library() -> ctypes.CDLL | None:
     with _lock:
         if "lib" in _state:
             return _state["lib"]  # type: ignore[return-value]
-        digest = hashlib.sha256(SOURCE.read_bytes() + " ".join(FLAGS).encode()).hexdigest()[:16]
-        target = cache_dir() / f"project_scatter-{digest}.so"  # a new source or flags: a new file
+        target = library_path()
         lib = None
         try:
             lib = ctypes.CDLL(str(_trusted_build(target)))

@@ -32,3 +32,24 @@ def test_error_on_new_file_creates_nothing(tmp_path):
         with atomic_path(tmp_path / "new.yaml"):
             raise ValueError
     assert list(tmp_path.iterdir()) == []
+
+
+def test_overwrite_keeps_the_mode(tmp_path):
+    import os
+
+    p = tmp_path / "secret.yaml"
+    p.write_text("old")
+    p.chmod(0o600)
+    atomic_write_text(p, "new")
+    assert p.read_text() == "new" and os.stat(p).st_mode & 0o777 == 0o600
+
+
+def test_a_symlink_has_its_target_replaced(tmp_path):
+    target = tmp_path / "real" / "calib.yaml"
+    target.parent.mkdir()
+    target.write_text("old")
+    link = tmp_path / "calib.yaml"
+    link.symlink_to(target)
+    atomic_write_text(link, "new")
+    assert link.is_symlink() and target.read_text() == "new" and link.read_text() == "new"
+    assert not [p for p in target.parent.iterdir() if p.name.startswith(".")]
