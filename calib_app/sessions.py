@@ -158,20 +158,20 @@ class Session:
 
     # ---------------------------------------------------------------------------------------- create / open
     @classmethod
-    def create(cls, name: str, *, cloud: str | Path, image: str | Path, intrinsics: str | Path,
-               init: str | Path | None = None, gt: str | Path | None = None, camera: Any = None,
-               T_init: np.ndarray | None = None, T_gt: np.ndarray | None = None, method: str = "edge",
-               schedule: str = "fine", copy_inputs: bool = False, root: str | Path | None = None,
-               extra: dict[str, Any] | None = None) -> "Session":
+    def create(cls, name: str, *, camera: Any = None, T_init: np.ndarray | None = None,
+               T_gt: np.ndarray | None = None, method: str = "edge", schedule: str = "fine", copy_inputs: bool = False,
+               root: str | Path | None = None, extra: dict[str, Any] | None = None,
+               **inputs: str | Path | None) -> "Session":
         """Make ``<root>/name`` for these input files (checked to exist). Raises InputError if it already exists.
 
+        ``inputs``: ``cloud``, ``image`` and ``intrinsics`` (required), ``init`` and ``gt`` (optional) file paths.
         ``camera`` (a PinholeCamera) and the 4x4 ``T_init`` / ``T_gt`` are stored in session.json, so a reopened
         session does not depend on re-parsing; the files are recorded (absolute, or copied into inputs/ when
         ``copy_inputs``) so the user can see where everything came from.
         """
         validate_session_name(name)
         path = sessions_root(root) / name
-        files = {"cloud": cloud, "image": image, "intrinsics": intrinsics, "init": init, "gt": gt}
+        files = _input_files(inputs)
         for kind, f in files.items():
             if f is not None and Path(f).is_dir():
                 raise InputError(f, f"is a folder, not a file (given as the {kind})")
@@ -400,6 +400,15 @@ def _jsonable(v: Any) -> Any:
     if isinstance(v, (list, tuple)):
         return [_jsonable(x) for x in v]
     return v
+
+
+def _input_files(inputs: dict[str, Any]) -> dict[str, Any]:
+    """The input files by kind (INPUT_KINDS order); TypeError for an unknown or a missing required kind."""
+    unknown = set(inputs) - set(INPUT_KINDS)
+    missing = [k for k in ("cloud", "image", "intrinsics") if inputs.get(k) is None]
+    if unknown or missing:
+        raise TypeError(f"Session.create: unknown inputs {sorted(unknown)} or missing {missing}")
+    return {kind: inputs.get(kind) for kind in INPUT_KINDS}
 
 
 def _make_root(root: Path) -> None:

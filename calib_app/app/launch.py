@@ -43,11 +43,10 @@ def limit_blas_threads(n: int = 1) -> bool:
 from calib_app.sessions import Session, validate_session_name
 
 
-def create_session_from_files(name: str | None, *, cloud: str | Path, image: str | Path, intrinsics: str | Path,
-                              init: str | Path | None = None, gt: str | Path | None = None,
-                              method: str | None = None, schedule: str | None = None, copy_inputs: bool = False,
-                              root: str | Path | None = None, ego_speed: str | float | None = None,
-                              sweep_hz: float = 10.0, spin: str = "cw") -> Session:
+def create_session_from_files(name: str | None, *, method: str | None = None, schedule: str | None = None,
+                              copy_inputs: bool = False, root: str | Path | None = None,
+                              ego_speed: str | float | None = None, sweep_hz: float = 10.0, spin: str = "cw",
+                              **inputs: str | Path | None) -> Session:
     """Read and check every input (InputError naming the bad file), then create the session.
 
     name defaults to ``session_YYYYmmdd_HHMMSS``; schedule defaults to ``fine`` with an initial guess and to the
@@ -55,7 +54,8 @@ def create_session_from_files(name: str | None, *, cloud: str | Path, image: str
     guess, else ``learned`` when the shipped checkpoint is there, else ``edge``. ``ego_speed`` (m/s, the rig's
     forward speed when the scan was taken; None or 0: standing still) makes the session de-skew the cloud for it
     (``retrieval.deskew``, a ``sweep_hz`` LiDAR spinning ``spin`` cw / ccw seen from above), as ``calibrate
-    --ego-speed``; the app needs the one known speed (calibrate's ``auto`` tries several per run).
+    --ego-speed``; the app needs the one known speed (calibrate's ``auto`` tries several per run). ``inputs``:
+    ``cloud``, ``image``, ``intrinsics`` and optionally ``init`` / ``gt`` files, as ``Session.create``.
     """
     from calib_app.app import engine
     from calib_app.io.clouds import read_cloud
@@ -67,6 +67,8 @@ def create_session_from_files(name: str | None, *, cloud: str | Path, image: str
     validate_session_name(name)
     if Session.exists(name, root):
         raise InputError(None, f"session {name!r} already exists: open it with --session {name} alone")
+    cloud, image, intrinsics = inputs["cloud"], inputs["image"], inputs["intrinsics"]
+    init, gt = inputs.get("init"), inputs.get("gt")
     read_cloud(cloud)
     img = read_image(image)
     camera = read_intrinsics(intrinsics, image_size=(img.shape[1], img.shape[0]))
@@ -81,8 +83,7 @@ def create_session_from_files(name: str | None, *, cloud: str | Path, image: str
     if method not in engine.available_methods():
         raise InputError(None, f"--method {method!r} is not available here; use one of "
                                f"{', '.join(engine.available_methods())}")
-    return Session.create(name, cloud=cloud, image=image, intrinsics=intrinsics, init=init, gt=gt, camera=camera,
-                          T_init=T_init, T_gt=T_gt, method=method,
+    return Session.create(name, **inputs, camera=camera, T_init=T_init, T_gt=T_gt, method=method,
                           schedule=schedule, copy_inputs=copy_inputs, root=root,
                           extra=None if motion is None else {"deskew": motion})
 
