@@ -28,10 +28,11 @@ from torch import nn
 
 from calib_app.geometry.camera import PinholeCamera
 from calib_app.geometry.se3 import make_T, rot_y
-from calib_app.retrieval import native
-from calib_app.retrieval.cost_volume import CostVolumeConfig
+from calib_app.mafree import native
+from calib_app.mafree.cost_volume import CostVolumeConfig
+from calib_app.mafree.scorers import CostVolumeScorer, FixedFeatures
+from calib_app.retrieval.frames import Frame
 from calib_app.retrieval.schedule import Level, Schedule, paper_schedule
-from calib_app.retrieval.scorers import CostVolumeScorer, FixedFeatures, Frame
 from calib_app.retrieval.solver import retrieve
 
 # KITTI-like: LiDAR x forward, y left, z up -> camera x right, y down, z forward; camera 0.27 m behind, 0.08 m below.
@@ -43,7 +44,7 @@ def shipped_similarity(in_channels: int) -> nn.Module:
     """F_s of the shipped checkpoint, for ``calib-app bench --model calib_app.bench:shipped_similarity``."""
     from calib_app.calibrate import SHIPPED_CHECKPOINT
     from calib_app.errors import InputError
-    from calib_app.model import load_model
+    from calib_app.mafree.model import load_model
 
     if not SHIPPED_CHECKPOINT.is_file():
         raise InputError(SHIPPED_CHECKPOINT, "no shipped checkpoint")

@@ -11,10 +11,10 @@ Stages (``plan_stages``), each one ``calib_app.retrieval.retrieve`` run with one
 
 Without an initial guess the search starts from ``T_CAM_LIDAR_AXES``: the camera looking along the LiDAR's +x axis
 with LiDAR z up (camera y down) and both at the same place; the paper schedule then searches the full circle of yaw
-and +-10 m on the ground plane, as MaFreeI2P does. "+ refine": when ``calib_app.retrieval.refine`` exists (its
+and +-10 m on the ground plane, as MaFreeI2P does. "+ refine": when ``calib_app.edges.refine`` exists (its
 ``refine_point_to_line``: robust point-to-line LM on LiDAR outlines vs image edges), it follows an edge fine stage
 (the training-free method is grid + LM: the edge scorer's own schedule leaves translation to it). The edge stage's
-default schedule is ``calib_app.retrieval.edge_scorer.fine_schedule()`` when that module
+default schedule is ``calib_app.edges.scorer.fine_schedule()`` when that module
 offers one (the scorer's own coarse-to-fine plan), else the engine's ``fine``.
 
 Inputs per scorer (one Frame each, all in the LiDAR frame so that every stage searches T_cam_lidar directly):
@@ -88,7 +88,7 @@ class CalibrationInputs:
     paths: dict[str, str]
 
     def frame(self):
-        from calib_app.retrieval.scorers import Frame
+        from calib_app.retrieval.frames import Frame
 
         return Frame(points=self.cloud.points, image=self.image, camera=self.camera, intensity=self.cloud.intensity,
                      ring=self.cloud.ring)
@@ -132,7 +132,7 @@ def default_checkpoint() -> Path | None:
 def load_learned_model(path: str | Path) -> LearnedModel:
     """Load a checkpoint (torch.load weights_only=True); InputError when it is missing or unreadable."""
     from calib_app.data.protocol import ProtocolConfig, protocol_config
-    from calib_app.model.mafree import load_model, read_checkpoint
+    from calib_app.mafree.model.mafree import load_model, read_checkpoint
 
     path = Path(path)
     ckpt = read_checkpoint(path)  # InputError for missing / foreign / non-weights_only files
@@ -189,19 +189,12 @@ def plan_stages(method: str, has_init: bool, has_model: bool, schedule: Any = No
 
 
 def default_fine_schedule(scorer: str):
-    """The fine stage's schedule for ``scorer``: ``calib_app.retrieval.<scorer>_scorer.fine_schedule()`` when that
-    module offers one, else the engine's ``fine``."""
-    import importlib
-    import importlib.util
-
+    """The fine stage's schedule for ``scorer``: the edge method's own plan (``edges.scorer.fine_schedule()``) for
+    ``edge``, else the engine's ``fine``."""
+    from calib_app.edges.scorer import fine_schedule as edge_fine_schedule
     from calib_app.retrieval.schedule import load_schedule
 
-    name = f"calib_app.retrieval.{scorer}_scorer"
-    if importlib.util.find_spec(name) is not None:
-        own = getattr(importlib.import_module(name), "fine_schedule", None)
-        if callable(own):
-            return load_schedule(own())
-    return load_schedule("fine")
+    return load_schedule(edge_fine_schedule() if scorer == "edge" else "fine")
 
 
 # ----------------------------------------------------------------------------------------------------- scorer views
@@ -225,7 +218,7 @@ def learned_frame(frame, data, seed: int = 0):
     scan voxelised (``data.voxel_size``) and sampled to ``data.num_points`` with a generator seeded by ``seed``.
     Points stay in the LiDAR frame."""
     from calib_app.data.protocol import resize_crop, sample_fixed, voxel_downsample
-    from calib_app.retrieval.scorers import Frame
+    from calib_app.retrieval.frames import Frame
 
     img, cam = undistorted_image(frame.image, frame.camera)
     ch, cw = data.crop
@@ -268,8 +261,9 @@ def make_scorer(name: str, model: LearnedModel | None, T_start: np.ndarray, cost
                 features: dict | None = None, level: bool = False):
     """A scorer for one stage. ``features`` (precomputed F2d/F3d/y2d/y3d) skips the network (used by ablations);
     ``level``: the network reads the start-frame points levelled (``PointsInStartFrame``; fine stages)."""
-    from calib_app.retrieval.scorers import FixedFeatures, build_scorer
-    from calib_app.retrieval.cost_volume import CostVolumeConfig
+    from calib_app.mafree.cost_volume import CostVolumeConfig
+    from calib_app.mafree.scorers import FixedFeatures
+    from calib_app.retrieval.scorers import build_scorer
 
     if name not in FEATURE_SCORERS:
         return build_scorer(name)
@@ -315,7 +309,7 @@ class CalibrationResult:
     T_gt: np.ndarray | None = None
     found_score: float = float("nan")
     refine: dict | None = None
-    wide: dict | None = None  # the wide-basin search's summary (search="wide"), see calib_app.retrieval.wide
+    wide: dict | None = None  # the wide-basin search's summary (search="wide"), see calib_app.edges.wide
     T_guard: np.ndarray | None = None  # the guard's reference pose (None = T_start)
     guard_note: str = ""  # why the reference was kept, when the scores were not the reason
     ego_speed_mps: float | list = 0.0  # the forward speed the cloud was de-skewed for (retrieval.deskew); per frame
@@ -477,21 +471,16 @@ def _flat(trace) -> bool:
     return True
 
 
-def _refine_function() -> Callable | None:
-    """``refine_point_to_line(scorer, prepared, T) -> result with .T_cam_lidar`` from calib_app.retrieval.refine,
-    when that module exists (the training-free scorer's continuous stage)."""
-    import importlib
-    import importlib.util
+def _refine_function() -> Callable:
+    """``refine_point_to_line(scorer, prepared, T) -> result with .T_cam_lidar``: the edge method's continuous stage."""
+    from calib_app.edges.refine import refine_point_to_line
 
-    if importlib.util.find_spec("calib_app.retrieval.refine") is None:
-        return None
-    mod = importlib.import_module("calib_app.retrieval.refine")
-    return getattr(mod, "refine_point_to_line", None)
+    return refine_point_to_line
 
 
 def _is_edge_scorer(scorer) -> bool:
-    from calib_app.retrieval.edge_scorer import EdgeScorer
-    from calib_app.retrieval.multi_frame import MultiFrameEdgeScorer
+    from calib_app.edges.multi_frame import MultiFrameEdgeScorer
+    from calib_app.edges.scorer import EdgeScorer
 
     return isinstance(scorer, (EdgeScorer, MultiFrameEdgeScorer))
 
@@ -519,12 +508,12 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     learned / distance scorers; schedule: see ``plan_stages``; n_iterations: run only the first levels of every
     stage's schedule; net_frame: the network's view (default ``learned_frame(frame, model.data, seed)``; eval passes
     the protocol's item); search: ``fine`` (the stages alone) or ``wide`` (the edge scorer's wide-basin search,
-    calib_app.retrieval.wide, just before the edge fine stage: around T_init for a rough guess, or around the
+    calib_app.edges.wide, just before the edge fine stage: around T_init for a rough guess, or around the
     global stage's result for ``auto`` without one; see ``check_search``; None = ``default_search``);
     wide_config: its WideConfig (default: ``wide.after_global_config()`` after a global stage, else ``WideConfig()``);
     cost_volume: CostVolumeConfig for the feature scorers (the ablation switches);
     features: precomputed network outputs for ``net_frame`` (skips the network); progress(done, total) per iteration;
-    refine: use calib_app.retrieval.refine after an edge fine stage when it exists; global_search: plan as
+    refine: use calib_app.edges.refine after an edge fine stage when it exists; global_search: plan as
     without an initial guess but start at T_init (eval's ``paper`` protocol), default ``T_init is None``;
     hypotheses: paths a global stage follows from its first iteration (1 = the seed's single path; fine stages
     always follow one). start_hypothesis: for ``auto`` without T_init and with the wide search, also run the edge
@@ -533,11 +522,12 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
     turned 180 deg about the camera's own y axis and keep the better (``keep_better_heading``).
     tail_restarts: a global stage's result becomes the mean of its end and this many reruns of its last levels
     (calib_app.retrieval.tail_consensus; 0 = off), those from index tail_from_level on (None: TailConfig's default),
-    spread over tail_views image phase views of a feature scorer (calib_app.retrieval.phase_views; 1 = the image alone).
+    spread over tail_views image phase views of a feature scorer (calib_app.mafree.phase_views; 1 = the image alone).
     Raises CalibrationFailed when every stage's scores were flat.
     """
+    from calib_app.edges.multi_frame import edge_scorer_for
     from calib_app.geometry.metrics import rre_geodesic_deg
-    from calib_app.retrieval.multi_frame import MultiFrame, edge_scorer_for
+    from calib_app.retrieval.frames import MultiFrame
     from calib_app.retrieval.solver import iterations_run, retrieve
 
     if (T_init is None and start_hypothesis and method == "auto" and not isinstance(frame, MultiFrame)
@@ -584,7 +574,7 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
         check_several_frames(stages, method)
     wide_cfg = None
     if search == "wide":
-        from calib_app.retrieval.wide import WideConfig, after_global_config
+        from calib_app.edges.wide import WideConfig, after_global_config
 
         wide_cfg = wide_config or (after_global_config() if global_search else WideConfig())
     n_wide = 0 if wide_cfg is None else wide_cfg.trans_counts ** 3 + wide_cfg.top_k
@@ -606,7 +596,7 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
             T_guard = T
         if wide_cfg is not None and stage.scorer == "edge" and stage.role == "fine":
             # the wide-basin search from T (the start, or the global stage's result), then this stage from its result
-            from calib_app.retrieval.wide import wide_search
+            from calib_app.edges.wide import wide_search
 
             t0 = time.perf_counter()
             edge = edge_scorer_for(frame)
@@ -633,7 +623,7 @@ def calibrate_frame(frame, T_init: np.ndarray | None = None, method: str = "auto
             scorer = (edge_scorer_for(frame) if isinstance(frame, MultiFrame)
                       else make_scorer(stage.scorer, model, T, cost_volume, features, level=stage.role == "fine"))
             if stage_tail is not None and stage_tail.views > 1 and stage.scorer in FEATURE_SCORERS and features is None:
-                from calib_app.retrieval.phase_views import PhaseViewScorer, phase_offsets
+                from calib_app.mafree.phase_views import PhaseViewScorer, phase_offsets
 
                 scorer = PhaseViewScorer(scorer, phase_offsets(stage_tail.views, model.model.cfg.feature_stride))
             prepared = scorer.prepare(view)
@@ -721,7 +711,7 @@ def keep_best_restart(result: CalibrationResult, rep) -> None:
     """After ``repeatability.repeatability`` on result (its ``edge_state``): keep the best-rated of the result and
     the restarts' ends (``best_of_restarts``) that passes the run's own guard (``start_guard``); records ``kept``
     and ``self_scores`` in ``result.repeatability``. A run that kept its start (reverted) stays as it is."""
-    from calib_app.retrieval.repeatability import best_of_restarts
+    from calib_app.edges.repeatability import best_of_restarts
 
     if result.reverted or result.edge_state is None or not result.stages:
         return
@@ -744,7 +734,7 @@ def apply_restarts(result: CalibrationResult, config=None):
     (``keep_best_restart``). Sets ``result.repeatability``, ``result.note`` and ``timings["repeatability_s"]``.
     config: a RepeatabilityConfig (default: 8 restarts). Returns the Repeatability, or None (no edge stage, or 0
     restarts)."""
-    from calib_app.retrieval.repeatability import RepeatabilityConfig, repeatability
+    from calib_app.edges.repeatability import RepeatabilityConfig, repeatability
 
     config = RepeatabilityConfig() if config is None else config
     if not config.restarts or result.edge_state is None:
@@ -762,8 +752,8 @@ def _pick_by_edge(frame, results: tuple[CalibrationResult, CalibrationResult]) -
     """Which of two results of one frame the edge scorer rates best (``deskew.pick_by_edge_score``: the fraction of
     each pose's outline weight on image edges, each anchored at itself), and both scores; reuses an edge stage's
     prepared frame when one ran."""
-    from calib_app.retrieval.deskew import pick_by_edge_score
-    from calib_app.retrieval.multi_frame import edge_scorer_for
+    from calib_app.edges.multi_frame import edge_scorer_for
+    from calib_app.edges.pick import pick_by_edge_score
 
     state = results[1].edge_state or results[0].edge_state
     scorer, prepared = state if state is not None else (edge_scorer_for(frame), None)
@@ -821,13 +811,14 @@ def keep_better_heading(frame, found: CalibrationResult, turned: CalibrationResu
 def calibrate_moving(frame, T_init: np.ndarray | None = None, speeds: tuple[float, ...] = (0.0,),
                      sweep_hz: float = 10.0, clockwise: bool = True, progress: Progress | None = None,
                      **kwargs) -> CalibrationResult:
-    """``calibrate_frame`` on the cloud de-skewed for a rig moving forward (calib_app.retrieval.deskew).
+    """``calibrate_frame`` on the cloud de-skewed for a rig moving forward (calib_app.io.deskew).
 
     speeds: the settings to try, each a forward speed in m/s for every frame or a tuple with one per frame
     (``deskew.parse_frame_speeds``); one setting runs once, several run once each and the result whose outlines the
     edge scorer rates best (``deskew.pick_by_edge_score``) is kept. kwargs go to ``calibrate_frame``."""
-    from calib_app.retrieval.deskew import deskewed_frames, pick_by_edge_score
-    from calib_app.retrieval.multi_frame import edge_scorer_for
+    from calib_app.edges.multi_frame import edge_scorer_for
+    from calib_app.edges.pick import pick_by_edge_score
+    from calib_app.retrieval.frames import deskewed_frames
 
     speeds = tuple(tuple(float(x) for x in v) if isinstance(v, tuple) else float(v) for v in speeds) or (0.0,)
     views = [deskewed_frames(frame, v, sweep_hz, clockwise) for v in speeds]
@@ -890,7 +881,7 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
     """The whole ``calib-app calibrate`` job. Every input is read and checked before anything is written.
 
     cloud / image: one path each, or equally long lists: several frames of one rig (same camera, one extrinsic),
-    calibrated together by the edge scorer (calib_app.retrieval.multi_frame).
+    calibrated together by the edge scorer (calib_app.edges.multi_frame).
 
     search: fine, wide or None (``default_search``), hypotheses, tail_restarts, tail_from_level: of a global stage (see
     ``calibrate_frame``); ego_speed: None / 0 (a static rig), a forward speed in m/s, one per frame comma-separated
@@ -901,9 +892,9 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
 
     Returns (result, paths) where paths = {out, trace, trace_json, inputs...}. Raises InputError (bad input,
     nothing written) or CalibrationFailed (nothing written)."""
+    from calib_app.edges.repeatability import RepeatabilityConfig
     from calib_app.io.calibration import Calibration, make_provenance, write_calibration
-    from calib_app.retrieval.deskew import check_sweep_hz, parse_frame_speeds
-    from calib_app.retrieval.repeatability import RepeatabilityConfig
+    from calib_app.io.deskew import check_sweep_hz, parse_frame_speeds
     from calib_app.retrieval.schedule import load_schedule
 
     out = check_output(out, (".yaml", ".yml"), "--out")
@@ -934,7 +925,7 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
     frames_in = [load_inputs(c, i, intrinsics, init) for c, i in zip(clouds, images)]
     inputs = frames_in[0]
     if len(frames_in) > 1:
-        from calib_app.retrieval.multi_frame import MultiFrame
+        from calib_app.retrieval.frames import MultiFrame
 
         for i, f in zip(images, frames_in):
             if (f.camera.width, f.camera.height) != (inputs.camera.width, inputs.camera.height):

@@ -95,7 +95,7 @@ def _item_frame(item: dict):
     """The protocol's item as an engine Frame with its points back in the LiDAR frame."""
     from calib_app.geometry.camera import PinholeCamera
     from calib_app.geometry.se3 import apply, invert
-    from calib_app.retrieval.scorers import Frame
+    from calib_app.retrieval.frames import Frame
 
     T_cloud_lidar = item["T_cloud_lidar"].numpy()
     img = (item["image"].permute(1, 2, 0).numpy() * 255.0).round().astype(np.uint8)  # (h, w, 3)
@@ -106,7 +106,7 @@ def _item_frame(item: dict):
 
 def _raw_frame(dataset, i: int):
     from calib_app.geometry.camera import PinholeCamera
-    from calib_app.retrieval.scorers import Frame
+    from calib_app.retrieval.frames import Frame
 
     points, intensity, image, K, _ = dataset.index.load(i)
     return Frame(points=points, image=image, camera=PinholeCamera(image.shape[1], image.shape[0], K),
@@ -138,11 +138,23 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
     """
     from tqdm import tqdm
 
-    from calib_app.calibrate import (FEATURE_SCORERS, GLOBAL_HYPOTHESES, GLOBAL_TAIL_RESTARTS, GLOBAL_TAIL_VIEWS,
-                                     METHODS, CalibrationFailed, apply_restarts, calibrate_frame, check_hypotheses,
-                                     check_search, check_tail_restarts, load_learned_model, plan_stages,
-                                     resolve_checkpoint)
-    from calib_app.retrieval.repeatability import RepeatabilityConfig
+    from calib_app.calibrate import (
+        FEATURE_SCORERS,
+        GLOBAL_HYPOTHESES,
+        GLOBAL_TAIL_RESTARTS,
+        GLOBAL_TAIL_VIEWS,
+        METHODS,
+        CalibrationFailed,
+        apply_restarts,
+        calibrate_frame,
+        check_hypotheses,
+        check_search,
+        check_tail_restarts,
+        load_learned_model,
+        plan_stages,
+        resolve_checkpoint,
+    )
+    from calib_app.edges.repeatability import RepeatabilityConfig
 
     hypotheses = check_hypotheses(GLOBAL_HYPOTHESES if hypotheses is None else hypotheses)
     tail_restarts = GLOBAL_TAIL_RESTARTS if tail_restarts is None else int(tail_restarts)
@@ -152,13 +164,13 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
         repeat_cfg = RepeatabilityConfig(restarts=restarts)
     except ValueError as e:
         raise InputError(None, f"--restarts: {e}") from None
+    from calib_app.calibrate import PointsInStartFrame
     from calib_app.data.protocol import PROTOCOL_SIZES, PROTOCOLS, PairDataset, protocol_config
     from calib_app.geometry.metrics import per_axis_errors, rre_euler_sum_deg, rre_geodesic_deg, rte_m
     from calib_app.geometry.se3 import invert
-    from calib_app.retrieval.cost_volume import CostVolumeConfig
+    from calib_app.mafree.cost_volume import CostVolumeConfig
+    from calib_app.mafree.scorers import run_backbone
     from calib_app.retrieval.schedule import load_schedule
-    from calib_app.retrieval.scorers import run_backbone
-    from calib_app.calibrate import PointsInStartFrame
 
     root = check_data(data)
     if method not in METHODS:

@@ -94,7 +94,7 @@ def firing_order(frame: EvalFrame, keep_ring: bool = True) -> EvalFrame:
     """The frame's scan stored as ROS drivers store it: column by column in azimuth (every laser at each firing),
     with the ring of each point (their ``ring`` field) or without. KITTI's .bin is ring by ring, which is what lets
     the edge scorer read the rings from the order; this measures what a ring field is worth when it cannot."""
-    from calib_app.retrieval.lidar_edges import rings_for
+    from calib_app.io.rings import rings_for
 
     rings = rings_for(frame.points, frame.ring)
     az = np.degrees(np.arctan2(frame.points[:, 1], frame.points[:, 0]))
@@ -108,7 +108,7 @@ def every_kth_ring(frame: EvalFrame, k: int) -> EvalFrame:
     """The frame's scan with every k-th laser ring kept (rings numbered by elevation), each point's ring carried:
     a sparser LiDAR on the same scene (KITTI's HDL-64E with k = 2 is a 32-beam scan about 0.8 deg apart, k = 4 a
     16-beam one about 1.7 deg apart, near a VLP-16's 2 deg), to see what the beam count costs the edge method."""
-    from calib_app.retrieval.lidar_edges import rings_for
+    from calib_app.io.rings import rings_for
 
     if k < 1:
         raise ValueError(f"k must be >= 1, got {k}")
@@ -143,29 +143,29 @@ def evaluate(frames: list[EvalFrame], n_perturbations: int = 10, seed: int = 0, 
 
     schedule: None (the edge scorer's fine_schedule), a Schedule, or a name / YAML path for load_schedule;
     refine: add the point-to-line LM stage; progress(done, total) after every run; speeds: forward ego speeds (m/s)
-    to de-skew the cloud for (calib_app.retrieval.deskew); with several, each run keeps the best-scoring one, as
-    ``calibrate --ego-speed auto`` does; search: ``wide`` runs the wide-basin search (calib_app.retrieval.wide)
+    to de-skew the cloud for (calib_app.io.deskew); with several, each run keeps the best-scoring one, as
+    ``calibrate --ego-speed auto`` does; search: ``wide`` runs the wide-basin search (calib_app.edges.wide)
     before the edge plan, as ``calibrate --search wide`` does (wide_config: its WideConfig, default the default);
     joint: frames with the same true extrinsic are calibrated together (retrieval.multi_frame, as ``calibrate``
     with several --cloud/--image), one row per group, named "a+b"; a group's perturbations are its first frame's.
-    restarts: with N >= 2, each run's edge plan is restarted from N nearby starts (calib_app.retrieval.repeatability)
+    restarts: with N >= 2, each run's edge plan is restarted from N nearby starts (calib_app.edges.repeatability)
     and, as ``calibrate --restarts N`` does, the best-rated of the result and the restarts' ends that passes the
     guard against the start is kept; the row gets the restarts' per-axis spread; ``format_spread`` tabulates it.
     """
-    from calib_app.retrieval.wide import WideConfig, wide_search
+    from calib_app.edges.wide import WideConfig, wide_search
 
     if search not in ("fine", "wide"):
         raise ValueError(f"search must be fine or wide, got {search!r}")
-    from calib_app.retrieval.deskew import deskewed_frame, pick_by_edge_score
-    from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
-    from calib_app.retrieval.edge_scorer import EdgeScorer, EdgeScorerConfig, fine_schedule
     from calib_app.calibrate import start_guard
-    from calib_app.retrieval.refine import RefineConfig, retrieve_and_refine
-    from calib_app.retrieval.repeatability import RepeatabilityConfig, best_of_restarts, repeatability
+    from calib_app.edges.multi_frame import MultiFrameEdgeScorer
+    from calib_app.edges.pick import pick_by_edge_score
+    from calib_app.edges.refine import RefineConfig, retrieve_and_refine
+    from calib_app.edges.repeatability import RepeatabilityConfig, best_of_restarts, repeatability
+    from calib_app.edges.scorer import EdgeScorer, EdgeScorerConfig, fine_schedule
+    from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
+    from calib_app.retrieval.frames import Frame, MultiFrame, deskewed_frame, map_frames
     from calib_app.retrieval.sampling import offsets_to_T
     from calib_app.retrieval.schedule import load_schedule
-    from calib_app.retrieval.multi_frame import MultiFrame, MultiFrameEdgeScorer, map_frames
-    from calib_app.retrieval.scorers import Frame
 
     if n_perturbations < 1:
         raise ValueError(f"n_perturbations must be >= 1, got {n_perturbations}")
@@ -329,7 +329,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="keep every K-th laser ring of each scan (a sparser LiDAR on the same scene; default 1 = all)")
     p.add_argument("--restarts", type=int, default=0, metavar="N",
                    help="also restart the refinement N times near each result and tabulate the per-axis spread "
-                        "against the error (calib_app.retrieval.repeatability; default 0 = off)")
+                        "against the error (calib_app.edges.repeatability; default 0 = off)")
     p.add_argument("--json", help="write the report (per-frame table and every run) as JSON here")
     return p
 
@@ -344,7 +344,7 @@ def main(argv: list[str] | None = None) -> int:
             raise InputError(None, f"--perturbations must be >= 1, got {args.perturbations}")
         if args.restarts < 0 or args.restarts == 1:
             raise InputError(None, f"--restarts must be 0 (off) or >= 2, got {args.restarts}")
-        from calib_app.retrieval.deskew import parse_speeds
+        from calib_app.io.deskew import parse_speeds
 
         try:
             speeds = parse_speeds(args.ego_speed)

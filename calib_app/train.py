@@ -34,8 +34,8 @@ from calib_app.config import Config
 from calib_app.data.protocol import PairDataset, ProtocolConfig, protocol_config
 from calib_app.errors import InputError
 from calib_app.io.atomic import atomic_path
-from calib_app.model.losses import circle_loss, expected_distance, focal_losses, similarity_ce
-from calib_app.model.mafree import CHECKPOINT_FORMAT, MODEL_PRESETS, MaFreeI2P, ModelConfig, read_checkpoint
+from calib_app.mafree.model.losses import circle_loss, expected_distance, focal_losses, similarity_ce
+from calib_app.mafree.model.mafree import CHECKPOINT_FORMAT, MODEL_PRESETS, MaFreeI2P, ModelConfig, read_checkpoint
 
 
 @dataclass(frozen=True)
@@ -264,7 +264,7 @@ def stage2_losses(model: MaFreeI2P, fs: torch.nn.Module, batch: dict, cfg: Train
     ``cfg.fs_stage1_weight`` x the stage-1 losses of the same forward pass is added. BatchNorm runs on its stored
     statistics either way (eval mode)."""
     from calib_app.geometry.camera import PinholeCamera
-    from calib_app.retrieval.cost_volume import PoseCostVolume
+    from calib_app.mafree.cost_volume import PoseCostVolume
 
     e2e = cfg.fs_train_backbone
     model.eval()
@@ -568,7 +568,7 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, resume: 
 # ------------------------------------------------------------------------------------------- retrieval with a model
 def scorer_from_model(model: MaFreeI2P, **kwargs):
     """The engine's learned scorer (``CostVolumeScorer``) over a MaFreeI2P: its ``features`` and its F_s."""
-    from calib_app.retrieval.scorers import CostVolumeScorer
+    from calib_app.mafree.scorers import CostVolumeScorer
 
     model.eval()
     return CostVolumeScorer(model.features, model.similarity, **kwargs)
@@ -576,7 +576,7 @@ def scorer_from_model(model: MaFreeI2P, **kwargs):
 
 def scorer_from_checkpoint(path: str | Path, device: str = "cpu", **kwargs):
     """``CostVolumeScorer`` from a checkpoint written by ``calib-app train`` (kwargs go to CostVolumeScorer)."""
-    from calib_app.model.mafree import load_model
+    from calib_app.mafree.model.mafree import load_model
 
     return scorer_from_model(load_model(path, device), **kwargs)
 
@@ -584,7 +584,7 @@ def scorer_from_checkpoint(path: str | Path, device: str = "cpu", **kwargs):
 def sample_frame(sample: dict):
     """A protocol item -> the engine's Frame (the cloud in its own frame, the cropped image and its camera)."""
     from calib_app.geometry.camera import PinholeCamera
-    from calib_app.retrieval.scorers import Frame
+    from calib_app.retrieval.frames import Frame
 
     img = (sample["image"].permute(1, 2, 0).numpy() * 255.0).round().astype(np.uint8)  # (h, w, 3)
     cam = PinholeCamera(img.shape[1], img.shape[0], sample["K"].numpy())

@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from kitti_data import KITTI_FRAME_IDS, KITTI_OBJECT, REPO, SHARED_DATA, KittiFrame, kitti_frame_paths  # noqa: F401
 
 
@@ -65,7 +64,7 @@ def checkpoint(tmp_path_factory) -> Path:
     """A randomly initialised small MaFreeI2P saved the way ``calib-app train`` saves it."""
     import torch
 
-    from calib_app.model.mafree import build_model
+    from calib_app.mafree.model.mafree import build_model
     from calib_app.train import save_checkpoint, train_preset
 
     torch.manual_seed(0)

@@ -6,7 +6,7 @@ import torch
 
 from calib_app.bench import BenchSimilarity, conv_flops, format_report, run_bench, synthetic_scan
 from calib_app.cli import main
-from calib_app.retrieval import native
+from calib_app.mafree import native
 
 
 def test_bench_similarity_has_10_convs_and_factored_hooks_match_forward():
@@ -61,9 +61,9 @@ def test_bench_with_the_correlation_channel(tmp_path):
 
 def test_factored_and_materialised_scores_agree_with_the_correlation_channel():
     from calib_app.bench import T_CAM_LIDAR_BENCH, _frame_and_features, bench_camera
+    from calib_app.mafree.scorers import CostVolumeScorer
     from calib_app.retrieval.sampling import sample_candidates
     from calib_app.retrieval.schedule import paper_schedule
-    from calib_app.retrieval.scorers import CostVolumeScorer
 
     frame, feats = _frame_and_features(3000, 4, 0, bench_camera(128, 40))
     sim = BenchSimilarity(2 * 4 + 3, correlation=True)

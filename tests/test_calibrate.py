@@ -19,9 +19,17 @@ import numpy as np
 import pytest
 import torch
 
-from calib_app.calibrate import (T_CAM_LIDAR_AXES, PointsInStartFrame, default_fine_schedule, default_search,
-                                 learned_frame, plan_stages, undistorted_image)
+from calib_app.calibrate import (
+    T_CAM_LIDAR_AXES,
+    PointsInStartFrame,
+    default_fine_schedule,
+    default_search,
+    learned_frame,
+    plan_stages,
+    undistorted_image,
+)
 from calib_app.cli import main
+from calib_app.edges import scorer as _registers_edge  # noqa: F401  the real "edge" first, so that the
 from calib_app.errors import InputError
 from calib_app.geometry.camera import PinholeCamera
 from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
@@ -29,10 +37,9 @@ from calib_app.geometry.se3 import T_from_xyz_rpy, apply, invert, make_T, rot_z
 from calib_app.io.calibration import read_calibration
 from calib_app.io.clouds import Cloud, write_cloud
 from calib_app.io.images import write_image
-from calib_app.retrieval import edge_scorer as _registers_edge  # noqa: F401  the real "edge" first, so that the
-from calib_app.retrieval import scorers as scorer_registry     # stand-ins patched over it below are not replaced
-from calib_app.retrieval.trace import Trace
+from calib_app.retrieval import scorers as scorer_registry  # stand-ins patched over it below are not replaced
 from calib_app.retrieval.tail_consensus import end_spread, mean_pose
+from calib_app.retrieval.trace import Trace
 
 YAW = np.radians(100.0)  # the synthetic LiDAR is mounted turned by 100 deg about its z axis
 
@@ -129,14 +136,12 @@ def test_plans_follow_the_method_table():
     assert [s.schedule.name for s in plan_stages("edge", True, False, "paper")] == ["paper"]
 
 
-def test_the_fine_stage_takes_the_scorers_own_schedule_when_it_has_one(monkeypatch):
-    import calib_app.retrieval.edge_scorer as edge_scorer
+def test_the_fine_stage_takes_the_edge_methods_own_schedule():
+    from calib_app.edges.scorer import fine_schedule
 
-    monkeypatch.setattr(edge_scorer, "fine_schedule", lambda: "paper", raising=False)
-    assert default_fine_schedule("edge").name == "paper"
-    monkeypatch.delattr(edge_scorer, "fine_schedule")
-    assert default_fine_schedule("edge").name == "fine"
-    assert default_fine_schedule("learned").name == "fine"  # no calib_app.retrieval.learned_scorer module
+    assert default_fine_schedule("edge").name == fine_schedule().name == "edge-fine"
+    assert default_fine_schedule("edge").n_iterations == fine_schedule().n_iterations
+    assert default_fine_schedule("learned").name == "fine"  # the engine's 6-DoF fine schedule
     with pytest.raises(InputError, match="unknown --method 'magic'"):
         plan_stages("magic", True, True)
     with pytest.raises(InputError, match="needs a model checkpoint"):
@@ -151,7 +156,7 @@ def test_global_start_looks_along_lidar_x_with_z_up():
 # ------------------------------------------------------------------------------------------------- network's view
 def test_learned_frame_matches_the_protocol_sizes_and_undistorts():
     from calib_app.data.protocol import protocol_config
-    from calib_app.retrieval.scorers import Frame
+    from calib_app.retrieval.frames import Frame
 
     rng = np.random.default_rng(0)
     K = np.array([[500.0, 0, 511.5], [0, 500.0, 159.5], [0, 0, 1]])
@@ -376,7 +381,7 @@ def test_auto_with_init_runs_the_real_edge_scorer_and_refinement(synth, tmp_path
     assert main(_argv(synth, out, "--json")) == 0
     cap = capsys.readouterr()
     res = json.loads(cap.out)
-    has_refine = importlib.util.find_spec("calib_app.retrieval.refine") is not None
+    has_refine = importlib.util.find_spec("calib_app.edges.refine") is not None
     assert res["method"] == ("mafreei2p-edge+refine" if has_refine else "mafreei2p-edge")
     assert (res["refine"] is not None) == has_refine
     assert res["score"] >= res["start_score"] and res["stages"][0]["scorer"] == "edge"
@@ -416,7 +421,7 @@ def test_a_firing_order_pcd_with_its_ring_field_calibrates_as_the_bin(synth, tmp
     """The frame's scan as a ROS driver writes it (column by column, a ring field): --method edge reads the rings
     from the field and ends where the ring-by-ring .bin does."""
     from calib_app.io.clouds import read_cloud
-    from calib_app.retrieval.lidar_edges import rings_from_scan_order
+    from calib_app.io.rings import rings_from_scan_order
 
     c = read_cloud(synth["cloud"])
     rings = rings_from_scan_order(c.points)
@@ -431,7 +436,7 @@ def test_a_firing_order_pcd_with_its_ring_field_calibrates_as_the_bin(synth, tmp
 
 
 def test_an_unordered_cloud_without_rings_gets_a_note(synth, tmp_path, capsys, monkeypatch):
-    import calib_app.retrieval.lidar_edges as le
+    import calib_app.io.rings as le
     from calib_app.io.clouds import read_cloud
 
     monkeypatch.setattr(le, "_noted", set())
@@ -586,7 +591,7 @@ def test_keep_best_restart_takes_a_better_end_only_when_the_guard_allows(synth, 
     import dataclasses
 
     import calib_app.calibrate as cal
-    from calib_app.retrieval.repeatability import RepeatabilityConfig, repeatability
+    from calib_app.edges.repeatability import RepeatabilityConfig, repeatability
     from calib_app.retrieval.sampling import offsets_to_T
 
     inputs = cal.load_inputs(synth["cloud"], synth["image"], synth["intrinsics"], synth["init"])
@@ -649,8 +654,8 @@ def test_perturbation_study_runs_calibrate_with_its_restarts_and_rejects_missing
 def test_several_frames_take_one_ego_speed_each(synth, tmp_path, capsys, monkeypatch):
     """--ego-speed 0,6 with two frames: the first frame's cloud as read, the second de-skewed for 6 m/s."""
     import calib_app.calibrate as cal
-    from calib_app.retrieval.deskew import deskew
-    from calib_app.retrieval.multi_frame import MultiFrame
+    from calib_app.io.deskew import deskew
+    from calib_app.retrieval.frames import MultiFrame
 
     seen, real = [], cal.calibrate_frame
     monkeypatch.setattr(cal, "calibrate_frame", lambda frame, *a, **k: seen.append(frame) or real(frame, *a, **k))

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from kitti_data import KITTI_FRAME_IDS, kitti_frame_paths, write_raw_calib
 
 from calib_app.cli import main
 from calib_app.geometry.camera import PinholeCamera
@@ -15,7 +16,6 @@ from calib_app.io.images import read_image
 from calib_app.io.intrinsics import read_intrinsics
 from calib_app.io.kitti import read_kitti_calib
 from calib_app.overlay import draw_overlay, point_colors, project_cloud
-from kitti_data import KITTI_FRAME_IDS, kitti_frame_paths, write_raw_calib
 
 K = np.array([[500.0, 0.0, 319.5], [0.0, 500.0, 239.5], [0.0, 0.0, 1.0]])
 CAM = PinholeCamera(640, 480, K)

@@ -7,13 +7,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent / "retrieval"))
+sys.path.insert(0, str(Path(__file__).resolve().parent / "edges"))
 from edge_toy import toy_frame  # noqa: E402
 
 from calib_app.geometry.se3 import is_rigid  # noqa: E402
-from calib_app.targetless_eval import (EvalFrame, camera_axis_errors, evaluate, every_kth_ring,  # noqa: E402
-                                       firing_order, format_spread, format_table, kitti_object_frames, main,
-                                       perturbations)
+from calib_app.targetless_eval import (  # noqa: E402
+    EvalFrame,
+    camera_axis_errors,
+    evaluate,
+    every_kth_ring,
+    firing_order,
+    format_spread,
+    format_table,
+    kitti_object_frames,
+    main,
+    perturbations,
+)
 
 
 def test_perturbations_are_seeded_and_bounded():
@@ -63,7 +72,7 @@ def test_restarts_add_each_runs_spread_and_a_table_of_it():
 
 
 def test_firing_order_with_its_rings_runs_as_the_scan_order():
-    from calib_app.retrieval.lidar_edges import rings_from_scan_order
+    from calib_app.io.rings import rings_from_scan_order
 
     frame, T = toy_frame()
     ef = EvalFrame("toy", frame.points, frame.intensity, frame.image, frame.camera, T)
@@ -75,7 +84,7 @@ def test_firing_order_with_its_rings_runs_as_the_scan_order():
 
 
 def test_every_kth_ring_keeps_those_rings_and_numbers_them_on():
-    from calib_app.retrieval.lidar_edges import rings_for
+    from calib_app.io.rings import rings_for
 
     frame, T = toy_frame()
     ef = EvalFrame("toy", frame.points, frame.intensity, frame.image, frame.camera, T)
@@ -94,7 +103,7 @@ def test_every_kth_ring_keeps_those_rings_and_numbers_them_on():
 
 
 def test_wide_search_runs_from_rough_starts():
-    from calib_app.retrieval.wide import WideConfig
+    from calib_app.edges.wide import WideConfig
 
     frame, T = toy_frame()
     ef = EvalFrame("toy", frame.points, frame.intensity, frame.image, frame.camera, T)

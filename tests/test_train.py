@@ -5,12 +5,22 @@ import pytest
 import torch
 
 from calib_app.cli import main
-from calib_app.errors import InputError
 from calib_app.data import make_dataset, protocol_config
 from calib_app.data.kitti import write_toy_dataset
-from calib_app.model import MaFreeI2P, ModelConfig, load_model
-from calib_app.train import (TrainConfig, average_checkpoints, collate, export_checkpoint, load_init,
-                             save_checkpoint, stage1_losses, stage2_candidates, stage2_losses, train)
+from calib_app.errors import InputError
+from calib_app.mafree.model import MaFreeI2P, ModelConfig, load_model
+from calib_app.train import (
+    TrainConfig,
+    average_checkpoints,
+    collate,
+    export_checkpoint,
+    load_init,
+    save_checkpoint,
+    stage1_losses,
+    stage2_candidates,
+    stage2_losses,
+    train,
+)
 
 TINY = ModelConfig(feat_dim=8, image_channels=(8, 8, 16, 16), point_channels=(8, 16, 16), knn=8, attn_dim=16,
                    attn_heads=2, attn_layers=1)
@@ -247,7 +257,7 @@ def test_init_into_the_correlation_input_keeps_the_scorer(toy, tmp_path):
     """A checkpoint without F_s's correlation input loaded into a config with it: every weight is kept, the new
     input channel starts at zero weight, so the new F_s scores every unit exactly as the old one did."""
     from calib_app.geometry.camera import PinholeCamera
-    from calib_app.retrieval.cost_volume import PoseCostVolume
+    from calib_app.mafree.cost_volume import PoseCostVolume
     from calib_app.train import save_checkpoint
 
     cfg = tiny_cfg()

@@ -60,7 +60,7 @@ def load_scene(session: Session) -> SceneData:
     check_image_matches(camera, image, inputs["image"], inputs.get("intrinsics", "session.json"))
     points, motion = cloud.points, session_deskew(session)
     if motion is not None:  # every view of the cloud (drawing, runs, live score, checks) is the de-skewed one
-        from calib_app.retrieval.deskew import deskew
+        from calib_app.io.deskew import deskew
 
         points = deskew(points, motion["ego_speed_mps"], motion["sweep_hz"], motion["clockwise"])
     return SceneData(points, cloud.intensity, image, camera, session.matrix("T_init"), session.matrix("T_gt"),

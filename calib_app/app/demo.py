@@ -39,10 +39,10 @@ def create_demo_session(name: str = "demo", root: str | Path | None = None, *, s
     method: defaults to ``engine.default_method(has_init=True)`` (``edge``: the demo always has an initial guess).
     """
     from calib_app.app import engine
+    from calib_app.io.atomic import atomic_write_text
     from calib_app.io.calibration import Calibration, calibration_to_dict, make_provenance, write_calibration
     from calib_app.io.clouds import Cloud, write_cloud
     from calib_app.io.images import write_image
-    from calib_app.io.atomic import atomic_write_text
     from calib_app.synth.generate import make_demo_frame
     from calib_app.synth.sensors import resolve_camera
 

@@ -95,7 +95,7 @@ def learned_model() -> Any:
 
 
 def make_frame(scene: Any) -> Any:
-    from calib_app.retrieval.scorers import Frame
+    from calib_app.retrieval.frames import Frame
 
     return Frame(points=scene.points, image=scene.image, camera=scene.camera, intensity=scene.intensity,
                  ring=getattr(scene, "ring", None))
@@ -149,8 +149,8 @@ def run(method: str, schedule: str, scene: Any, T_init: np.ndarray,
 def check_repeatability(scene: Any, T_cam_lidar: np.ndarray) -> Any:
     """The edge plan restarted near T_cam_lidar (4, 4) on a SceneData, as ``calib-app calibrate`` does after its
     edge stage (``--restarts 8``): a ``repeatability.Repeatability``. Blocking (a worker thread)."""
-    from calib_app.retrieval.edge_scorer import EdgeScorer
-    from calib_app.retrieval.repeatability import repeatability
+    from calib_app.edges.repeatability import repeatability
+    from calib_app.edges.scorer import EdgeScorer
 
     scorer = EdgeScorer()
     return repeatability(scorer, scorer.prepare(make_frame(scene)), np.asarray(T_cam_lidar, dtype=np.float64))
@@ -324,7 +324,7 @@ def heatmap_images(trace: Any, i: int, pair: str = AXIS_PAIRS[0]) -> dict[str, n
 # -------------------------------------------------------------------------------------------------- edge view
 def edge_maps(scene: Any, display_image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(image edges (h, w) bool of the display-size image, LiDAR depth-edge points (E, 3)) for the edge view."""
-    from calib_app.retrieval.image_edges import detect_image_edges
-    from calib_app.retrieval.lidar_edges import detect_depth_edges
+    from calib_app.edges.image_edges import detect_image_edges
+    from calib_app.edges.lidar_edges import detect_depth_edges
 
     return detect_image_edges(display_image), detect_depth_edges(scene.points).points

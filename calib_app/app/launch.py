@@ -89,7 +89,7 @@ def create_session_from_files(name: str | None, *, cloud: str | Path, image: str
 def check_deskew(ego_speed: str | float | None, sweep_hz: float = 10.0, spin: str = "cw") -> dict | None:
     """A session's de-skew settings (``controller.session_deskew``) or None for a static rig; InputError naming
     the option for anything but one finite speed, a positive sweep rate and cw / ccw."""
-    from calib_app.retrieval.deskew import check_sweep_hz, parse_speeds
+    from calib_app.io.deskew import check_sweep_hz, parse_speeds
 
     if ego_speed is None:
         return None

@@ -19,9 +19,9 @@ import numpy as np
 import yaml
 
 from calib_app.errors import InputError
-from calib_app.io.text import read_text_file
 from calib_app.geometry.se3 import invert, orthonormalize
 from calib_app.io.kitti import is_kitti_calib_text, kitti_raw_kind, read_kitti_calib, read_kitti_raw
+from calib_app.io.text import read_text_file
 
 RIGID_TOL = 1e-4  # a rotation printed with 5 significant digits is orthonormal to ~1e-5
 

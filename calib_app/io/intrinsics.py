@@ -22,10 +22,17 @@ import numpy as np
 import yaml
 
 from calib_app.errors import InputError
-from calib_app.io.text import read_text_file
 from calib_app.geometry.camera import PinholeCamera
-from calib_app.io.kitti import (RAW_CAM_TO_CAM, RAW_VELO_TO_CAM, is_kitti_calib_text, kitti_raw_kind,
-                                read_kitti_calib, read_kitti_raw, raw_unrectified_size)
+from calib_app.io.kitti import (
+    RAW_CAM_TO_CAM,
+    RAW_VELO_TO_CAM,
+    is_kitti_calib_text,
+    kitti_raw_kind,
+    raw_unrectified_size,
+    read_kitti_calib,
+    read_kitti_raw,
+)
+from calib_app.io.text import read_text_file
 
 MODEL_ALIASES = {"": "none", "none": "none", "plumb_bob": "plumb_bob", "radtan": "plumb_bob",
                  "radial-tangential": "plumb_bob", "equidistant": "equidistant", "fisheye": "equidistant",

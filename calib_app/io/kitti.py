@@ -25,10 +25,10 @@ from pathlib import Path
 import numpy as np
 
 from calib_app.errors import InputError
-from calib_app.io.text import read_text_file
 from calib_app.geometry.camera import PinholeCamera
 from calib_app.geometry.se3 import rigidity_error
 from calib_app.io.atomic import atomic_write_text
+from calib_app.io.text import read_text_file
 
 P_KEYS = ("P0", "P1", "P2", "P3")
 RAW_CAM_TO_CAM = "calib_cam_to_cam.txt"

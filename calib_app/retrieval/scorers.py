@@ -7,87 +7,21 @@
 step) which iteration is being scored. Scorers may set ``last_timings`` (a dict of seconds: project_s, scatter_s,
 score_s) after each ``score`` call; the solver copies it into the trace.
 
-Built in:
-    ``distance``  the seed's "intuitive" score: minus the sum over the H x W feature grid of ||F2d - F~3d||
-                  (F~3d zero where no point lands, so an empty pixel costs ||F2d||), or with reduction="covered" minus
-                  the mean over covered pixels only.
-    ``learned``   ``CostVolumeScorer``: a backbone gives F2d, F3d, y2d, y3d; a similarity net F_s maps cost-volume
-                  units (M, 2f+2, H, W) to (M,) scores. If F_s has ``first_layer_linear()`` and
-                  ``forward_after_first(z)``, the factored path is used (see cost_volume.py).
-Others register themselves with ``register_scorer(name, factory)``; ``build_scorer(name)`` imports
-``calib_app.retrieval.<name>_scorer`` on first use when ``name`` is not registered yet (so ``edge`` lives in
-``calib_app/retrieval/edge_scorer.py`` and calls ``register_scorer("edge", ...)`` at import).
-
-Backbone interface (the model issue plugs MaFreeI2P in here):
-    features(image (1, 3, H, W) float in [0, 1], points (N, 3) float32 LiDAR frame) -> dict with
-        F2d (f, H/4, W/4), F3d (N, f), and optionally y2d (H/4, W/4), y3d (N,) (probabilities; default ones)
-F_s interface: nn.Module, forward(units (M, 2f+2, H/4, W/4)) -> (M,); optional factored hooks
-    first_layer_linear() -> (weight (c, 2f+2), bias (c,) or None)      its first layer, a 1x1 conv
-    forward_after_first(z (M, c, H/4, W/4)) -> (M,)                     the rest, applied to that layer's output
-    correlation = True (attribute)      the units carry a last channel F2d . F~3d (2f+3 channels)
+The registry finds scorers by name: ``build_scorer(name, **kwargs)``. The methods register themselves when their
+module is imported (``register_scorer(name, factory)``); ``build_scorer`` imports the module that provides a
+built-in name on first use (``PROVIDERS``: ``learned`` and ``distance`` in ``calib_app.mafree.scorers``, ``edge`` in
+``calib_app.edges.scorer``), so the engine never imports a method.
 """
 
 from __future__ import annotations
 
 import importlib
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable, Protocol, runtime_checkable
 
 import numpy as np
-import torch
 
-from calib_app.geometry.camera import PinholeCamera
-from calib_app.retrieval.cost_volume import CostVolumeConfig, PoseCostVolume, Timings
-
-
-@dataclass(frozen=True, eq=False)
-class Frame:
-    """One camera image and one LiDAR scan.
-
-    points: (N, 3) float32 LiDAR frame; intensity: (N,) float32 or None; image: (H, W, 3) uint8 RGB;
-    camera: PinholeCamera of that image (width W, height H); meta: free-form extras;
-    ring: (N,) int64 laser ring of each point when the cloud file gives it (io.clouds), else None: the edge scorer
-    then reads the rings from the scan order or the elevation.
-    """
-
-    points: np.ndarray
-    image: np.ndarray
-    camera: PinholeCamera
-    intensity: np.ndarray | None = None
-    meta: dict[str, Any] = field(default_factory=dict)
-    ring: np.ndarray | None = None
-
-    def __post_init__(self) -> None:
-        pts = np.asarray(self.points, dtype=np.float32)
-        if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
-            raise ValueError(f"points must be (N, 3) with N > 0, got {pts.shape}")
-        if not np.all(np.isfinite(pts)):
-            raise ValueError("points contain non-finite values")
-        img = np.asarray(self.image)
-        if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
-            raise ValueError(f"image must be (H, W, 3) uint8, got {img.shape} {img.dtype}")
-        if not isinstance(self.camera, PinholeCamera):
-            raise ValueError(f"camera must be a PinholeCamera, got {type(self.camera).__name__}")
-        if (self.camera.width, self.camera.height) != (img.shape[1], img.shape[0]):
-            raise ValueError(f"camera is {self.camera.width}x{self.camera.height} but the image is "
-                             f"{img.shape[1]}x{img.shape[0]}")
-        object.__setattr__(self, "points", pts)
-        object.__setattr__(self, "image", img)
-        if self.intensity is not None:
-            inten = np.asarray(self.intensity, dtype=np.float32).reshape(-1)
-            if len(inten) != len(pts):
-                raise ValueError(f"intensity must be (N={len(pts)},), got {np.shape(self.intensity)}")
-            object.__setattr__(self, "intensity", inten)
-        if self.ring is not None:
-            ring = np.asarray(self.ring, dtype=np.int64).reshape(-1)
-            if len(ring) != len(pts):
-                raise ValueError(f"ring must be (N={len(pts)},), got {np.shape(self.ring)}")
-            object.__setattr__(self, "ring", ring)
-
-    def image_tensor(self) -> torch.Tensor:
-        """(1, 3, H, W) float32 in [0, 1]."""
-        return torch.from_numpy(self.image).permute(2, 0, 1).unsqueeze(0).float().div_(255.0)  # (1, 3, H, W)
+from calib_app.retrieval.frames import Frame
 
 
 @dataclass(frozen=True)
@@ -117,174 +51,6 @@ def check_candidates(T_cand: np.ndarray) -> np.ndarray:
     return T_cand
 
 
-# ------------------------------------------------------------------------------------------------ feature scorers
-Backbone = Callable[[torch.Tensor, torch.Tensor], dict]
-
-
-@dataclass
-class FeaturePrepared:
-    """What feature-based scorers keep per frame."""
-
-    volume: PoseCostVolume
-    extras: dict[str, Any] = field(default_factory=dict)
-
-
-def run_backbone(backbone: Backbone, frame: Frame) -> dict[str, torch.Tensor]:
-    """Call ``backbone`` on ``frame`` under inference mode and check its outputs' shapes."""
-    with torch.inference_mode():
-        out = backbone(frame.image_tensor(), torch.from_numpy(frame.points))
-    if not isinstance(out, dict) or "F2d" not in out or "F3d" not in out:
-        raise ValueError("the backbone must return a dict with F2d (f, h, w) and F3d (N, f)")
-    F2d, F3d = out["F2d"], out["F3d"]
-    if F2d.ndim == 4 and F2d.shape[0] == 1:
-        F2d = F2d[0]
-    if F3d.ndim == 3 and F3d.shape[0] == 1:
-        F3d = F3d[0]
-    res = {"F2d": F2d, "F3d": F3d}
-    for k in ("y2d", "y3d"):
-        if out.get(k) is not None:
-            res[k] = out[k].reshape(F2d.shape[1:] if k == "y2d" else (-1,))
-    return res
-
-
-def feature_volume(frame: Frame, feats: dict[str, torch.Tensor], config: CostVolumeConfig,
-                   correlation: bool = False) -> PoseCostVolume:
-    """A PoseCostVolume at the resolution of F2d (the frame's camera resized to it, K kept consistent)."""
-    _, h, w = feats["F2d"].shape
-    camera = frame.camera.resized(int(w), int(h))
-    return PoseCostVolume(frame.points, camera, feats["F2d"], feats["F3d"], feats.get("y2d"), feats.get("y3d"),
-                          config, correlation)
-
-
-class FixedFeatures:
-    """A 'backbone' that returns given features (for tests, benchmarks, or features computed elsewhere)."""
-
-    def __init__(self, F2d, F3d, y2d=None, y3d=None):
-        self.out = {"F2d": torch.as_tensor(F2d, dtype=torch.float32), "F3d": torch.as_tensor(F3d, dtype=torch.float32)}
-        if y2d is not None:
-            self.out["y2d"] = torch.as_tensor(y2d, dtype=torch.float32)
-        if y3d is not None:
-            self.out["y3d"] = torch.as_tensor(y3d, dtype=torch.float32)
-
-    def __call__(self, image: torch.Tensor, points: torch.Tensor) -> dict:
-        if points.shape[0] != self.out["F3d"].shape[0]:
-            raise ValueError(f"FixedFeatures has {self.out['F3d'].shape[0]} point features, the frame "
-                             f"{points.shape[0]} points")
-        return self.out
-
-
-def _workers(workers: int | None) -> int:
-    return max(1, int(workers)) if workers else max(1, torch.get_num_threads())
-
-
-class DistanceScorer:
-    """The seed's intuitive score: -sum over pixels of ||F2d - F~3d|| (reduction "all"), or -mean over covered pixels
-    (reduction "covered"). ZOIF follows ``config.zoif``; weights are not used."""
-
-    name = "distance"
-
-    def __init__(self, backbone: Backbone, config: CostVolumeConfig = CostVolumeConfig(), reduction: str = "all",
-                 max_candidates: int | None = 32, workers: int | None = None):
-        if reduction not in ("all", "covered"):
-            raise ValueError(f"reduction must be 'all' or 'covered', got {reduction!r}")
-        self.backbone, self.config, self.reduction = backbone, config, reduction
-        self.max_candidates, self.workers = max_candidates, workers
-        self.last_timings: dict[str, float] = {}
-
-    def prepare(self, frame: Frame) -> FeaturePrepared:
-        feats = run_backbone(self.backbone, frame)
-        return FeaturePrepared(feature_volume(frame, feats, self.config))
-
-    def score(self, prepared: FeaturePrepared, T_cand: np.ndarray, level: SearchLevel | None = None) -> np.ndarray:
-        T_cand = check_candidates(T_cand)
-        vol = prepared.volume
-        vol.timings = Timings()
-        F2d_hw = vol.F2d.permute(1, 2, 0).reshape(vol.HW, vol.f)  # (HW, f)
-        covered_only = self.reduction == "covered"
-
-        def fn(cand, mean, count, _wsum, tim: Timings):
-            t0 = time.perf_counter()
-            dist = torch.linalg.vector_norm(mean - F2d_hw, dim=-1)  # (Mc, HW)
-            if covered_only:
-                covered = (count > 0).to(dist.dtype)  # (Mc, HW)
-                s = -(dist * covered).sum(1) / covered.sum(1).clamp(min=1)
-            else:
-                s = -dist.sum(dim=1)
-            tim.score_s += time.perf_counter() - t0
-            return cand, s
-
-        out = np.empty(len(T_cand))
-        workers = _workers(self.workers)
-        t0 = time.perf_counter()
-        with torch.inference_mode():
-            for cand, s in vol.map_mean_sum(T_cand, vol.F3d_used, None, fn, self.max_candidates, workers=workers):
-                out[cand.numpy()] = s.double().numpy()
-        self.last_timings = vol.timings.wall_split(time.perf_counter() - t0, workers)
-        return out
-
-
-class CostVolumeScorer:
-    """The learned scorer: S_i = F_s(unit_i) (MaFreeI2P Eq. 7), chunked; factored first layer when F_s offers it.
-
-    workers: threads that each run whole chunks (projection, scatter, F_s) with single-threaded torch ops
-    (default: torch.get_num_threads()); max_candidates: candidates per chunk.
-    """
-
-    name = "learned"
-
-    def __init__(self, backbone: Backbone, similarity: torch.nn.Module,
-                 config: CostVolumeConfig = CostVolumeConfig(), factored: bool | None = None,
-                 max_candidates: int | None = 32, channels_last: bool = True, workers: int | None = None):
-        self.backbone, self.similarity, self.config = backbone, similarity, config
-        has_hooks = hasattr(similarity, "first_layer_linear") and hasattr(similarity, "forward_after_first")
-        if factored and not has_hooks:
-            raise ValueError("factored=True needs first_layer_linear() and forward_after_first() on the similarity net")
-        self.factored = has_hooks if factored is None else bool(factored)
-        self.max_candidates, self.channels_last, self.workers = max_candidates, channels_last, workers
-        self.similarity.eval()
-        if channels_last:
-            self.similarity.to(memory_format=torch.channels_last)
-        self.last_timings: dict[str, float] = {}
-
-    def prepare(self, frame: Frame) -> FeaturePrepared:
-        feats = run_backbone(self.backbone, frame)
-        # the unit layout follows F_s: the correlation channel only for a net built with it
-        vol = feature_volume(frame, feats, self.config, bool(getattr(self.similarity, "correlation", False)))
-        prep = FeaturePrepared(vol)
-        if self.factored:
-            with torch.inference_mode():
-                weight, bias = self.similarity.first_layer_linear()
-                prep.extras["first"] = vol.factored_first_layer(weight, bias)
-        return prep
-
-    def score(self, prepared: FeaturePrepared, T_cand: np.ndarray, level: SearchLevel | None = None) -> np.ndarray:
-        T_cand = check_candidates(T_cand)
-        vol = prepared.volume
-        vol.timings = Timings()
-        dtype = next(self.similarity.parameters()).dtype
-        sim = self.similarity
-
-        def fn(cand, x, tim: Timings):
-            t0 = time.perf_counter()
-            x = x.to(dtype) if self.channels_last else x.to(dtype).contiguous()
-            s = sim.forward_after_first(x) if self.factored else sim(x)
-            tim.score_s += time.perf_counter() - t0
-            return cand, s.reshape(len(cand))
-
-        workers = _workers(self.workers)
-        out = np.empty(len(T_cand))
-        t0 = time.perf_counter()
-        with torch.inference_mode():
-            if self.factored:
-                results = prepared.extras["first"].map(T_cand, fn, self.max_candidates, workers)
-            else:
-                results = vol.map_units(T_cand, fn, self.max_candidates, workers)
-            for cand, s in results:
-                out[cand.numpy()] = s.double().numpy()
-        self.last_timings = vol.timings.wall_split(time.perf_counter() - t0, workers)
-        return out
-
-
 # ------------------------------------------------------------------------------------------------------- registry
 ScorerFactory = Callable[..., Scorer]
 _REGISTRY: dict[str, ScorerFactory] = {}
@@ -300,21 +66,18 @@ def register_scorer(name: str, factory: ScorerFactory, overwrite: bool = False) 
 
 
 def available_scorers() -> list[str]:
-    return sorted(_REGISTRY)
+    """Registered names and the built-in ones not imported yet."""
+    return sorted(set(_REGISTRY) | set(PROVIDERS))
+
+
+PROVIDERS = {"learned": "calib_app.mafree.scorers", "distance": "calib_app.mafree.scorers",
+             "edge": "calib_app.edges.scorer"}  # built-in name -> the module that registers it
 
 
 def build_scorer(method: str, **kwargs: Any) -> Scorer:
-    """Build a registered scorer; unknown names try ``import calib_app.retrieval.<method>_scorer`` first."""
-    if method not in _REGISTRY and isinstance(method, str) and method.isidentifier():
-        try:
-            importlib.import_module(f"calib_app.retrieval.{method}_scorer")
-        except ModuleNotFoundError as e:
-            if e.name != f"calib_app.retrieval.{method}_scorer":
-                raise
+    """Build a registered scorer; a built-in name's module (``PROVIDERS``) is imported on first use."""
+    if method not in _REGISTRY and method in PROVIDERS:
+        importlib.import_module(PROVIDERS[method])
     if method not in _REGISTRY:
         raise ValueError(f"unknown scoring method {method!r}; available: {', '.join(available_scorers())}")
     return _REGISTRY[method](**kwargs)
-
-
-register_scorer("distance", DistanceScorer)
-register_scorer("learned", CostVolumeScorer)

@@ -13,7 +13,6 @@ every axis that level searches (the paper schedule: yaw and the ground plane), s
 
 from __future__ import annotations
 
-from contextlib import nullcontext
 from dataclasses import dataclass
 
 import numpy as np
@@ -85,32 +84,3 @@ def tail_iterations(schedule: Schedule, config: "TailConfig | None") -> int:
     if config is None or config.restarts == 0 or schedule.n_iterations <= config.from_level:
         return 0
     return int(config.restarts) * (schedule.n_iterations - int(config.from_level))
-
-
-def tail_consensus(scorer, prepared, schedule: Schedule, T: np.ndarray, config: TailConfig = TailConfig(),
-                   progress=None) -> tuple[np.ndarray, dict]:
-    """Rerun ``schedule``'s levels from ``from_level`` on from each start of ``tail_starts`` and return the mean
-    pose (4, 4) of T and the ends, with a record {"restarts", "from_level", "ends" (R + 1 nested 4x4 lists, T
-    first), "scores" (each end's last-level score; T's is None)}. A schedule too short to rerun returns T and {}.
-    With a ``phase_views.PhaseViews`` prepared state, rerun r reads view (r + 1) % n_views (the record gains
-    "views"); the caller's view stays active otherwise. progress() is called after every rerun iteration."""
-    from calib_app.retrieval.solver import retrieve
-
-    T = np.asarray(T, dtype=np.float64)
-    if tail_iterations(schedule, config) == 0:
-        return T.copy(), {}
-    tail = schedule.replace(name=f"{schedule.name}-tail", levels=schedule.levels[config.from_level:])
-    ends, scores = [T], [None]
-    n_views = int(getattr(prepared, "n_views", 1))  # phase_views.PhaseViews: rerun r reads view (r + 1) % n_views
-    for r, S in enumerate(tail_starts(T, schedule, config)):
-        with prepared.select((r + 1) % n_views) if n_views > 1 else nullcontext():
-            tr = retrieve(scorer, None, S, tail, prepared=prepared,
-                          progress=None if progress is None else (lambda d, n: progress()))
-        ends.append(tr.T_final)  # after the rerun's own guard, as measured
-        scores.append(float(tr.iterations[-1].chosen_score))
-    T_mean = mean_pose(np.stack(ends))
-    record = {"restarts": int(config.restarts), "from_level": int(config.from_level),
-              "ends": [np.asarray(E).tolist() for E in ends], "scores": scores}
-    if n_views > 1:
-        record["views"] = n_views
-    return T_mean, record

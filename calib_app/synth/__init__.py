@@ -11,8 +11,14 @@ sensors (beam patterns, cameras, rig), tracer (open3d ray casting), lidar, camer
 generate (datasets, workers).
 """
 
-from calib_app.synth.generate import (DatasetSummary, DemoFrame, SequenceSim, SynthFrame, generate_dataset,
-                                      make_demo_frame)
+from calib_app.synth.generate import (
+                                      DatasetSummary,
+                                      DemoFrame,
+                                      SequenceSim,
+                                      SynthFrame,
+                                      generate_dataset,
+                                      make_demo_frame,
+)
 from calib_app.synth.scene import LAYOUTS, Scene, build_scene
 from calib_app.synth.sensors import CAMERAS, LIDARS, LidarSpec, Rig, make_rig
 

@@ -7,10 +7,10 @@ import json
 import time
 from pathlib import Path
 
+import app_browser as ab
 import numpy as np
 import pytest
 
-import app_browser as ab
 from calib_app.geometry.se3 import invert, rot_y
 from calib_app.io.calibration import read_calibration
 
@@ -74,7 +74,7 @@ def test_demo_session_end_to_end(browser, demo, root):
     ab.button(page, "Run").click()
     ab.wait_text(page, r"^done", 120)
     st = state(root)
-    from calib_app.retrieval.edge_scorer import fine_schedule
+    from calib_app.edges.scorer import fine_schedule
 
     assert [r["id"] for r in st["runs"]] == ["run_001"]
     assert st["runs"][0]["n_iterations"] == fine_schedule().n_iterations  # edge's own plan, as `calibrate --init`

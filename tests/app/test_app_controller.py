@@ -165,7 +165,7 @@ def test_learned_method_runs_with_a_checkpoint(new_session, tmp_path, monkeypatc
     import torch
 
     import calib_app.calibrate as calibrate
-    from calib_app.model.mafree import CHECKPOINT_FORMAT, build_model
+    from calib_app.mafree.model.mafree import CHECKPOINT_FORMAT, build_model
 
     model = build_model("small")
     ckpt = tmp_path / "ckpt.pt"
@@ -187,7 +187,7 @@ def test_edge_fine_is_the_calibrate_plan(new_session) -> None:
     own rotation-first schedule, then point-to-line refinement and the restarts (the result is not the last grid
     choice)."""
     from calib_app.calibrate import apply_restarts, calibrate_frame
-    from calib_app.retrieval.edge_scorer import fine_schedule
+    from calib_app.edges.scorer import fine_schedule
 
     ctl = SessionController.open(new_session(method=None))
     assert ctl.method == "edge"  # a session with an initial guess defaults to edge
@@ -275,7 +275,7 @@ def test_a_session_of_a_moving_rig_works_on_the_deskewed_cloud(kitti_frame, sess
     from calib_app.app.launch import create_session_from_files
     from calib_app.errors import InputError
     from calib_app.io.clouds import read_cloud
-    from calib_app.retrieval.deskew import deskew
+    from calib_app.io.deskew import deskew
 
     f = kitti_frame
     s = create_session_from_files("moving", cloud=f.cloud, image=f.image, intrinsics=f.calib, init=f.calib,

@@ -5,8 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from calib_app.app.state import (NUDGE_AXES, ROTATION_STEPS_DEG, TRANSLATION_STEPS_M, PoseEditor, apply_nudge,
-                                 delta_between, nudge_delta)
+from calib_app.app.state import (
+    NUDGE_AXES,
+    ROTATION_STEPS_DEG,
+    TRANSLATION_STEPS_M,
+    PoseEditor,
+    apply_nudge,
+    delta_between,
+    nudge_delta,
+)
 from calib_app.geometry.se3 import T_from_xyz_rpy, invert, rot_x, rot_y, rot_z
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from kitti_data import write_raw_calib
 
 from calib_app.errors import InputError
 from calib_app.geometry.camera import PinholeCamera
@@ -11,7 +12,6 @@ from calib_app.geometry.se3 import T_from_xyz_rpy, invert, rigidity_error
 from calib_app.io.calibration import Calibration, write_calibration
 from calib_app.io.extrinsics import read_extrinsic
 from calib_app.io.kitti import read_kitti_calib
-from kitti_data import write_raw_calib
 
 T = T_from_xyz_rpy([0.05, -0.08, -0.27], np.radians([-90.3, 0.4, -89.6]))
 

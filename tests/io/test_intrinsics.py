@@ -7,10 +7,10 @@ import textwrap
 import cv2
 import numpy as np
 import pytest
+from kitti_data import write_raw_calib
 
 from calib_app.errors import InputError
 from calib_app.io.intrinsics import check_image_matches, read_intrinsics
-from kitti_data import write_raw_calib
 
 K = np.array([[612.3, 0.0, 318.7], [0.0, 611.9, 241.2], [0.0, 0.0, 1.0]])
 D5 = [-0.291, 0.083, 0.0011, -0.0007, -0.009]

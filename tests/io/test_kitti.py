@@ -9,8 +9,13 @@ from kitti_data import write_raw_calib
 
 from calib_app.errors import InputError
 from calib_app.geometry.se3 import T_from_xyz_rpy, apply, rot_x, rot_y
-from calib_app.io.kitti import (format_kitti_line, kitti_raw_kind, read_kitti_calib, read_kitti_raw,
-                                write_kitti_odometry_calib)
+from calib_app.io.kitti import (
+    format_kitti_line,
+    kitti_raw_kind,
+    read_kitti_calib,
+    read_kitti_raw,
+    write_kitti_odometry_calib,
+)
 
 K = np.array([[721.5, 0.0, 609.6], [0.0, 721.5, 172.9], [0.0, 0.0, 1.0]])
 # Camera i of KITTI's rig sits at t_i in the rectified camera-0 frame: P_i = K [I | t_i].

@@ -6,11 +6,12 @@ from torch import nn
 from calib_app.bench import T_CAM_LIDAR_BENCH, BenchSimilarity, bench_camera, synthetic_scan
 from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
 from calib_app.geometry.se3 import T_from_xyz_rpy, apply
-from calib_app.retrieval.cost_volume import CostVolumeConfig, PoseCostVolume
+from calib_app.mafree.cost_volume import CostVolumeConfig, PoseCostVolume
+from calib_app.mafree.scorers import CostVolumeScorer, DistanceScorer, FixedFeatures
+from calib_app.retrieval.frames import Frame
 from calib_app.retrieval.sampling import sample_candidates
 from calib_app.retrieval.schedule import Schedule, fine_schedule
-from calib_app.retrieval.scorers import (CostVolumeScorer, DistanceScorer, FixedFeatures, Frame, available_scorers,
-                                         build_scorer, register_scorer)
+from calib_app.retrieval.scorers import available_scorers, build_scorer, register_scorer
 from calib_app.retrieval.solver import retrieve
 
 CAM = bench_camera(128, 40)  # features 32 x 10

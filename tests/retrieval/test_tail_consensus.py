@@ -7,9 +7,8 @@ from calib_app.geometry.metrics import rte_m
 from calib_app.geometry.se3 import T_from_xyz_rpy, invert, make_T, rot_y
 from calib_app.retrieval.sampling import offsets_to_T
 from calib_app.retrieval.schedule import paper_schedule
-from calib_app.retrieval.solver import iterations_run, retrieve
-from calib_app.retrieval.tail_consensus import (TailConfig, end_spread, mean_pose, tail_consensus, tail_iterations,
-                                                tail_starts)
+from calib_app.retrieval.solver import iterations_run, retrieve, tail_consensus
+from calib_app.retrieval.tail_consensus import TailConfig, end_spread, mean_pose, tail_iterations, tail_starts
 from calib_app.retrieval.trace import Trace
 
 T_GT = T_from_xyz_rpy([0.05, -0.08, -0.27], [-1.58, 0.01, -1.57])

@@ -1,0 +1,47 @@
+"""The shipped checkpoint loads and retrieves poses clearly better than an untrained network of the same shape."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+SHIPPED = Path(__file__).resolve().parents[3] / "static" / "checkpoints" / "mafree_small_synth.pt"
+
+
+
+def test_shipped_checkpoint_loads_weights_only_and_is_small():
+    from calib_app.mafree.model import load_model
+
+    raw = torch.load(SHIPPED, weights_only=True)
+    assert raw["format"] == "calib_app.mafree/1" and raw["optimizer"] == {}
+    assert SHIPPED.stat().st_size <= 20 * 2 ** 20
+    model = load_model(SHIPPED)
+    assert model.feat_dim == raw["model_config"]["feat_dim"]
+
+
+@pytest.mark.slow
+
+def test_shipped_checkpoint_retrieves_better_than_untrained(tmp_path):
+    generate = pytest.importorskip("calib_app.synth.generate")
+    from calib_app.data import PairDataset
+    from calib_app.mafree.model import MaFreeI2P, load_model
+    from calib_app.train import evaluate_retrieval, scorer_from_model
+
+    # a scene the model never saw (the training data used seed 1)
+    root = generate.generate_dataset(tmp_path / "d", sequences=1, frames_per_sequence=3, seed=777, progress=False)
+    trained = load_model(SHIPPED)
+    cfg = torch.load(SHIPPED, weights_only=True)["train_config"]["data"]
+    from calib_app.data.protocol import ProtocolConfig
+
+    ds = PairDataset(root.root, ProtocolConfig.from_dict(cfg), "all")
+    torch.manual_seed(0)
+    untrained = MaFreeI2P(trained.cfg)
+    got = evaluate_retrieval(scorer_from_model(trained), ds, "paper", limit=3)
+    base = evaluate_retrieval(scorer_from_model(untrained), ds, "paper", limit=3)
+    from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
+
+    t_err, b_err = rte_m(got["T_pred"], got["T_gt"]), rte_m(base["T_pred"], base["T_gt"])
+    r_err, rb_err = rre_geodesic_deg(got["T_pred"], got["T_gt"]), rre_geodesic_deg(base["T_pred"], base["T_gt"])
+    assert np.median(t_err) < 0.5 * np.median(b_err), (t_err, b_err)
+    assert np.median(r_err) < 0.5 * np.median(rb_err), (r_err, rb_err)
