@@ -53,7 +53,7 @@ def create_session_from_files(name: str | None, *, method: str | None = None, sc
     global ``paper`` schedule without one; method defaults to ``engine.default_method``: ``edge`` with an initial
     guess, else ``learned`` when the shipped checkpoint is there, else ``edge``. ``ego_speed`` (m/s, the rig's
     forward speed when the scan was taken; None or 0: standing still) makes the session de-skew the cloud for it
-    (``retrieval.deskew``, a ``sweep_hz`` LiDAR spinning ``spin`` cw / ccw seen from above), as ``calibrate
+    (``io.deskew``, a ``sweep_hz`` LiDAR spinning ``spin`` cw / ccw seen from above), as ``calibrate
     --ego-speed``; the app needs the one known speed (calibrate's ``auto`` tries several per run). ``inputs``:
     ``cloud``, ``image``, ``intrinsics`` and optionally ``init`` / ``gt`` files, as ``Session.create``.
     """

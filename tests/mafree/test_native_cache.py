@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from calib_app.retrieval import native
+from calib_app.mafree import native
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler here: nothing is compiled")
 
