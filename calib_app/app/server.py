@@ -16,6 +16,7 @@ value against what its control offers. Errors go to the client whose action caus
 from __future__ import annotations
 
 import queue
+import socket
 import threading
 import time
 import traceback
@@ -87,6 +88,7 @@ class CalibApp:
         self._request_score()
         for note in controller.notes:
             print(f"calib-app: note: {note}", flush=True)
+        self.server.on_client_connect(self._on_connect)
 
     # -------------------------------------------------------------------------------------------------- public
     @property
@@ -96,6 +98,7 @@ class CalibApp:
     @property
     def url(self) -> str:
         host = "localhost" if self.host in ("127.0.0.1", "localhost") else self.host
+        host = socket.gethostname() if guard.is_wildcard(host) else host  # 0.0.0.0 is no address to open
         host = f"[{host}]" if ":" in host and not host.startswith("[") else host
         query = "" if self.access.token is None else f"/?token={self.access.token}"
         return f"http://{host}:{self.port}{query}"
@@ -175,6 +178,11 @@ class CalibApp:
         g.sl_cloud_size.on_update(lambda e: sub(lambda: Redraw.CLOUD_SIZE, client=e.client))
         g.cb_grid.on_update(lambda e: sub(lambda: Redraw.ITERATION, client=e.client))
         g.cb_gt.on_update(lambda e: sub(lambda: Redraw.STATIC, client=e.client))
+
+    def _on_connect(self, client: Any) -> None:
+        """A new tab is told what opening the session had to repair or leave out."""
+        for note in self.ctl.notes:
+            self.notify(client, "Session", note, error=False)
 
     def _on_rejected(self, client_id: Any, uuid: str, reason: str) -> None:
         """A browser sent a value its control does not offer: nothing changes; that tab is told (viser's loop)."""

@@ -113,6 +113,7 @@ class Views:
         lines.append(f"- {len(ctl.scene.points)} points, image {cam.width}×{cam.height}, fx {cam.fx:.1f}")
         lines.append(f"- ground truth: {'known' if ctl.scene.T_gt is not None else 'unknown'}")
         lines += [f"- **{rid} unavailable**: {why}" for rid, why in ctl.unavailable.items()]
+        lines += [f"- note: {n}" for n in ctl.session.notes]  # what opening repaired (e.g. a rebuilt session.json)
         motion = session_deskew(ctl.session)
         lines.append("- rig standing still (no de-skew)" if motion is None else
                      f"- cloud de-skewed for {motion['ego_speed_mps']:g} m/s ({motion['sweep_hz']:g} Hz sweep, "

@@ -41,3 +41,18 @@ def test_bad_inputs_exit_2_without_traceback(tmp_path: Path, demo_inputs) -> Non
         assert needle in r.stderr and "Traceback" not in r.stderr, (args, r.stderr)
         assert len(r.stderr.strip().splitlines()) == 1, (args, r.stderr)
     assert not (tmp_path / "sessions").exists() or not any((tmp_path / "sessions").iterdir())
+
+
+@pytest.mark.slow
+def test_a_taken_port_exits_2_and_says_so(tmp_path: Path, demo_inputs) -> None:
+    import socket
+
+    k = [f"--{kind}={demo_inputs.state['inputs'][kind]}" for kind in ("cloud", "image", "intrinsics")]
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        r = run(tmp_path, "serve", "--session", "p", *k, "--port", str(port))
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert f"port {port} on 127.0.0.1 is in use" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr

@@ -8,7 +8,10 @@ import json
 import numpy as np
 
 from calib_app.app.controller import SessionController
+from calib_app.app.server import CalibApp
 from calib_app.sessions import LAST_GOOD_FILE, Session
+
+from raw_ws import RawClient, notification
 
 
 def _two_runs(new_session):
@@ -20,8 +23,6 @@ def _two_runs(new_session):
 
 
 def test_a_missing_or_truncated_trace_makes_that_run_unavailable(new_session, oracle) -> None:
-    from calib_app.app.server import CalibApp
-
     session = _two_runs(new_session)
     data = (session.path / "traces" / "run_002.npz").read_bytes()
     (session.path / "traces" / "run_002.npz").write_bytes(data[: len(data) // 3])  # the viewed one
@@ -50,6 +51,15 @@ def test_a_session_rebuilt_from_history_opens_in_the_app(new_session, oracle) ->
     assert any("rebuilt from history.jsonl" in n for n in ctl.notes)
     np.testing.assert_allclose(ctl.T_current, T)
     assert ctl.scene.camera.width > 0 and ctl.scene.T_init is None  # camera re-read from the intrinsics file
+    ctl.session.claim()
+    app = CalibApp(ctl, host="127.0.0.1", port=0)
+    try:
+        assert "note: " in app.gui.md_session.content and "rebuilt from history.jsonl" in app.gui.md_session.content
+        client = RawClient(app.port)
+        assert client.wait_for(notification("Session", "rebuilt from history.jsonl"))
+        client.close()
+    finally:
+        app.stop()
 
 
 def test_a_stored_nan_step_falls_back_to_the_default(new_session) -> None:

@@ -217,3 +217,13 @@ def test_failures_of_run_open_and_nudge_reach_the_client(app, client, new_sessio
     monkeypatch.setattr(app.ctl, "nudge", lambda *a: (_ for _ in ()).throw(ValueError("cannot nudge")))
     client.set_value(handle_id(app.gui.nudge_buttons["yaw"]), "Yaw +")
     assert client.wait_for(notification("Error", "cannot nudge"))
+
+
+def test_without_its_hook_the_server_refuses_to_start(new_session, oracle, monkeypatch) -> None:
+    from types import SimpleNamespace
+
+    from calib_app.app import guard
+
+    monkeypatch.setattr(guard, "ws_server", SimpleNamespace(serve=object))  # viser would open it unwrapped
+    with pytest.raises(guard.GuardNotInstalled):
+        _app(new_session())
