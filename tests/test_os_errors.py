@@ -38,7 +38,8 @@ def work():
         (d / "w").mkdir()
         (d / "w").chmod(0o777)  # where nobody may write
         assert main(_overlay(d, d / "warm.png")) == 0
-        import calib_app.app.launch  # noqa: F401  (loaded for the serve case)
+        import calib_app.app.launch  # noqa: F401  (loaded for the serve cases)
+        import calib_app.app.server  # noqa: F401
         import calib_app.calibrate  # noqa: F401
         import calib_app.commands.serve  # noqa: F401
 
@@ -131,6 +132,18 @@ def test_a_sessions_root_that_is_not_writable(work: Path) -> None:
                             str(root / "sub")])
     assert code == 2
     _one_line(err, "sessions", "permission denied")
+
+
+def test_a_session_folder_that_is_not_writable(work: Path) -> None:
+    from calib_app.sessions import Session
+
+    root = _mkdir(work / "sessions_shared")
+    s = Session.create("theirs", root=root, cloud=work / "cloud.npy", image=work / "image.png",
+                       intrinsics=work / "cam.yaml")
+    world_readable(s.path, *s.path.iterdir())
+    code, _, err = run_cli(["serve", "--port", "0", "--session", "theirs", "--sessions-root", str(root)])
+    assert code == 2
+    _one_line(err, str(s.path), "the session folder is not writable")
 
 
 def test_an_overwrite_keeps_the_mode_and_a_symlink(work: Path) -> None:
