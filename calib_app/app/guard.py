@@ -12,9 +12,10 @@ Connections (``Access``): every HTTP request and websocket handshake is checked 
 viser calls ``websockets.asyncio.server.serve`` from its own thread while ``ViserServer`` is being made; ``serving``
 wraps that one call's ``process_request`` and fails closed (``GuardNotInstalled``) if it did not happen.
 
-Messages (``install_message_filter``): a GUI update is passed to viser only when it sets ``value`` alone, on a
-registered control, to a value the control offers (``calib_app.app.controls``); a gizmo update only with finite
-numbers. Message kinds the app has no control for (uploads, forms, held buttons, commands) are dropped.
+Messages (``install_message_filter``, in front of viser's server-side dispatch): a GUI update is passed on only when
+it sets ``value`` alone, on a registered control, to a value the control offers (``calib_app.app.controls``); a
+gizmo update only with finite numbers. Message kinds the app has no control for (uploads, forms, held buttons,
+commands) are dropped.
 """
 
 from __future__ import annotations
@@ -243,27 +244,24 @@ def screen_gizmo(message: Any) -> str | None:
 
 
 def install_message_filter(server: Any, controls: Controls, on_reject: Callable[[int, str, str], None]) -> None:
-    """Put the screens above in front of viser's own handlers; ``on_reject(client_id, uuid, reason)`` is told."""
-    handlers = getattr(getattr(server, "_websock_server", None), "_incoming_handlers", None)
-    if not isinstance(handlers, dict) or not handlers.get(_messages.GuiUpdateMessage):
-        raise GuardNotInstalled("viser's GUI message handlers were not found; refusing to serve unchecked")
+    """Screen every message a client sends before viser's own dispatch sees it (so handlers viser registers later
+    are screened too); ``on_reject(client_id, uuid, reason)`` is told of each refused GUI or gizmo update."""
+    ws = getattr(server, "_websock_server", None)
+    dispatch = getattr(ws, "_handle_incoming_message", None)
+    if dispatch is None or not inspect.iscoroutinefunction(dispatch):
+        raise GuardNotInstalled("viser's message dispatch was not found; refusing to serve unchecked")
 
-    def filtered(kind: type, screen: Callable[[Any], str | None]) -> None:
-        inner = list(handlers.get(kind, []))
+    async def screened(client_id: Any, message: Any) -> None:
+        if isinstance(message, _DROPPED):
+            return
+        why = None
+        if isinstance(message, _messages.GuiUpdateMessage):
+            why = screen_gui_update(controls, message)
+        elif isinstance(message, _messages.TransformControlsUpdateMessage):
+            why = screen_gizmo(message)
+        if why is not None:
+            on_reject(client_id, getattr(message, "uuid", getattr(message, "name", "")), why)
+            return
+        await dispatch(client_id, message)
 
-        async def handle(client_id: Any, message: Any) -> None:
-            why = screen(message)
-            if why is not None:
-                on_reject(client_id, getattr(message, "uuid", getattr(message, "name", "")), why)
-                return
-            for cb in inner:
-                out = cb(client_id, message)
-                if inspect.isawaitable(out):
-                    await out
-
-        handlers[kind] = [handle]
-
-    filtered(_messages.GuiUpdateMessage, lambda m: screen_gui_update(controls, m))
-    filtered(_messages.TransformControlsUpdateMessage, screen_gizmo)
-    for kind in _DROPPED:
-        handlers[kind] = []
+    ws._handle_incoming_message = screened
