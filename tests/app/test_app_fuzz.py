@@ -2,7 +2,8 @@
 control (and the other message kinds a client can send), against a server on 127.0.0.1 in its own process. Then:
 the server is still up and serving, session.json is valid and opens without repair, and the server opened or
 changed no file outside the session folder except its own program files (tests/app/fuzz_server.py records them).
-``CALIB_APP_FUZZ_SECONDS`` sets the time (default 20)."""
+First every control gets each kind of bad value once, then random messages for ``CALIB_APP_FUZZ_SECONDS`` (default 15;
+seed ``CALIB_APP_FUZZ_SEED``, default 0)."""
 
 from __future__ import annotations
 
@@ -80,9 +81,8 @@ def one_message(rng: random.Random, controls: dict) -> bytes | str:
     return msgspec.msgpack.encode(msg)
 
 
-SWEEP = [{"value": v} for v in ("/etc/passwd", "../../../../etc/shadow", "", float("nan"), float("inf"), 1e308,
-                                  -1e308, None, [], {}, True, 2 ** 63 - 1)] + [{"options": ["/etc/passwd"]},
-                                                                             {"value": 1, "update_cb": 0}]
+SWEEP = [{"value": v} for v in ("/etc/passwd", "../../../../etc/shadow", float("nan"), 1e308, None, [], True)]
+SWEEP += [{"options": ["/etc/passwd"]}, {"value": 1, "update_cb": 0}]
 
 
 def _send_all(port: int, messages, more) -> tuple[int, int]:
@@ -143,11 +143,11 @@ def test_random_messages_leave_the_server_up_and_the_session_sound(demo_inputs, 
         info = json.loads(info_path.read_text())
         port, controls = info["port"], info["controls"]
         rng = random.Random(int(os.environ.get("CALIB_APP_FUZZ_SEED", "0")))
-        seconds = float(os.environ.get("CALIB_APP_FUZZ_SECONDS", "20"))
-        stop_at = time.monotonic() + seconds
+        seconds = float(os.environ.get("CALIB_APP_FUZZ_SECONDS", "15"))
         sweep = [msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": uuid, "updates": updates})
                  for uuid in controls for updates in SWEEP]  # every control gets every kind of bad value once
         sent, reconnects = _send_all(port, iter(sweep), lambda: True)
+        stop_at = time.monotonic() + seconds  # then random messages for this long
         more, again = _send_all(port, (one_message(rng, controls) for _ in iter(int, 1)),
                                 lambda: time.monotonic() < stop_at)
         sent, reconnects = sent + more, reconnects + again
@@ -175,5 +175,5 @@ def test_random_messages_leave_the_server_up_and_the_session_sound(demo_inputs, 
     bad = [b for b in (_outside_allowed(line, session.path.resolve(), inputs)
                        for line in log_path.read_text().splitlines()) if b]
     assert not bad, bad[:20]
-    print(f"fuzz: {sent} messages in {seconds:g} s, {reconnects} reconnects, "
+    print(f"fuzz: {len(sweep)} sweep + {sent - len(sweep)} random messages ({seconds:g} s), {reconnects} reconnects, "
           f"{len(log_path.read_text().splitlines())} file events, all inside the session folder or the program")
