@@ -80,6 +80,18 @@ def test_an_unreadable_input_is_named(work: Path) -> None:
     assert not (work / "w" / "nope.png").exists()
 
 
+def test_serve_names_an_unreadable_input(work: Path) -> None:
+    secret = work / "secret.png"
+    secret.write_bytes((work / "image.png").read_bytes())
+    locked(secret)
+    root = work / "w" / "sessions_serve"
+    code, _, err = run_cli(["serve", "--port", "0", "--session", "s", "--cloud", str(work / "cloud.npy"), "--image",
+                            str(secret), "--intrinsics", str(work / "cam.yaml"), "--sessions-root", str(root)])
+    assert code == 2
+    _one_line(err, str(secret), "permission denied")
+    assert not (root / "s").exists()
+
+
 def test_an_unwritable_out_folder_is_refused_before_any_work(work: Path) -> None:
     ro = locked(_mkdir(work / "readonly"))
     code, _, err = run_cli(_overlay(work, ro / "o.png"))

@@ -5,7 +5,10 @@
 
 Modules: ``state`` (nudges, undo / redo), ``render`` (pictures and scene geometry, numpy / cv2), ``engine`` (the one
 door to calib_app.retrieval), ``controller`` (a session's state and operations, no viser), ``server`` (``CalibApp``:
-the viser handles), ``launch`` (sessions from files, serving), ``demo`` (the simulator scene), ``bench``.
+the threads and callbacks), ``gui`` (building the panels), ``views`` (drawing them), ``commands`` (what each action
+does), ``redraw`` (the ``Redraw`` flags a command returns), ``controls`` (what each control may carry), ``guard``
+(connection checks and the message screen; docs/security.md), ``launch`` (sessions from files, serving), ``demo``
+(the simulator scene), ``bench``.
 Attributes are imported on first use, so ``import calib_app.app.state`` does not pull in viser.
 """
 

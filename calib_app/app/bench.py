@@ -132,7 +132,7 @@ def _overlay_and_blas(scene: Any) -> dict[str, float]:
 
     from calib_app.app import render
     from calib_app.app.launch import limit_blas_threads
-    from calib_app.app.server import OVERLAY_MAX_WIDTH
+    from calib_app.app.views import OVERLAY_MAX_WIDTH
     from calib_app.overlay import draw_overlay
 
     cam, _ = render.display_camera(scene.camera, OVERLAY_MAX_WIDTH)
