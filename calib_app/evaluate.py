@@ -144,7 +144,9 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
         GLOBAL_TAIL_RESTARTS,
         GLOBAL_TAIL_VIEWS,
         METHODS,
+        CalibrateConfig,
         CalibrationFailed,
+        TailSettings,
         apply_restarts,
         calibrate_frame,
         check_hypotheses,
@@ -250,12 +252,12 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
             t0 = time.perf_counter()
             failed = False
             try:
-                res = calibrate_frame(raw if raw is not None else net, T_cloud_lidar, method, model, sched,
-                                      n_iterations=iterations, T_gt=T_gt_lidar, net_frame=net,
-                                      cost_volume=CostVolumeConfig(**switches) if switches else None,
-                                      features=feats, seed=seed, global_search=not has_init, search=search,
-                                      hypotheses=hypotheses, tail_restarts=tail_restarts,
-                                      tail_from_level=tail_from_level, tail_views=tail_views)
+                cfg = CalibrateConfig(method=method, schedule=sched, n_iterations=iterations, seed=seed,
+                                      global_search=not has_init, search=search, hypotheses=hypotheses,
+                                      tail=TailSettings(tail_restarts, tail_from_level, tail_views),
+                                      cost_volume=CostVolumeConfig(**switches) if switches else None)
+                res = calibrate_frame(raw if raw is not None else net, T_cloud_lidar, cfg, model, T_gt=T_gt_lidar,
+                                      net_frame=net, features=feats)
                 apply_restarts(res, repeat_cfg)
                 T_pred = res.T_cam_lidar @ to_cloud
                 after = res.iteration_poses() @ to_cloud

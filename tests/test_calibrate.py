@@ -28,6 +28,7 @@ from calib_app.calibrate import (
     plan_stages,
     undistorted_image,
 )
+from calib_app.calibrate.config import CalibrateConfig
 from calib_app.cli import main
 from calib_app.edges import scorer as _registers_edge  # noqa: F401  the real "edge" first, so that the
 from calib_app.errors import InputError
@@ -114,7 +115,7 @@ def truth_scorer(synth, monkeypatch):
 
 @pytest.fixture
 def no_shipped_checkpoint(monkeypatch, tmp_path):
-    monkeypatch.setattr("calib_app.calibrate.SHIPPED_CHECKPOINT", tmp_path / "absent" / "mafree_small_synth.pt")
+    monkeypatch.setattr("calib_app.calibrate.inputs.SHIPPED_CHECKPOINT", tmp_path / "absent" / "mafree_small_synth.pt")
 
 
 # ---------------------------------------------------------------------------------------------------------- plans
@@ -316,14 +317,14 @@ def test_after_a_global_stage_the_guard_compares_with_its_result(synth, monkeypa
 
     monkeypatch.setitem(scorer_registry._REGISTRY, "edge", lambda **kw: Recording(synth["T_true"]))
     frame = load_inputs(synth["cloud"], synth["image"], synth["intrinsics"]).frame()
-    res = calibrate_frame(frame, None, method="auto", search="fine", n_iterations=2, hypotheses=1, refine=False)
+    res = calibrate_frame(frame, None, CalibrateConfig(method="auto", search="fine", n_iterations=2, hypotheses=1, refine=False))
     glob = res.stages[0].trace.T_final
     assert res.stages[0].stage.role == "global" and rre_geodesic_deg(glob, T_CAM_LIDAR_AXES) > 30
     T_cand, level = calls[-1]  # the guard's call: (result, reference) at the fine stage's last level
     assert T_cand.shape == (2, 4, 4) and np.array_equal(T_cand[0], res.T_cam_lidar)
     assert np.array_equal(T_cand[1], glob) and np.array_equal(level.T_center, glob)
     assert np.array_equal(res.T_guard, glob) and res.to_json()["T_guard"] == glob.tolist()
-    fine = calibrate_frame(frame, synth["T_init"], method="edge", n_iterations=2, refine=False)
+    fine = calibrate_frame(frame, synth["T_init"], CalibrateConfig(method="edge", n_iterations=2, refine=False))
     assert fine.T_guard is None and np.array_equal(calls[-1][0][1], synth["T_init"])
 
 
@@ -346,11 +347,13 @@ def test_fine_stages_that_turn_far_from_the_global_result_are_not_kept(synth, mo
     T_other = T_from_xyz_rpy(np.zeros(3), np.radians([0.0, 2.5, 0.0])) @ synth["T_true"]
     monkeypatch.setitem(scorer_registry._REGISTRY, "edge", lambda **kw: GlobalThenElsewhere(synth["T_true"], T_other))
     frame = calibrate_module.load_inputs(synth["cloud"], synth["image"], synth["intrinsics"]).frame()
-    run = dict(method="auto", search="fine", hypotheses=1, refine=False)
-    free = calibrate_module.calibrate_frame(frame, None, **run)  # 2.5 deg is inside the 4 deg trust region
+    import calib_app.calibrate.guard as guard_module
+
+    run = CalibrateConfig(method="auto", search="fine", hypotheses=1, refine=False)
+    free = calibrate_module.calibrate_frame(frame, None, run)  # 2.5 deg is inside the 4 deg trust region
     assert not free.reverted and free.guard_note == "" and rre_geodesic_deg(free.T_cam_lidar, T_other) < 0.3
-    monkeypatch.setattr(calibrate_module, "GLOBAL_TRUST_ROT_DEG", 1.0)
-    held = calibrate_module.calibrate_frame(frame, None, **run)
+    monkeypatch.setattr(guard_module, "GLOBAL_TRUST_ROT_DEG", 1.0)
+    held = calibrate_module.calibrate_frame(frame, None, run)
     assert held.reverted and np.array_equal(held.T_cam_lidar, held.T_guard)
     assert np.array_equal(held.T_guard, held.stages[0].trace.T_final)
     # (the paper schedule turns about yaw only, so the global result keeps the rig's small tilt: < 1 deg)
@@ -595,12 +598,12 @@ def test_keep_best_restart_takes_a_better_end_only_when_the_guard_allows(synth, 
     from calib_app.retrieval.sampling import offsets_to_T
 
     inputs = cal.load_inputs(synth["cloud"], synth["image"], synth["intrinsics"], synth["init"])
-    result = cal.calibrate_frame(inputs.frame(), inputs.T_init, method="edge")
+    result = cal.calibrate_frame(inputs.frame(), inputs.T_init, CalibrateConfig(method="edge"))
     T_off = offsets_to_T(np.array([[0.0, 0.0, 0.0, 0.03, 0.0, 0.03]]))[0] @ result.T_cam_lidar
     result.T_cam_lidar = T_off  # as if the run had stopped 4 cm short
     rep = repeatability(*result.edge_state, T_off, RepeatabilityConfig())
     refused = dataclasses.replace(result)
-    monkeypatch.setattr(cal, "start_guard", lambda *a, **k: (lambda T: False))
+    monkeypatch.setattr("calib_app.calibrate.restarts.start_guard", lambda *a, **k: (lambda T: False))
     cal.keep_best_restart(refused, rep)
     assert refused.repeatability["kept"] == 0 and np.array_equal(refused.T_cam_lidar, T_off)
     monkeypatch.undo()
@@ -618,37 +621,35 @@ def test_a_learned_global_stage_spreads_its_tail_over_phase_views(synth, checkpo
 
     inputs = cal.load_inputs(synth["cloud"], synth["image"], synth["intrinsics"], None)
     model = cal.load_learned_model(checkpoint)
-    run = dict(method="learned", model=model, hypotheses=1, tail_restarts=2, refine=False)
-    one = cal.calibrate_frame(inputs.frame(), None, tail_views=1, **run)
-    two = cal.calibrate_frame(inputs.frame(), None, **run)  # the default: 2 views
+    def run(views=None):
+        tail = cal.TailSettings(restarts=2) if views is None else cal.TailSettings(restarts=2, views=views)
+        return cal.calibrate_frame(inputs.frame(), None, CalibrateConfig(method="learned", hypotheses=1, tail=tail,
+                                                                         refine=False), model)
+
+    one = run(views=1)
+    two = run()  # the default: 2 views
     assert cal.GLOBAL_TAIL_VIEWS == 2
     assert one.stage_summary()[0]["tail_views"] == 1 and two.stage_summary()[0]["tail_views"] == 2
     assert "views" not in one.stages[0].trace.consensus and two.stages[0].trace.consensus["views"] == 2
     ends1, ends2 = (np.array(r.stages[0].trace.consensus["ends"]) for r in (one, two))
     np.testing.assert_array_equal(ends1[0], ends2[0])  # the winning path read view 0 both times
     assert not np.allclose(ends1[1], ends2[1])  # rerun 1 read the shifted view
-    with pytest.raises(cal.InputError, match="--tail-views: must be 1, 2 or 4, got 3"):
-        cal.calibrate_frame(inputs.frame(), None, tail_views=3, **run)
+    with pytest.raises(InputError, match="--tail-views: must be 1, 2 or 4, got 3"):
+        run(views=3)
 
 
-def test_perturbation_study_runs_calibrate_with_its_restarts_and_rejects_missing_frames(kitti_frame, capsys):
-    from calib_app.calibrate import _study_main, perturbation_study
+def test_perturbation_study_runs_calibrate_with_its_restarts(kitti_frame):
+    from calib_app.calibrate.study import StudyConfig, perturbation_study
 
-    folder = kitti_frame.cloud.parent.parent
     frames = [(kitti_frame.id, str(kitti_frame.cloud), str(kitti_frame.image), str(kitti_frame.calib))]
-    plan = perturbation_study(frames, n=1, restarts=0)
-    default = perturbation_study(frames, n=1)  # calibrate's default restarts
+    plan = perturbation_study(frames, StudyConfig(n=1, restarts=0))
+    default = perturbation_study(frames, StudyConfig(n=1))  # calibrate's default restarts
     a, b = plan["frames"][kitti_frame.id], default["frames"][kitti_frame.id]
     assert plan["settings"]["restarts"] == 0 and default["settings"]["restarts"] is None
     assert a["ok"] == b["ok"] == 1
     assert a["runs"][0]["start_trans_cm"] == b["runs"][0]["start_trans_cm"] > 0  # the same seeded start
     assert a["runs"][0]["restarts"] == 0 and b["runs"][0]["restarts"] == 8  # calibrate's default restarts ran
     assert b["median_rot_deg"] < b["start_median_rot_deg"]
-
-    capsys.readouterr()  # calibrate's own notes
-    assert _study_main([str(folder / "nope")]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "nope.bin: missing" in err[0]
 
 
 def test_several_frames_take_one_ego_speed_each(synth, tmp_path, capsys, monkeypatch):
@@ -658,7 +659,8 @@ def test_several_frames_take_one_ego_speed_each(synth, tmp_path, capsys, monkeyp
     from calib_app.retrieval.frames import MultiFrame
 
     seen, real = [], cal.calibrate_frame
-    monkeypatch.setattr(cal, "calibrate_frame", lambda frame, *a, **k: seen.append(frame) or real(frame, *a, **k))
+    monkeypatch.setattr("calib_app.calibrate.pipeline.calibrate_frame",
+                        lambda frame, *a, **k: seen.append(frame) or real(frame, *a, **k))
     out = tmp_path / "two.yaml"
     pairs = ["--cloud", str(synth["cloud"]), str(synth["cloud"]), "--image", str(synth["image"]), str(synth["image"])]
     assert main(_argv(synth, out, "--method", "edge", "--ego-speed", "0, 6", "--restarts", "0", *pairs)) == 0

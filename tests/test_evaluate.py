@@ -274,7 +274,7 @@ BAD = {  # name: (argv after "eval" given (toy, tmp), problem text)
 
 @pytest.mark.parametrize("case", list(BAD))
 def test_bad_input_exits_2_with_one_line_and_writes_nothing(toy, tmp_path, capsys, monkeypatch, case):
-    monkeypatch.setattr("calib_app.calibrate.SHIPPED_CHECKPOINT", tmp_path / "absent.pt")
+    monkeypatch.setattr("calib_app.calibrate.inputs.SHIPPED_CHECKPOINT", tmp_path / "absent.pt")
     build, problem = BAD[case]
     argv = ["eval", "--json", str(tmp_path / "out" / "metrics.json"), "--no-progress"] + build(toy, tmp_path)
     assert main(argv) == 2

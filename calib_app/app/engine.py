@@ -122,7 +122,7 @@ def run(method: str, schedule: str, scene: Any, T_init: np.ndarray,
     A method that calibrate does not plan (any scorer registered with ``register_scorer``) runs one stage. After an
     edge stage the edge plan is restarted 8 times near the result and the best-rated end kept, as calibrate does.
     """
-    from calib_app.calibrate import METHODS, apply_restarts, calibrate_frame
+    from calib_app.calibrate import METHODS, CalibrateConfig, apply_restarts, calibrate_frame
 
     if method not in METHODS:  # any other registered scorer: one retrieval stage with it
         from calib_app.retrieval.scorers import build_scorer
@@ -137,11 +137,11 @@ def run(method: str, schedule: str, scene: Any, T_init: np.ndarray,
     # "fine" and "paper" are calibrate's own plans (as `calib-app calibrate` without --schedule): edge's fine stage
     # is edge_scorer.fine_schedule() + refinement, not the engine's 6-DoF "fine" grid; a schedule file replaces it.
     custom = None if method == "auto" or schedule in SCHEDULES else schedule
-    result = calibrate_frame(make_frame(scene), T_init=np.asarray(T_init, dtype=np.float64), method=method,
-                             model=model, schedule=custom, T_gt=scene.T_gt,
-                             progress=progress, global_search=schedule == "paper",
+    config = CalibrateConfig(method=method, schedule=custom, global_search=schedule == "paper",
                              # paper: calibrate's default (the wide search after auto's global stage)
                              search=None if schedule == "paper" else "wide" if schedule == "wide" else "fine")
+    result = calibrate_frame(make_frame(scene), np.asarray(T_init, dtype=np.float64), config, model,
+                             T_gt=scene.T_gt, progress=progress)
     apply_restarts(result)  # as calibrate --restarts 8: the best-rated of the result and 8 edge-plan restarts
     return result.merged_trace()
 

@@ -78,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from calib_app.calibrate import GLOBAL_TAIL_VIEWS, CalibrationFailed, run_calibrate
+    from calib_app.calibrate import CalibrationFailed, run_calibrate
     from calib_app.geometry.se3 import invert, rotation_angle
 
     bar = None
@@ -94,13 +94,8 @@ def run(args: argparse.Namespace) -> int:
             bar.refresh()
 
     try:
-        result, paths = run_calibrate(args.cloud, args.image, args.intrinsics, args.out, init=args.init,
-                                      method=args.method, checkpoint=args.checkpoint, schedule=args.schedule,
-                                      trace=args.trace, progress=progress, ego_speed=args.ego_speed,
-                                      sweep_hz=args.sweep_hz, clockwise=args.spin == 'cw', search=args.search,
-                                      hypotheses=args.hypotheses, restarts=args.restarts,
-                                      tail_restarts=args.tail_restarts, tail_from_level=args.tail_from_level,
-                                      tail_views=GLOBAL_TAIL_VIEWS if args.tail_views is None else args.tail_views)
+        result, paths = run_calibrate(args.cloud, args.image, args.intrinsics, args.out, job_from_args(args),
+                                      progress=progress)
     except CalibrationFailed as e:
         print(f'calib-app calibrate: failed: {e}; nothing was written', file=sys.stderr)
         return 1
@@ -147,3 +142,15 @@ def deskew_text(speed) -> str:
     if isinstance(speed, (list, tuple)):
         return f"; clouds de-skewed for {', '.join(f'{v:g}' for v in speed)} m/s" if any(speed) else ""
     return f"; cloud de-skewed for {speed:g} m/s" if speed else ""
+
+
+def job_from_args(args: argparse.Namespace):
+    """The CalibrateJob of calibrate's parsed arguments."""
+    from calib_app.calibrate import GLOBAL_TAIL_VIEWS, CalibrateConfig, CalibrateJob, TailSettings
+
+    tail = TailSettings(restarts=args.tail_restarts, from_level=args.tail_from_level,
+                        views=GLOBAL_TAIL_VIEWS if args.tail_views is None else args.tail_views)
+    config = CalibrateConfig(method=args.method, schedule=args.schedule, search=args.search,
+                             hypotheses=args.hypotheses, tail=tail)
+    return CalibrateJob(init=args.init, checkpoint=args.checkpoint, trace=args.trace, ego_speed=args.ego_speed,
+                        sweep_hz=args.sweep_hz, clockwise=args.spin == 'cw', restarts=args.restarts, config=config)

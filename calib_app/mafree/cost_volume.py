@@ -486,12 +486,10 @@ class PoseCostVolume:
         t0 = time.perf_counter()
         cam = self.camera
         q, keep = chunk_points(task, cam, self.config.min_depth)  # (Nv, 3), (Nv,)
-        extra = {}
-        if hook is not None:
-            extra = dict(f3d=self.F3d_used, f2d=self.F2d_hw, direction=hook.direction)
+        corr = None if hook is None else (self.F3d_used, self.F2d_hw, hook.direction)
         mean, count, wsum, n_hits = native.project_scatter_mean(
-            q, keep, task.t, cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height, self.config.min_depth, rows, k,
-            has_weights, base, weight_direction=weight_direction, **extra)
+            q, keep, task.t, cam, self.config.min_depth, rows, k, has_weights, base, correlation=corr,
+            weight_direction=weight_direction)
         timings.points_considered += len(task.candidates) * int(q.shape[0])
         timings.hits += n_hits
         timings.project_s += time.perf_counter() - t0  # projection, scatter and mean are one loop here

@@ -94,20 +94,21 @@ def _ptr(x: torch.Tensor | None) -> int | None:
     return None if x is None else x.data_ptr()
 
 
-def project_scatter_mean(q: torch.Tensor, keep: torch.Tensor, t: np.ndarray, fx: float, fy: float, cx: float,
-                         cy: float, width: int, height: int, min_depth: float, rows: torch.Tensor, k: int,
-                         has_weights: bool, base: torch.Tensor | None = None, f3d: torch.Tensor | None = None,
-                         f2d: torch.Tensor | None = None, direction: torch.Tensor | None = None,
-                         weight_direction: torch.Tensor | None = None
+def project_scatter_mean(q: torch.Tensor, keep: torch.Tensor, t: np.ndarray, camera, min_depth: float,
+                         rows: torch.Tensor, k: int, has_weights: bool, base: torch.Tensor | None = None,
+                         correlation: tuple | None = None, weight_direction: torch.Tensor | None = None
                          ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, int]:
     """One chunk's scatter-mean: -> mean (Mc, HW, k), count (Mc, HW), wsum (Mc, HW) or None, number of hits.
 
     q: (Nv, 3) float32 rotated points; keep: (Nv,) int64 rows of ``rows`` (N, kt) float32: k values, the count's 1,
-    then the weight when ``has_weights``; t: (Mc, 3) translations; base: (HW, k) added to every mean (None: 0).
-    With ``direction`` (kc,): each row's first kc columns also get dot(f3d[row], f2d[pixel]) x direction
-    (f3d (N, f), f2d (HW, f)). With ``weight_direction`` (k,) (needs the weights) every mean also gets
+    then the weight when ``has_weights``; t: (Mc, 3) translations; camera: the undistorted PinholeCamera (fx, fy,
+    cx, cy, width, height) they are projected with; base: (HW, k) added to every mean (None: 0).
+    With ``correlation`` = (f3d (N, f), f2d (HW, f), direction (kc,)): each row's first kc columns also get
+    dot(f3d[row], f2d[pixel]) x direction. With ``weight_direction`` (k,) (needs the weights) every mean also gets
     wsum x weight_direction. Float32 CPU tensors (keep int64), made contiguous here.
     """
+    f3d, f2d, direction = (None, None, None) if correlation is None else correlation
+    fx, fy, cx, cy, width, height = camera.fx, camera.fy, camera.cx, camera.cy, camera.width, camera.height
     lib = library()
     if lib is None:
         raise RuntimeError("the fused projection kernel is not available")

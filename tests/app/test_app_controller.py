@@ -11,6 +11,7 @@ import pytest
 from calib_app.app import engine
 from calib_app.app.controller import SessionController, camera_frame_error
 from calib_app.app.state import apply_nudge
+from calib_app.calibrate.config import CalibrateConfig
 from calib_app.geometry.se3 import invert, rot_y
 from calib_app.io.calibration import read_calibration
 from calib_app.sessions import Session
@@ -164,13 +165,12 @@ def test_learned_method_runs_with_a_checkpoint(new_session, tmp_path, monkeypatc
     learned method through the calibrate job, and scores the live pose with it."""
     import torch
 
-    import calib_app.calibrate as calibrate
     from calib_app.mafree.model.mafree import CHECKPOINT_FORMAT, build_model
 
     model = build_model("small")
     ckpt = tmp_path / "ckpt.pt"
     torch.save({"format": CHECKPOINT_FORMAT, "model_config": model.cfg.to_dict(), "model": model.state_dict()}, ckpt)
-    monkeypatch.setattr(calibrate, "SHIPPED_CHECKPOINT", ckpt)
+    monkeypatch.setattr("calib_app.calibrate.inputs.SHIPPED_CHECKPOINT", ckpt)
     # learned is offered, but a session with an initial guess still defaults to edge (it refines a guess best)
     assert "learned" in engine.available_methods() and "auto" in engine.available_methods()
     assert engine.default_method(True) == "edge" and engine.default_method(False) == "learned"
@@ -193,7 +193,7 @@ def test_edge_fine_is_the_calibrate_plan(new_session) -> None:
     assert ctl.method == "edge"  # a session with an initial guess defaults to edge
     trace, _ = ctl.run_retrieval("edge", "fine")
     assert trace.schedule.name == fine_schedule().name and trace.n_iterations == fine_schedule().n_iterations
-    cli = calibrate_frame(engine.make_frame(ctl.scene), T_init=ctl.scene.T_init, method="edge")
+    cli = calibrate_frame(engine.make_frame(ctl.scene), ctl.scene.T_init, CalibrateConfig(method="edge"))
     apply_restarts(cli)  # what run_calibrate does next (--restarts 8)
     assert cli.refine is not None and cli.repeatability["restarts"] == 8
     np.testing.assert_allclose(engine.final_pose(trace), cli.T_cam_lidar, atol=1e-9)

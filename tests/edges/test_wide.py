@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from edge_toy import toy_frame
 
+from calib_app.calibrate.config import CalibrateConfig
 from calib_app.edges.refine import retrieve_and_refine
 from calib_app.edges.scorer import EdgeScorer
 from calib_app.edges.wide import WideConfig, nearest_of_the_best, rotation_schedule, wide_search
@@ -70,13 +71,12 @@ def test_calibrate_search_wide_needs_an_init_and_the_edge_scorer(rough):
 
     frame, _, _, _, T0 = rough
     with pytest.raises(InputError, match="--search wide"):
-        calibrate_frame(frame, None, method="edge", search="wide")
+        calibrate_frame(frame, None, CalibrateConfig(method="edge", search="wide"))
     with pytest.raises(InputError, match="--search"):
-        calibrate_frame(frame, T0, method="edge", search="sideways")
+        calibrate_frame(frame, T0, CalibrateConfig(method="edge", search="sideways"))
 
 
 def test_auto_without_an_init_runs_the_wide_search_after_the_global_stage_by_default(rough, monkeypatch):
-    import calib_app.edges.wide as wide_module
     from calib_app.calibrate import calibrate_frame
 
     frame, _, _, _, T0 = rough
@@ -88,10 +88,9 @@ def test_auto_without_an_init_runs_the_wide_search_after_the_global_stage_by_def
         seen.append(res.T_cam_lidar)
         return res
 
-    monkeypatch.setattr(wide_module, "wide_search", spy)
+    monkeypatch.setattr("calib_app.calibrate.stage.wide_search", spy)
     ticks = []
-    res = calibrate_frame(frame, T0, method="auto", global_search=True, wide_config=SMALL, heading_flip=False,
-                          n_iterations=1, hypotheses=1, progress=lambda d, n: ticks.append((d, n)))
+    res = calibrate_frame(frame, T0, CalibrateConfig(method="auto", global_search=True, wide=SMALL, heading_flip=False, n_iterations=1, hypotheses=1), progress=lambda d, n: ticks.append((d, n)))
     glob, fine = res.stages
     assert (glob.stage.role, fine.stage.role) == ("global", "fine")
     np.testing.assert_array_equal(glob.trace.T_init, T0)
@@ -101,14 +100,13 @@ def test_auto_without_an_init_runs_the_wide_search_after_the_global_stage_by_def
     done = [d for d, _ in ticks]
     assert done == sorted(done) and ticks[-1][0] == ticks[-1][1]  # progress runs once through all of it
 
-    plain = calibrate_frame(frame, T0, method="auto", global_search=True, search="fine", n_iterations=1, hypotheses=1)
+    plain = calibrate_frame(frame, T0, CalibrateConfig(method="auto", global_search=True, search="fine", n_iterations=1, hypotheses=1))
     assert plain.wide is None and plain.method == "mafreei2p-edge+edge+refine" and len(seen) == 2
 
 
 def test_auto_without_an_init_also_tries_the_default_start_and_keeps_the_better(rough, monkeypatch):
     """No guess: besides the global stage's path, the wide search from T_CAM_LIDAR_AXES (camera along LiDAR +x); the
     result the edge scorer rates best (self-score) is kept and says which it was."""
-    import calib_app.edges.wide as wide_module
     from calib_app.calibrate import T_CAM_LIDAR_AXES, calibrate_frame
     from calib_app.geometry.se3 import apply, invert
     from calib_app.retrieval.frames import Frame
@@ -125,10 +123,9 @@ def test_auto_without_an_init_also_tries_the_default_start_and_keeps_the_better(
         starts.append(np.array(T_init))
         return wide_search(scorer, prepared, T_init, SMALL, progress=progress)
 
-    monkeypatch.setattr(wide_module, "wide_search", spy)
+    monkeypatch.setattr("calib_app.calibrate.stage.wide_search", spy)
     ticks = []
-    res = calibrate_frame(seen, None, method="auto", n_iterations=1, hypotheses=1, heading_flip=False,
-                          progress=lambda d, n: ticks.append((d, n)))
+    res = calibrate_frame(seen, None, CalibrateConfig(method="auto", n_iterations=1, hypotheses=1, heading_flip=False), progress=lambda d, n: ticks.append((d, n)))
     assert len(starts) == 2 and np.array_equal(starts[1], T_CAM_LIDAR_AXES)  # the global path's, then the start's
     choice = res.start_choice
     s = choice["edge_self_scores"]
@@ -141,15 +138,13 @@ def test_auto_without_an_init_also_tries_the_default_start_and_keeps_the_better(
     assert res.T_init is None and np.array_equal(res.T_start, T_CAM_LIDAR_AXES)
     done = [d for d, _ in ticks]
     assert done == sorted(done) and ticks[-1][0] == ticks[-1][1]  # one progress bar through both paths
-    plain = calibrate_frame(seen, None, method="auto", n_iterations=1, hypotheses=1, start_hypothesis=False,
-                            heading_flip=False)
+    plain = calibrate_frame(seen, None, CalibrateConfig(method="auto", n_iterations=1, hypotheses=1, start_hypothesis=False, heading_flip=False))
     assert plain.start_choice is None and len(starts) == 3
 
 
 def test_the_default_grid_is_wider_after_a_global_stage(rough, monkeypatch):
     """Without wide_config, the search after a global stage gets after_global_config()'s 7^3 grid over +-0.825 m;
     around a user's rough guess the module default's 5^3 over +-0.55 m (the spy runs the small grid for speed)."""
-    import calib_app.edges.wide as wide_module
     from calib_app.calibrate import calibrate_frame
     from calib_app.edges.wide import after_global_config
 
@@ -160,9 +155,9 @@ def test_the_default_grid_is_wider_after_a_global_stage(rough, monkeypatch):
         configs.append(config)
         return wide_search(scorer, prepared, T_init, SMALL)
 
-    monkeypatch.setattr(wide_module, "wide_search", spy)
-    calibrate_frame(frame, T0, method="auto", global_search=True, n_iterations=1, hypotheses=1, heading_flip=False)
-    calibrate_frame(frame, T0, method="edge", search="wide", n_iterations=1)
+    monkeypatch.setattr("calib_app.calibrate.stage.wide_search", spy)
+    calibrate_frame(frame, T0, CalibrateConfig(method="auto", global_search=True, n_iterations=1, hypotheses=1, heading_flip=False))
+    calibrate_frame(frame, T0, CalibrateConfig(method="edge", search="wide", n_iterations=1))
     assert configs == [after_global_config(), WideConfig()]
     assert (configs[0].trans_counts, configs[0].trans_range_m) == (7, 0.825)
     assert configs[0].trans_range_m / 3 == pytest.approx(WideConfig().trans_range_m / 2)  # the same grid step
@@ -172,7 +167,6 @@ def test_auto_with_a_global_stage_also_tries_the_camera_turned_round(rough, monk
     """After the global path (global stage, wide search, edge plan) auto runs the wide search and the edge plan from
     its result turned 180 deg about the camera's y axis, and keeps the one the edge scorer rates best."""
     import calib_app.calibrate as calibrate_module
-    import calib_app.edges.wide as wide_module
     from calib_app.calibrate import calibrate_frame, turned_round
     from calib_app.retrieval.schedule import Level, Schedule
 
@@ -194,13 +188,12 @@ def test_auto_with_a_global_stage_also_tries_the_camera_turned_round(rough, monk
         still = Schedule(name="still", levels=(Level(), Level()))
         return [dataclasses.replace(s, schedule=still) if s.role == "global" else s for s in stages]
 
-    monkeypatch.setattr(wide_module, "wide_search", spy)
-    monkeypatch.setattr(calibrate_module, "plan_stages", global_stage_stays)
+    monkeypatch.setattr("calib_app.calibrate.stage.wide_search", spy)
+    monkeypatch.setattr("calib_app.calibrate.once.plan_stages", global_stage_stays)
     for T_start, kept in ((T0, "found"), (turned_round(T0), "turned")):
         starts.clear()
         ticks = []
-        res = calibrate_frame(frame, T_start, method="auto", global_search=True, n_iterations=1, hypotheses=1,
-                              progress=lambda d, n: ticks.append((d, n)))
+        res = calibrate_frame(frame, T_start, CalibrateConfig(method="auto", global_search=True, n_iterations=1, hypotheses=1), progress=lambda d, n: ticks.append((d, n)))
         choice = res.heading_choice
         assert choice["kept"] == kept and len(starts) == 2
         s = choice["edge_self_scores"]
@@ -222,12 +215,11 @@ def test_auto_with_a_global_stage_also_tries_the_camera_turned_round(rough, monk
         done = [d for d, _ in ticks]
         assert done == sorted(done) and ticks[-1][0] == ticks[-1][1]  # one progress bar through both paths
     # without a wide search there is no second path
-    plain = calibrate_frame(frame, T0, method="auto", global_search=True, search="fine", n_iterations=1,
-                            hypotheses=1)
+    plain = calibrate_frame(frame, T0, CalibrateConfig(method="auto", global_search=True, search="fine", n_iterations=1, hypotheses=1))
     assert plain.heading_choice is None and len(starts) == 2
     # a scan of the view ahead only (a forward-looking LiDAR): behind, the scores are flat; the found path is kept
     ahead, _, _, _, _ = rough
-    res = calibrate_frame(ahead, T0, method="auto", global_search=True, n_iterations=1, hypotheses=1)
+    res = calibrate_frame(ahead, T0, CalibrateConfig(method="auto", global_search=True, n_iterations=1, hypotheses=1))
     assert res.heading_choice == {"kept": "found", "edge_self_scores": None, "other_T_cam_lidar": None}
     assert rre_geodesic_deg(res.T_cam_lidar, T_gt) < 1.0 and len(starts) == 4
 

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from calib_app.calibrate.config import CalibrateConfig
 from calib_app.cli import main
 from calib_app.edges.pick import pick_by_edge_score
 from calib_app.edges.scorer import EdgeScorer
@@ -98,7 +99,7 @@ def test_calibrate_moving_keeps_the_best_speed_and_reports_it(skewed_demo):
     frame, T_gt = skewed_demo
     T_init = T_gt.copy()
     T_init[:3, 3] += [0.03, -0.02, 0.04]
-    res = calibrate_moving(frame, T_init, speeds=(0.0, 9.0), method="edge")
+    res = calibrate_moving(frame, T_init, speeds=(0.0, 9.0), config=CalibrateConfig(method="edge"))
     assert res.ego_speed_mps == 9.0 and set(res.ego_speed_scores) == {"0.0", "9.0"}
     assert res.to_json()["ego_speed_mps"] == 9.0
     assert rte_m(res.T_cam_lidar, T_gt) < rte_m(T_init, T_gt)

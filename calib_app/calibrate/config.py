@@ -1,0 +1,132 @@
+"""The calibrate job's settings: one frozen ``CalibrateConfig`` (with the global stage's tail settings nested) and
+the checks that turn user values into InputErrors."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from calib_app.edges.wide import WideConfig
+from calib_app.errors import InputError
+from calib_app.retrieval.tail_consensus import TailConfig
+
+METHODS = ("learned", "edge", "distance", "auto")
+SEARCHES = ("fine", "wide")  # the stages alone, or the wide-basin edge search before the edge fine stage
+GLOBAL_HYPOTHESES = 3  # paths a global (paper-schedule) stage follows from its first iteration (solver.retrieve)
+GLOBAL_TAIL_RESTARTS = 6  # reruns of a global stage's last levels averaged into its result (tail_consensus)
+GLOBAL_TAIL_VIEWS = 2  # image phase views those reruns spread over (mafree/phase_views.py; docs/training.md)
+# After a global stage the fine stages may turn the camera at most this far from its result: the global rotation
+# error is within 4 deg on 98% of the successful selection-set pairs (3 hypotheses; docs/history.md); an edge
+# result further away has locked onto other outlines.
+GLOBAL_TRUST_ROT_DEG = 4.0
+FEATURE_SCORERS = ("learned", "distance")  # scorers that need the network's features (a checkpoint)
+SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[2] / "static" / "checkpoints" / "mafree_small_synth.pt"
+
+# LiDAR (x forward, y left, z up) -> camera (x right, y down, z forward) at the same origin: the global search's start.
+T_CAM_LIDAR_AXES = np.array([[0.0, -1.0, 0.0, 0.0],
+                             [0.0, 0.0, -1.0, 0.0],
+                             [1.0, 0.0, 0.0, 0.0],
+                             [0.0, 0.0, 0.0, 1.0]])
+
+Progress = Callable[[int, int], None]
+
+
+class CalibrationFailed(Exception):
+    """The task itself failed (exit code 1): e.g. every candidate of every iteration scored the same (no signal)."""
+
+
+@dataclass(frozen=True)
+class TailSettings:
+    """A global stage's tail consensus: ``restarts`` reruns of its levels from index ``from_level`` on (None:
+    TailConfig's default) averaged into its result, spread over ``views`` image phase views (1, 2 or 4)."""
+
+    restarts: int = GLOBAL_TAIL_RESTARTS
+    from_level: int | None = None
+    views: int = GLOBAL_TAIL_VIEWS
+
+
+@dataclass(frozen=True)
+class CalibrateConfig:
+    """How ``calibrate_frame`` runs (see ``calib_app.calibrate``'s module docstring for the plans).
+
+    method: learned, edge, distance or auto; schedule: a Schedule, name or path replacing a single-stage method's
+    schedule (and auto's fine stage's); n_iterations: run only the first levels of every stage; seed: the network
+    view's point sampling; refine: point-to-line refinement after an edge fine stage; global_search: plan as
+    without an initial guess but start at T_init (eval's ``paper`` protocol; None: when T_init is None);
+    search: fine, wide or None (``default_search``); hypotheses: paths a global stage follows from its first
+    iteration; wide: the wide search's WideConfig (None: ``wide.after_global_config()`` after a global stage, else
+    WideConfig()); start_hypothesis / heading_flip: auto's two strategies (``strategies``); tail: the global
+    stage's tail consensus; cost_volume: the feature scorers' CostVolumeConfig (None: the default)."""
+
+    method: str = "auto"
+    schedule: Any = None
+    n_iterations: int | None = None
+    seed: int = 0
+    refine: bool = True
+    global_search: bool | None = None
+    search: str | None = None
+    hypotheses: int = GLOBAL_HYPOTHESES
+    wide: WideConfig | None = None
+    start_hypothesis: bool = True
+    heading_flip: bool = True
+    tail: TailSettings = field(default_factory=TailSettings)
+    cost_volume: Any = None
+
+    def is_global(self, T_init: np.ndarray | None) -> bool:
+        """Whether the plan starts with a global stage."""
+        return T_init is None if self.global_search is None else bool(self.global_search)
+
+
+def default_search(method: str, has_init: bool) -> str:
+    """``wide`` for ``auto`` without an initial guess, else ``fine``.
+
+    The learned global stage ends ~0.6 m and ~1 deg off (README model section), outside the edge fine plan's
+    few-cm basin but inside the wide search's grid (``wide.after_global_config``, +-0.825 m after a global stage);
+    measured in README section calibrate (synthetic test set, run w: median 5.6 cm; the global stage alone 62 cm).
+    With --init the guess is the user's, so the fast plan stays the default."""
+    return "wide" if method == "auto" and not has_init else "fine"
+
+
+def check_search(search: str | None, has_init: bool, method: str) -> str:
+    """The run's search (None: ``default_search``); InputError unless it fits the run: ``wide`` runs the edge
+    scorer's wide-basin search just before an edge fine stage, so it needs a plan with one: --method edge or auto
+    with --init, or auto without (after its global stage)."""
+    if search is None:
+        return default_search(method, has_init)
+    if search not in SEARCHES:
+        raise InputError(None, f"unknown --search {search!r}; expected one of {', '.join(SEARCHES)}")
+    if search == "wide" and not (method == "auto" or (has_init and method == "edge")):
+        raise InputError(None, "--search wide refines a rough pose with the edge scorer before its fine stage: it "
+                               "needs --method auto, or --method edge with --init")
+    return search
+
+
+def check_tail_restarts(restarts: int, from_level: int | None = None, views: int = GLOBAL_TAIL_VIEWS):
+    """A TailConfig with ``restarts`` reruns of the levels from index ``from_level`` on (None: TailConfig's
+    default), spread over ``views`` image phase views -- None for 0 restarts; InputError unless restarts >= 0,
+    from_level >= 1 and views is 1, 2 or 4."""
+    if int(restarts) < 0:
+        raise InputError("--tail-restarts", f"must be >= 0, got {restarts}")
+    if from_level is not None and int(from_level) < 1:
+        raise InputError("--tail-from-level", f"must be >= 1 (level 0 is the global first look), got {from_level}")
+    if int(views) not in (1, 2, 4):
+        raise InputError("--tail-views", f"must be 1, 2 or 4, got {views}")
+    level = TailConfig.from_level if from_level is None else int(from_level)
+    return TailConfig(restarts=int(restarts), from_level=level, views=int(views)) if int(restarts) else None
+
+
+def check_hypotheses(hypotheses: int) -> int:
+    """``hypotheses`` as an int; InputError unless it is >= 1."""
+    if int(hypotheses) < 1:
+        raise InputError("--hypotheses", f"must be >= 1, got {hypotheses}")
+    return int(hypotheses)
+
+
+def check_several_frames(stages: list, method: str) -> None:
+    """InputError unless every stage is the edge scorer: only it scores several frames (retrieval.multi_frame)."""
+    if any(st.scorer != "edge" for st in stages):
+        raise InputError(None, f"several frames are scored by the edge scorer only (--method edge, or auto with "
+                               f"--init); --method {method} plans {', '.join(st.scorer for st in stages)}")
