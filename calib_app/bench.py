@@ -19,6 +19,7 @@ import os
 import platform
 import resource
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -231,95 +232,120 @@ def _one_level(scorer: CostVolumeScorer, prepared, level: Level, T_center: np.nd
             "points_kept_fraction": it.points_considered / max(1, m * len(prepared.volume.points))}
 
 
-def run_bench(*, n_points: int = 40960, f: int = 32, image_size: tuple[int, int] = (512, 160),
-              similarity: nn.Module | None = None, model_name: str | None = None, threads: int | None = None,
-              workers: int | None = None, max_candidates: int = 32,
-              scaling_points: tuple[int, ...] = (10_000, 20_000, 40_960, 80_000, 160_000),
-              scaling_candidates: tuple[int, ...] = (81, 729, 6561), schedule: Schedule | None = None,
-              gemm_n: int = 2048, compare_naive: bool = True, seed: int = 0, repeats: int = 3,
-              correlation: bool = False, log: Callable[[str], None] | None = None) -> dict:
-    """Run the benchmark and return its results as a JSON-ready dict (see the module docstring)."""
-    log = log or (lambda s: None)
-    if threads:
-        torch.set_num_threads(int(threads))
-    camera = bench_camera(*image_size)
-    schedule = schedule or paper_schedule()
-    sim = similarity if similarity is not None else BenchSimilarity(2 * f + 2 + int(correlation),
-                                                                    correlation=correlation)
-    model_name = model_name or ("BenchSimilarity (random init, 10 conv layers, factored 1x1 first layer)"
-                                if similarity is None else type(similarity).__name__)
-    cfg = CostVolumeConfig()
-    frame, feats = _frame_and_features(n_points, f, seed, camera)
-    scorer = CostVolumeScorer(feats, sim, cfg, max_candidates=max_candidates, workers=workers)
+@dataclass(frozen=True)
+class BenchConfig:
+    """The benchmark's sizes: n_points, feature width f, image_size (W, H); similarity: F_s (None: BenchSimilarity,
+    named model_name); threads / workers / max_candidates: torch threads and the scorer's parallelism and chunk;
+    scaling_points / scaling_candidates: the scaling rows (empty: none); schedule (None: paper); gemm_n: the GEMM
+    bound's size; compare_naive: also time the materialised path; repeats: retrieval runs (the fastest counts);
+    correlation: the F2d . F~3d channel."""
+
+    n_points: int = 40960
+    f: int = 32
+    image_size: tuple[int, int] = (512, 160)
+    similarity: nn.Module | None = None
+    model_name: str | None = None
+    threads: int | None = None
+    workers: int | None = None
+    max_candidates: int = 32
+    scaling_points: tuple[int, ...] = (10_000, 20_000, 40_960, 80_000, 160_000)
+    scaling_candidates: tuple[int, ...] = (81, 729, 6561)
+    schedule: Schedule | None = None
+    gemm_n: int = 2048
+    compare_naive: bool = True
+    seed: int = 0
+    repeats: int = 3
+    correlation: bool = False
+
+
+@dataclass
+class _Bench:
+    """The benchmark's shared state: config, F_s, the scorer and its prepared frame, features, schedule, camera."""
+
+    cfg: BenchConfig
+    sim: nn.Module
+    model_name: str
+    scorer: CostVolumeScorer
+    frame: Frame
+    feats: FixedFeatures
+    schedule: Schedule
+    camera: PinholeCamera
+    prepared: object = None
+
+
+def _setup(cfg: BenchConfig) -> tuple[_Bench, dict]:
+    if cfg.threads:
+        torch.set_num_threads(int(cfg.threads))
+    camera = bench_camera(*cfg.image_size)
+    schedule = cfg.schedule or paper_schedule()
+    sim = cfg.similarity if cfg.similarity is not None else BenchSimilarity(2 * cfg.f + 2 + int(cfg.correlation),
+                                                                            correlation=cfg.correlation)
+    model_name = cfg.model_name or ("BenchSimilarity (random init, 10 conv layers, factored 1x1 first layer)"
+                                    if cfg.similarity is None else type(cfg.similarity).__name__)
+    frame, feats = _frame_and_features(cfg.n_points, cfg.f, cfg.seed, camera)
+    scorer = CostVolumeScorer(feats, sim, CostVolumeConfig(), max_candidates=cfg.max_candidates, workers=cfg.workers)
     out: dict = {"machine": {"cpu": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
                              "torch_threads": torch.get_num_threads(), "torch": torch.__version__,
                              "python": platform.python_version()},
-                 "setup": {"points": n_points, "image": list(image_size), "f": f, "model": model_name,
+                 "setup": {"points": cfg.n_points, "image": list(cfg.image_size), "f": cfg.f, "model": model_name,
                            "schedule": schedule.name, "iterations": schedule.n_iterations,
                            "candidates_per_iteration": [lv.n_candidates for lv in schedule.levels],
                            "factored": scorer.factored, "frame": "synthetic 64-beam scan, random features",
                            "correlation": bool(getattr(sim, "correlation", False)),
                            "fused_kernel": native.library() is not None}}
-    log("gemm ...")
-    gemm = gemm_gflops(gemm_n)
-    out["gemm_before"] = gemm
+    return _Bench(cfg, sim, model_name, scorer, frame, feats, schedule, camera), out
 
-    t0 = time.perf_counter()
-    prepared = scorer.prepare(frame)
-    out["setup"]["prepare_s"] = time.perf_counter() - t0
-    fcam = prepared.volume.camera
-    c_in = prepared.volume.n_channels
-    example = torch.zeros(1, c_in, fcam.height, fcam.width)
-    if scorer.factored:
-        c1 = sim.first_layer_linear()[0].shape[0]
-        flops_after = conv_flops(sim.forward_after_first, torch.zeros(1, c1, fcam.height, fcam.width), sim)
-        flops_all = conv_flops(sim, example, sim)
+
+def _model_flops(b: _Bench) -> dict:
+    fcam = b.prepared.volume.camera
+    example = torch.zeros(1, b.prepared.volume.n_channels, fcam.height, fcam.width)
+    if b.scorer.factored:
+        c1 = b.sim.first_layer_linear()[0].shape[0]
+        flops_after = conv_flops(b.sim.forward_after_first, torch.zeros(1, c1, fcam.height, fcam.width), b.sim)
+        flops_all = conv_flops(b.sim, example, b.sim)
     else:
-        flops_after = flops_all = conv_flops(sim, example, sim)
-    out["model"] = {"name": model_name, "conv_flops_per_unit": flops_all, "scored_flops_per_unit": flops_after,
-                    "parameters": int(sum(p.numel() for p in sim.parameters()))}
+        flops_after = flops_all = conv_flops(b.sim, example, b.sim)
+    return {"name": b.model_name, "conv_flops_per_unit": flops_all, "scored_flops_per_unit": flops_after,
+            "parameters": int(sum(p.numel() for p in b.sim.parameters()))}
 
-    T_gt = T_CAM_LIDAR_BENCH
-    T_init = _paper_init(seed)
-    steered = SteeredScorer(scorer, T_gt)
+
+def _retrieval(b: _Bench, out: dict, log: Callable[[str], None]) -> dict:
+    """The paper-size retrieval, steered to the truth, timed over ``repeats`` runs (the fastest counts)."""
+    T_gt, T_init = T_CAM_LIDAR_BENCH, _paper_init(b.cfg.seed)
+    steered = SteeredScorer(b.scorer, T_gt)
     log("warm-up ...")
     t0 = time.perf_counter()
-    retrieve(steered, None, T_init, schedule, prepared=prepared, n_iterations=1)
+    retrieve(steered, None, T_init, b.schedule, prepared=b.prepared, n_iterations=1)
     out["setup"]["warmup_s"] = time.perf_counter() - t0
-
-    rss0 = _rss_mb()
-    load0 = os.getloadavg()[0]
+    rss0, load0 = _rss_mb(), os.getloadavg()[0]
     runs = []
-    for r in range(max(1, repeats)):
-        log(f"paper-size retrieval, run {r + 1}/{max(1, repeats)} ...")
+    for r in range(max(1, b.cfg.repeats)):
+        log(f"paper-size retrieval, run {r + 1}/{max(1, b.cfg.repeats)} ...")
         c0, t0 = time.process_time(), time.perf_counter()
-        tr = retrieve(steered, None, T_init, schedule, prepared=prepared, T_gt=T_gt)
+        tr = retrieve(steered, None, T_init, b.schedule, prepared=b.prepared, T_gt=T_gt)
         runs.append((time.perf_counter() - t0, time.process_time() - c0, tr))
     peak = _peak_rss_mb()
     totals = [r[0] for r in runs]
     total, cpu, trace = min(runs, key=lambda r: r[0])  # the least disturbed run (the machine may be shared)
-    iters = []
-    for it in trace.iterations:
-        iters.append({"iteration": it.index, "candidates": len(it.scores), "t_total_s": it.t_total_s,
-                      "t_project_scatter_s": it.t_project_scatter_s, "t_score_s": it.t_score_s,
-                      "points_kept_fraction": it.points_considered / max(1, len(it.scores) * n_points),
-                      "hits_per_candidate": it.hits / max(1, len(it.scores))})
+    iters = [{"iteration": it.index, "candidates": len(it.scores), "t_total_s": it.t_total_s,
+              "t_project_scatter_s": it.t_project_scatter_s, "t_score_s": it.t_score_s,
+              "points_kept_fraction": it.points_considered / max(1, len(it.scores) * b.cfg.n_points),
+              "hits_per_candidate": it.hits / max(1, len(it.scores))} for it in trace.iterations]
     n_cand = sum(len(it.scores) for it in trace.iterations)
     score_s = sum(it.t_score_s for it in trace.iterations)
     ps_s = sum(it.t_project_scatter_s for it in trace.iterations)
-    gemm_after = gemm_gflops(gemm_n)
-    out["gemm_after"] = gemm_after
-    bound = max(gemm["gflops"], gemm_after["gflops"])
-    scoring_gflops = flops_after * n_cand / max(score_s, 1e-12) / 1e9
-    out["retrieval"] = {
+    out["gemm_after"] = gemm_gflops(b.cfg.gemm_n)
+    bound = max(out["gemm_before"]["gflops"], out["gemm_after"]["gflops"])
+    scoring_gflops = out["model"]["scored_flops_per_unit"] * n_cand / max(score_s, 1e-12) / 1e9
+    errors = trace.errors_vs()
+    return {
         "trajectory": "steered to the ground truth (SteeredScorer); every candidate is scored by the real F_s",
-        "workers": scorer.last_timings.get("workers"), "load_average_1min_before": load0,
+        "workers": b.scorer.last_timings.get("workers"), "load_average_1min_before": load0,
         "runs": len(runs), "total_s_all_runs": totals, "total_s_median": float(np.median(totals)),
         "load_average_1min_after": os.getloadavg()[0],
         "total_s": total, "cpu_s": cpu, "project_scatter_s": ps_s, "score_s": score_s,
         "other_s": total - ps_s - score_s,
-        "final_error": {"rte_m": float(trace.errors_vs()["rte_m"][-1]),
-                        "rre_geodesic_deg": float(trace.errors_vs()["rre_geodesic_deg"][-1])},
+        "final_error": {"rte_m": float(errors["rte_m"][-1]), "rre_geodesic_deg": float(errors["rre_geodesic_deg"][-1])},
         "candidates": n_cand, "candidates_per_s": n_cand / total,
         "rss_before_mb": rss0, "peak_rss_mb": peak,
         "scoring_gflops": scoring_gflops, "gemm_gflops": bound, "scoring_fraction_of_gemm": scoring_gflops / bound,
@@ -327,38 +353,60 @@ def run_bench(*, n_points: int = 40960, f: int = 32, image_size: tuple[int, int]
         "targets": {"total_le_3s": total <= 3.0, "peak_le_2gb": peak <= 2048.0,
                     "scoring_ge_half_gemm": scoring_gflops / bound >= 0.5},
     }
-    log(f"retrieval {total:.2f} s")
 
-    if compare_naive and scorer.factored:
-        log("naive (materialised) path, one iteration ...")
-        naive = CostVolumeScorer(feats, sim, cfg, factored=False, max_candidates=max_candidates, workers=workers)
-        prep_n = naive.prepare(frame)
-        lv = schedule.levels[-1]
-        r_f = _one_level(scorer, prepared, lv, T_gt)
-        r_n = _one_level(naive, prep_n, lv, T_gt)
-        out["naive_vs_factored_last_level"] = {"factored": r_f, "naive": r_n,
-                                               "speedup": r_n["seconds"] / r_f["seconds"],
-                                               "cpu_speedup": r_n["cpu_s"] / r_f["cpu_s"]}
 
+def _naive_vs_factored(b: _Bench) -> dict:
+    """The last level through the materialised path against the factored one."""
+    naive = CostVolumeScorer(b.feats, b.sim, CostVolumeConfig(), factored=False, max_candidates=b.cfg.max_candidates,
+                             workers=b.cfg.workers)
+    prep_n = naive.prepare(b.frame)
+    lv = b.schedule.levels[-1]
+    r_f = _one_level(b.scorer, b.prepared, lv, T_CAM_LIDAR_BENCH)
+    r_n = _one_level(naive, prep_n, lv, T_CAM_LIDAR_BENCH)
+    return {"factored": r_f, "naive": r_n, "speedup": r_n["seconds"] / r_f["seconds"],
+            "cpu_speedup": r_n["cpu_s"] / r_f["cpu_s"]}
+
+
+def _scaling(b: _Bench, log: Callable[[str], None]) -> dict:
+    """One level's cost against the number of points and of candidates."""
     scaling: dict = {"points": [], "candidates": []}
-    mid = schedule.levels[len(schedule.levels) // 2]
-    for n in scaling_points:
+    mid = b.schedule.levels[len(b.schedule.levels) // 2]
+    for n in b.cfg.scaling_points:
         log(f"scaling: {n} points ...")
-        fr, ft = _frame_and_features(n, f, seed, camera)
-        sc = CostVolumeScorer(ft, sim, cfg, max_candidates=max_candidates, workers=workers)
+        fr, ft = _frame_and_features(n, b.cfg.f, b.cfg.seed, b.camera)
+        sc = CostVolumeScorer(ft, b.sim, CostVolumeConfig(), max_candidates=b.cfg.max_candidates,
+                              workers=b.cfg.workers)
         pr = sc.prepare(fr)
-        row = {"points": n, "first_level": _one_level(sc, pr, schedule.levels[0], T_init),
-               "middle_level": _one_level(sc, pr, mid, T_gt)}
-        scaling["points"].append(row)
-    for m in scaling_candidates:
+        scaling["points"].append({"points": n, "first_level": _one_level(sc, pr, b.schedule.levels[0],
+                                                                          _paper_init(b.cfg.seed)),
+                                  "middle_level": _one_level(sc, pr, mid, T_CAM_LIDAR_BENCH)})
+    for m in b.cfg.scaling_candidates:
         nt = int(round(np.sqrt(m / 9)))
         if 9 * nt * nt != m or nt % 2 == 0:
             raise ValueError(f"scaling candidates must be 9 x n^2 with n odd, got {m}")
         log(f"scaling: {m} candidates ...")
         lv = Level(rot_range_deg=mid.rot_range_deg, rot_counts=(1, 9, 1), trans_range_m=mid.trans_range_m,
                    trans_counts=(nt, 1, nt))
-        scaling["candidates"].append(_one_level(scorer, prepared, lv, T_gt))
-    out["scaling"] = scaling
+        scaling["candidates"].append(_one_level(b.scorer, b.prepared, lv, T_CAM_LIDAR_BENCH))
+    return scaling
+
+
+def run_bench(config: BenchConfig = BenchConfig(), log: Callable[[str], None] | None = None) -> dict:
+    """Run the benchmark and return its results as a JSON-ready dict (see the module docstring)."""
+    log = log or (lambda s: None)
+    b, out = _setup(config)
+    log("gemm ...")
+    out["gemm_before"] = gemm_gflops(config.gemm_n)
+    t0 = time.perf_counter()
+    b.prepared = b.scorer.prepare(b.frame)
+    out["setup"]["prepare_s"] = time.perf_counter() - t0
+    out["model"] = _model_flops(b)
+    out["retrieval"] = _retrieval(b, out, log)
+    log(f"retrieval {out['retrieval']['total_s']:.2f} s")
+    if config.compare_naive and b.scorer.factored:
+        log("naive (materialised) path, one iteration ...")
+        out["naive_vs_factored_last_level"] = _naive_vs_factored(b)
+    out["scaling"] = _scaling(b, log)
     out["final_peak_rss_mb"] = _peak_rss_mb()
     return out
 

@@ -436,21 +436,29 @@ def load_init(model: MaFreeI2P, path: str | Path, say: Callable[[str], None] = l
     return src, False
 
 
-def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, resume: bool = False,
-          progress: bool = True, log: Callable[[str], None] | None = None,
-          max_steps: int | None = None, init: str | Path | None = None) -> dict:
-    """Run (or continue) both stages; returns {"final": path, "history": [...]}.
+def _step(model: MaFreeI2P, module: torch.nn.Module, batch: dict, cfg: TrainConfig, st: int, rng, opt,
+          sync_params, rt) -> dict:
+    """One optimiser step of stage ``st`` on a batch already on the device: its losses. ``sync_params``: all-reduce
+    these gradients by hand (stage 2 with the backbone under DDP), None: DDP (or one process) does it."""
+    if st == 1:
+        model.train()
+        losses = stage1_losses(module, batch, cfg)
+    else:
+        module.train()
+        losses = stage2_losses(model, module, batch, cfg, rng)
+    opt.zero_grad(set_to_none=True)
+    losses["loss"].backward()
+    if sync_params is not None:
+        _allreduce_grads(sync_params, rt)
+    opt.step()
+    return losses
 
-    ``max_steps`` stops after that many optimiser steps in this call (tests; a later ``resume`` continues).
-    ``init``: start a new run from that checkpoint's weights (fine-tuning; same model config, fresh optimiser)."""
-    from tqdm import tqdm
 
-    out_dir = Path(out_dir)
-    rt = setup_runtime(cfg.device)
-    say = log or (lambda s: print(s, file=sys.stderr, flush=True))
+def _begin(model: MaFreeI2P, cfg: TrainConfig, rt, out_dir: Path, resume: bool, init, say) -> tuple:
+    """Where a run starts: (stage, epoch, step_in_epoch, global_step, history, optimiser state, torch RNG state),
+    from ``out_dir/last.pt`` when resuming (its weights loaded into ``model``), else a new run (``init``'s weights
+    when given; config.yaml written)."""
     last = out_dir / "last.pt"
-    torch.manual_seed(cfg.seed + 1000 * rt.rank)
-    model = MaFreeI2P(cfg.model)
     stage, epoch, step_in_epoch, global_step, history = 1, 0, 0, 0, []
     opt_state, rng_state = None, None
     if resume:
@@ -473,6 +481,26 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, resume: 
         if rt.main:
             out_dir.mkdir(parents=True, exist_ok=True)
             cfg.save(out_dir / "config.yaml")
+    return stage, epoch, step_in_epoch, global_step, history, opt_state, rng_state
+
+
+def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, resume: bool = False,
+          progress: bool = True, log: Callable[[str], None] | None = None,
+          max_steps: int | None = None, init: str | Path | None = None) -> dict:
+    """Run (or continue) both stages; returns {"final": path, "history": [...]}.
+
+    ``max_steps`` stops after that many optimiser steps in this call (tests; a later ``resume`` continues).
+    ``init``: start a new run from that checkpoint's weights (fine-tuning; same model config, fresh optimiser)."""
+    from tqdm import tqdm
+
+    out_dir = Path(out_dir)
+    rt = setup_runtime(cfg.device)
+    say = log or (lambda s: print(s, file=sys.stderr, flush=True))
+    last = out_dir / "last.pt"
+    torch.manual_seed(cfg.seed + 1000 * rt.rank)
+    model = MaFreeI2P(cfg.model)
+    stage, epoch, step_in_epoch, global_step, history, opt_state, rng_state = _begin(model, cfg, rt, out_dir,
+                                                                                     resume, init, say)
     model.to(rt.device)
 
     dataset = PairDataset(data_root, cfg.data, "train", cache=cfg.cache_frames and cfg.num_workers == 0)
@@ -515,18 +543,8 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, resume: 
             step = skip
             t0 = time.time()
             for batch in bar:
-                batch = batch_to_device(batch, rt.device)
-                if st == 1:
-                    model.train()
-                    losses = stage1_losses(module, batch, cfg)
-                else:
-                    module.train()
-                    losses = stage2_losses(model, module, batch, cfg, rng)
-                opt.zero_grad(set_to_none=True)
-                losses["loss"].backward()
-                if manual_sync:
-                    _allreduce_grads(params, rt)
-                opt.step()
+                losses = _step(model, module, batch_to_device(batch, rt.device), cfg, st, rng, opt,
+                               params if manual_sync else None, rt)
                 step += 1
                 global_step += 1
                 steps_done_this_call += 1

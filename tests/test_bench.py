@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from calib_app.bench import BenchSimilarity, conv_flops, format_report, run_bench, synthetic_scan
+from calib_app.bench import BenchConfig, BenchSimilarity, conv_flops, format_report, run_bench, synthetic_scan
 from calib_app.cli import main
 from calib_app.mafree import native
 
@@ -32,8 +32,8 @@ def test_synthetic_scan_surrounds_the_sensor():
 
 
 def test_bench_smoke_tiny_sizes(tmp_path):
-    res = run_bench(n_points=2000, f=4, image_size=(128, 40), scaling_points=(1000, 2000), repeats=2,
-                    scaling_candidates=(81,), gemm_n=256)
+    res = run_bench(BenchConfig(n_points=2000, f=4, image_size=(128, 40), scaling_points=(1000, 2000), repeats=2,
+                                scaling_candidates=(81,), gemm_n=256))
     r = res["retrieval"]
     assert r["candidates"] == 9 * 729 and len(r["iterations"]) == 9 and r["runs"] == 2
     assert r["total_s"] > 0 and r["score_s"] > 0 and r["project_scatter_s"] > 0
@@ -52,8 +52,8 @@ def test_bench_smoke_tiny_sizes(tmp_path):
 
 
 def test_bench_with_the_correlation_channel(tmp_path):
-    res = run_bench(n_points=1500, f=4, image_size=(128, 40), scaling_points=(), scaling_candidates=(), repeats=1,
-                    gemm_n=128, correlation=True)
+    res = run_bench(BenchConfig(n_points=1500, f=4, image_size=(128, 40), scaling_points=(), scaling_candidates=(),
+                                repeats=1, gemm_n=128, correlation=True))
     assert res["setup"]["correlation"] is True and res["model"]["parameters"] == sum(
         p.numel() for p in BenchSimilarity(2 * 4 + 3).parameters())
     assert res["naive_vs_factored_last_level"]["naive"]["seconds"] > 0

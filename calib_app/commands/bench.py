@@ -51,16 +51,16 @@ def run(args: argparse.Namespace) -> int:
         v = getattr(args, name)
         if v is not None and v < 1:
             raise InputError(f'--{name}', f'must be >= 1, got {v}')
-    from calib_app.bench import format_report, run_bench, write_json
+    from calib_app.bench import BenchConfig, format_report, run_bench, write_json
 
     similarity = _load_model(args.model, 2 * args.f + 2 + int(args.correlation)) if args.model else None
     kwargs = {}
     if args.quick:
         kwargs.update(scaling_points=(), scaling_candidates=())
-    res = run_bench(n_points=args.points, f=args.f, similarity=similarity, model_name=args.model,
-                    threads=args.threads, workers=args.workers, repeats=args.repeats,
-                    correlation=args.correlation,
-                    log=lambda s: print(f'bench: {s}', file=sys.stderr), **kwargs)
+    config = BenchConfig(n_points=args.points, f=args.f, similarity=similarity, model_name=args.model,
+                         threads=args.threads, workers=args.workers, repeats=args.repeats,
+                         correlation=args.correlation, **kwargs)
+    res = run_bench(config, log=lambda s: print(f'bench: {s}', file=sys.stderr))
     res['arguments'] = {k: getattr(args, k) for k in ('quick', 'threads', 'workers', 'points', 'f', 'model', 'repeats',
                                                     'correlation')}
     print(format_report(res))
