@@ -156,7 +156,7 @@ def calibration_to_dict(calib: Calibration) -> dict[str, Any]:
 
 def write_calibration(path: str | Path, calib: Calibration) -> Path:
     """Write the calibration YAML atomically; fills provenance time and version when missing."""
-    text = "# calib_app calibration (README: Calibration YAML)\n" + yaml.dump(
+    text = "# calib_app calibration (docs/calibration-yaml.md)\n" + yaml.dump(
         calibration_to_dict(calib), Dumper=_Dumper, sort_keys=False, width=1 << 30, allow_unicode=True)
     return atomic_write_text(path, text)
 
