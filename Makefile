@@ -2,7 +2,7 @@
 PY      ?= python3
 VENV    := .venv
 BIN     := $(VENV)/bin
-# torch is pinned here (a CPU wheel lies on this machine's disk); the package itself asks for a range.
+# torch is pinned here (the version the tests run with); the package itself asks for a range.
 TORCH   ?= torch==2.13.0
 SUDO    := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 

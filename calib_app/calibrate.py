@@ -53,11 +53,11 @@ METHODS = ("learned", "edge", "distance", "auto")
 SEARCHES = ("fine", "wide")  # the stages alone, or the wide-basin edge search before the edge fine stage
 GLOBAL_HYPOTHESES = 3  # paths a global (paper-schedule) stage follows from its first iteration (solver.retrieve)
 GLOBAL_TAIL_RESTARTS = 6  # reruns of a global stage's last levels averaged into its result (tail_consensus)
-GLOBAL_TAIL_VIEWS = 2  # image phase views those reruns spread over (phase_views.py; README model section)
+GLOBAL_TAIL_VIEWS = 2  # image phase views those reruns spread over (phase_views.py; docs/benchmarks.md)
 # After a global stage the fine stages may turn the camera at most this far from its result: the global rotation
-# error is within 4 deg on 98% of the successful selection-set pairs (seed 2 + sel2, 3 hypotheses; p95 / p99: run r,
-# shipped when this was set, 2.4 / 5.2 deg; run s 2.7 / 5.5; run w, 100% within 4 deg, 2.3 / 3.3); an edge result
-# further away has locked onto other outlines (README section calibrate).
+# error is within 4 deg on 98-100% of the successful selection-set pairs with every checkpoint shipped so far (seed 2
+# + sel2, 3 hypotheses; the shipped one: 99.5%, p95 2.2 deg, p99 3.1 deg); an edge result further away has locked
+# onto other outlines (docs/history.md, "The edge path").
 GLOBAL_TRUST_ROT_DEG = 4.0
 FEATURE_SCORERS = ("learned", "distance")  # scorers that need the network's features (a checkpoint)
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[1] / "static" / "checkpoints" / "mafree_small_synth.pt"
@@ -243,7 +243,7 @@ class PointsInStartFrame:
 
     ``level``: also turn the points so that their fitted ground is level (``geometry.ground.level_rotation``). The
     network saw only clouds turned about camera y; a start guess tilted by a few degrees (a calibration ``--init``)
-    moves heights by metres at range and its features with them (README section model, learned refinement). The
+    moves heights by metres at range and its features with them (docs/benchmarks.md, learned refinement). The
     rotation changes what the network reads, not where the engine projects the points."""
 
     def __init__(self, features: Callable, T_start_lidar: np.ndarray, level: bool = False):
@@ -416,9 +416,9 @@ def search_level(schedule: Any, k: int, T_center: np.ndarray | None = None):
 def default_search(method: str, has_init: bool) -> str:
     """``wide`` for ``auto`` without an initial guess, else ``fine``.
 
-    The learned global stage ends ~0.6 m and ~1 deg off (README model section), outside the edge fine plan's
+    The learned global stage ends ~0.6 m and ~1 deg off (docs/benchmarks.md), outside the edge fine plan's
     few-cm basin but inside the wide search's grid (``wide.after_global_config``, +-0.825 m after a global stage);
-    measured in README section calibrate (synthetic test set, run w: median 5.6 cm; the global stage alone 62 cm).
+    measured in docs/benchmarks.md ("No guess at all": median 3.0 cm on the synthetic test set's first 40 pairs).
     With --init the guess is the user's, so the fast plan stays the default."""
     return "wide" if method == "auto" and not has_init else "fine"
 
@@ -778,7 +778,7 @@ def keep_better_start(frame, via_global: CalibrationResult, via_start: Calibrati
     the wide search and the edge plan around the default start T_CAM_LIDAR_AXES (camera along LiDAR +x), as for a
     rough guess. On synthetic scenes the first finds the pose from anywhere; on the real KITTI frames the shipped
     network, trained on synthetic scenes only, ends 12-81 deg off while their cameras do look along LiDAR +x
-    (README, calibrate section). The kept result says which it was in ``start_choice``."""
+    (docs/method.md, "How calibrate puts them together"). The kept result says which it was in ``start_choice``."""
     best, scores = _pick_by_edge(frame, (via_global, via_start))
     kept = (via_global, via_start)[best]
     kept.start_choice = {"kept": ("global", "start")[best], "edge_self_scores": {"global": scores[0],
@@ -799,8 +799,8 @@ def keep_better_heading(frame, found: CalibrationResult, turned: CalibrationResu
     (``_pick_by_edge``).
 
     A street or a parking lot looks alike ahead and behind at the network's 20x64 maps: on two unseen synthetic
-    sets every paper-protocol failure of the learned global stage (12 of 100 each) ends 146-179 deg off (README
-    model section), with the camera centre near the truth. The edge scorer, at full resolution, tells the two
+    sets every paper-protocol failure of the learned global stage (12 of 100 each) ends 146-179 deg off
+    (docs/benchmarks.md), with the camera centre near the truth. The edge scorer, at full resolution, tells the two
     headings apart. The kept result says which it was in ``heading_choice``; T_init stays the caller's, and a kept
     turned path's stages begin with the global stage it was turned from, so its iterations are the found path's
     in number (the trace steps from the global stage's end to the turned start)."""
@@ -952,7 +952,7 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
         print(f"calib-app calibrate: note: --checkpoint is not used by --method {method}"
               f"{' with --init' if inputs.T_init is not None else ''}", file=sys.stderr)
     if inputs.T_init is not None and any(s.scorer in FEATURE_SCORERS for s in plan):
-        # measured: from the true pose itself the shipped network's fine stage ends ~0.5 m off (README model section)
+        # measured: from the true pose itself the shipped network's fine stage ends ~0.5 m off (docs/benchmarks.md)
         print(f"calib-app calibrate: note: --method {method} refines with the network, which places the camera only to "
               f"a few tenths of a metre, coarser than most initial guesses; --method edge (or auto, the default) "
               f"refines a guess to centimetres", file=sys.stderr)

@@ -369,7 +369,7 @@ def test_flat_scores_fail_with_exit_1_and_write_nothing(synth, tmp_path, capsys)
 
 
 def test_auto_with_init_runs_the_real_edge_scorer_and_refinement(synth, tmp_path, capsys):
-    """The real training-free path (no accuracy asserted here: the KITTI study in README measures it)."""
+    """The real training-free path (no accuracy asserted here: the KITTI study in docs/benchmarks.md measures it)."""
     import importlib.util
 
     out = tmp_path / "calib.yaml"

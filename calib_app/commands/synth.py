@@ -7,7 +7,7 @@ import argparse
 HELP = 'Generate a synthetic camera-LiDAR dataset in the KITTI Odometry layout, with exact ground truth.'
 DESCRIPTION = ('Procedural street scenes, ray-cast LiDAR and camera; writes sequences/XX/{velodyne,image_2,calib.txt,'
                'times.txt}\nand poses/XX.txt. The same arguments give byte-identical files, whatever --workers is.\n'
-               'Example: calib-app synth --out /tmp/synth --sequences 2 --frames-per-sequence 20 --workers 2')
+               'Example: calib-app synth --out synth_set --sequences 2 --frames-per-sequence 20 --workers 2')
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -1,6 +1,6 @@
 """The evaluation and training protocols as torch Datasets over a KITTI-Odometry-layout folder.
 
-``paper`` — the seed's protocol (CorrI2P / CFI2P code, ../shared/docs/method-notes.md):
+``paper`` — the seed's protocol (as in the CorrI2P / CFI2P code):
     cloud: LiDAR -> camera frame (true extrinsic), 0.1 m voxel grid (open3d), ``num_points`` sampled at random
            (repeated when fewer);
     image: resize ×``resize`` then crop to ``crop`` (random in training, centre in test), K adjusted with

@@ -3,8 +3,8 @@
 ``T_cam_lidar`` (4x4 list of rows) is the source of truth; translation, quaternion, roll/pitch/yaw, ``T_lidar_cam``,
 the KITTI ``Tr_velo_to_cam`` line and the ROS 2 ``static_transform_publisher`` command are derived from it for the
 tools people paste them into, and are ignored on reading. Floats are written with ``repr`` precision (17 significant
-digits), so write -> read gives back the same T bit for bit. Every field is documented in README, section
-"Calibration YAML".
+digits), so write -> read gives back the same T bit for bit. Every field is documented in
+docs/calibration-yaml.md.
 """
 
 from __future__ import annotations
@@ -116,7 +116,7 @@ def _plain(v: Any) -> Any:
 
 
 def calibration_to_dict(calib: Calibration) -> dict[str, Any]:
-    """The YAML document as a plain mapping (see README, "Calibration YAML")."""
+    """The YAML document as a plain mapping (see docs/calibration-yaml.md)."""
     T = calib.T_cam_lidar
     cam = calib.camera
     if cam.distortion_model == "none":  # ROS has no "none": an all-zero plumb_bob is the same camera

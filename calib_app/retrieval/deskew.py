@@ -9,7 +9,7 @@ sensor v * dt further along the direction of travel, so in the LiDAR frame of th
 with dt = -azimuth / (2 pi sweep_hz) for a clockwise spin seen from above (Velodyne), +azimuth / (...) for a
 counter-clockwise one; azimuth = atan2(y, x), 0 straight ahead. At 10 m/s and 10 Hz, points at the image's left and
 right edges (+-45 deg) move by +-12.5 cm in opposite directions: the outlines look as if the extrinsic had a yaw and
-a sideways error, and the single-frame optimum is biased by several cm (measured on KITTI, README section targetless).
+a sideways error, and the single-frame optimum is biased by several cm (measured on KITTI: docs/benchmarks.md).
 
 Only straight, constant-speed motion is modelled (no turn rate); a static rig has v = 0. When the speed is unknown,
 ``calibrate`` runs at several speeds and keeps the result whose outlines the edge scorer rates best

@@ -245,7 +245,7 @@ def fine_schedule(rot_range_deg: float = 2.8) -> Schedule:
 
     Why rotation only: a translation error of 10 cm moves outlines by f t / z, under 10 px beyond 7 m, so at the
     coarse levels it hides in the blur, while a 6-DoF 3^6 grid with steps of several cm walks along the flat
-    yaw/sideways and pitch/height valleys (measured on KITTI and synthetic frames: README section targetless).
+    yaw/sideways and pitch/height valleys (measured on KITTI and synthetic frames: docs/benchmarks.md).
     """
     if not rot_range_deg > 0:
         raise ValueError(f"rot_range_deg must be > 0, got {rot_range_deg}")

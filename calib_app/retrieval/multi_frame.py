@@ -2,8 +2,8 @@
 
 A single frame pins translation weakly (sideways against yaw when the outlines sit at similar depths, the optical
 axis always); frames that see other scenes constrain other directions. Started at KITTI's calibration, the edge
-LM leaves it by 1.5-10 cm on frames 000001 and 000002 alone but by 1.4 cm on both together (README section
-targetless). The composite here plugs into everything the edge method uses, unchanged:
+LM leaves it by 1.5-10 cm on frames 000001 and 000002 alone but by 1.4 cm on both together
+(docs/benchmarks.md). The composite here plugs into everything the edge method uses, unchanged:
 
 - ``MultiFrame(frames)``: the frames (each a retrieval ``Frame``: LiDAR-frame points, its own image and camera);
 - ``MultiFrameEdgeScorer``: ``prepare`` runs the edge scorer on every frame; ``score`` and ``self_scores`` are the

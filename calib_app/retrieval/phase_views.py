@@ -4,8 +4,8 @@ Why: the learned scorer reads F2d on a stride-4 grid and scatter-means the proje
 where the grid's cells fall on the scene moves each candidate's score, and every rerun of the tail consensus on
 one image shares that displacement. A view shifts the image by (dx, dy) px and the principal point alike (every
 point keeps its place on the image content), which bins the scene at another phase of the grid; reruns on
-different views then average out part of it. Measured on the paper protocol (README model section, "Phase
-views"): with 2 views (calibrate.GLOBAL_TAIL_VIEWS) the test set's RTE went from 0.512 to 0.481 m, the three
+different views then average out part of it. Measured on the paper protocol (docs/benchmarks.md,
+docs/history.md): with 2 views (calibrate.GLOBAL_TAIL_VIEWS) the test set's RTE went from 0.512 to 0.481 m, the three
 selection sets' down by 0.013-0.036 m, RR unchanged; 4 views did not hold up on the whole selection sets.
 
 The global search itself (its hypotheses, the winner and the guard) reads view 0, the unshifted image: summing the

@@ -1,16 +1,16 @@
 """How firmly one run's data pins each axis: the spread of the edge method restarted near its result.
 
 A calibration is only as good as what its frames constrain. On one KITTI frame the edge score is flat over a few
-centimetres of translation (README, training-free section), and the method ends wherever in that valley it
+centimetres of translation (docs/benchmarks.md), and the method ends wherever in that valley it
 entered; with two frames of the rig it does not. Restarting the edge plan (rotation grid, then point-to-line LM:
 ``refine.retrieve_and_refine``) from R seeded offsets around the result (uniform within +-rot_deg / +-trans_m per
 camera axis) and measuring where the restarts end shows that flatness per axis: where they scatter, the data does
 not decide. (The LM alone is no measure: from +-4 cm it stalls short of the optimum even on synthetic frames, and
-from +-1 cm it returns to its start on KITTI frames whose result is 5 cm off; measured, README.)
+from +-1 cm it returns to its start on KITTI frames whose result is 5 cm off; docs/history.md.)
 
 The restarts are also extra starts of a multi-start search: ``best_of_restarts`` keeps, of the result and the
 restarts' ends, the one the edge scorer rates best anchored at itself (``EdgeScorer.self_scores``, as the ego-speed
-and start choices), so a run that stopped in a side valley moves on (KITTI: median 6.6 -> 4.7 cm, README).
+and start choices), so a run that stopped in a side valley moves on (KITTI: median 6.6 -> 4.7 cm, docs/benchmarks.md).
 
 This is a spread of repeated solutions, not an error bound: the data term's optimum can itself lie away from the
 truth, so the true error is often larger (KITTI 000001+000002 together: restarts within 0.2 cm, 2-3 cm from

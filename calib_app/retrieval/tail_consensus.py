@@ -4,8 +4,8 @@ Why: on the paper protocol the learned scorer's late levels end wherever their p
 the same last levels started a few decimetres away end elsewhere (on the seed-2 selection set the ends of one pair
 spread by 0.1-0.5 m). That is path noise, not grid noise (the sub-grid mean of one path's candidates did not help),
 so averaging independent ends lowers it: the winner's end and 6 reruns, camera centres averaged and rotations
-projected back onto SO(3), took the paper protocol's RTE on the seed-3 test set from 0.542 to 0.512 m (README
-model section; chosen on the selection sets).
+projected back onto SO(3), took the paper protocol's RTE on the seed-3 test set from 0.542 to 0.512 m
+(docs/benchmarks.md; chosen on the selection sets).
 
 Starts: the result moved by offsets drawn uniformly within ``offset_frac`` of the range of level ``from_level`` on
 every axis that level searches (the paper schedule: yaw and the ground plane), seeded. Scorer-agnostic.

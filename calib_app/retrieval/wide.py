@@ -16,7 +16,7 @@ retrieval from each (9^3 over +-rot_range_deg, then 7^3, then 5^3), the top_k re
 by ``rounds`` of wide point-to-line LM (+-lm_max_rot_deg, +-lm_max_trans_m) followed by the edge plan and its LM,
 and the best of those by self-score; where several score within ``tie_rel`` of the best (the self-score cannot tell
 them apart), the one nearest T_init (``nearest_of_the_best``). Measured on
-synthetic frames (README section targetless): from U(+-10 deg, +-0.5 m) per axis to a median 0.05 deg / 1.0 cm;
+synthetic frames (docs/benchmarks.md): from U(+-10 deg, +-0.5 m) per axis to a median 0.05 deg / 1.0 cm;
 about 125 times the candidates of the edge plan (15-50 s a run, by CPU).
 """
 
@@ -88,7 +88,7 @@ class WideResult:
 def after_global_config() -> WideConfig:
     """The wide search's grid after a global stage (``auto`` without an initial guess): 7^3 starts over +-0.825 m,
     the default's 0.275 m step. The learned global stage's translation error reaches 0.8-1.6 m on the pairs whose
-    result flips between checkpoints, beyond the default's +-0.55 m (README section calibrate measures both)."""
+    result flips between checkpoints, beyond the default's +-0.55 m (docs/benchmarks.md measures both)."""
     return WideConfig(trans_range_m=0.825, trans_counts=7)
 
 

@@ -3,7 +3,7 @@
 Intensity = reflectivity * (a + (1 - a) cos(incidence)) + noise, clipped to [0, 1]. a = 0.6 for ordinary surfaces
 and 0.85 for retro-reflective paint and sign sheeting (which send light back toward the source even at grazing
 angles). A pure cos(incidence) makes the road fade with range; real KITTI scans do not: the ground returns of
-/work/shared/data/kitti_object/000000 have median intensity 0.32 within 10 m and 0.29 beyond 20 m (HDL-64E
+../shared/data/kitti_object/000000 have median intensity 0.32 within 10 m and 0.29 beyond 20 m (HDL-64E
 intensities are range/angle-calibrated), so the incidence term is damped. A return is lost with a probability that
 grows for weak, grazing, far and glass/foliage hits.
 All returns of one scan are cast from the pose of one instant (a motion-compensated scan).

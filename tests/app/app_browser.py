@@ -1,5 +1,5 @@
-"""Driving the app in headless Chromium (see ../shared/docs/browser-testing.md): server processes, element lookup
-by the stable labels, element screenshots and pixel statistics. Used by the browser tests, the README screenshots and
+"""Driving the app in headless Chromium: server processes, element lookup
+by the stable labels, element screenshots and pixel statistics. Used by the browser tests, the docs' screenshots and
 ``calib_app.app.bench`` (which imports nothing from tests/; it has its own copy of the launch arguments)."""
 
 from __future__ import annotations

@@ -1,9 +1,10 @@
-"""The README's app screenshots: the demo in headless Chromium after Run, at iteration 1 and at the last iteration.
+"""The app screenshots in README.md and docs/app.md: the demo in headless Chromium after Run, at iteration 1
+and at the last iteration.
 
     .venv/bin/python tests/app/make_screenshots.py [--out docs/img] [--small]
 
 Writes app_iteration_1.png and app_iteration_last.png (PNG, < 400 kB each) and prints what the Iterations panel
-showed for each, so the README can quote it.
+showed for each, so the docs can quote it.
 """
 
 from __future__ import annotations

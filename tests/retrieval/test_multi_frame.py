@@ -2,7 +2,7 @@
 
 Exact identities carry the wiring: a frame given twice scores, refines and searches exactly as the frame alone
 (every sum doubles, which is exact in floating point, and the per-frame weight scaling is 1); two different frames
-score the mean of their scores. The accuracy gain on real frames is measured by the KITTI study (README)."""
+score the mean of their scores. The accuracy gain on real frames is measured by the KITTI study (docs/benchmarks.md)."""
 
 import dataclasses
 
