@@ -17,9 +17,9 @@ METHODS = ("learned", "edge", "distance", "auto")
 SEARCHES = ("fine", "wide")  # the stages alone, or the wide-basin edge search before the edge fine stage
 GLOBAL_HYPOTHESES = 3  # paths a global (paper-schedule) stage follows from its first iteration (solver.retrieve)
 GLOBAL_TAIL_RESTARTS = 6  # reruns of a global stage's last levels averaged into its result (tail_consensus)
-GLOBAL_TAIL_VIEWS = 2  # image phase views those reruns spread over (mafree/phase_views.py; docs/training.md)
+GLOBAL_TAIL_VIEWS = 2  # image phase views those reruns spread over (mafree/phase_views.py; docs/benchmarks.md)
 # After a global stage the fine stages may turn the camera at most this far from its result: the global rotation
-# error is within 4 deg on 98% of the successful selection-set pairs (3 hypotheses; docs/history.md); an edge
+# error is within 4 deg on 98% of the successful selection-set pairs (3 hypotheses; docs/history.md, "The edge path"); an edge
 # result further away has locked onto other outlines.
 GLOBAL_TRUST_ROT_DEG = 4.0
 FEATURE_SCORERS = ("learned", "distance")  # scorers that need the network's features (a checkpoint)
@@ -83,9 +83,9 @@ class CalibrateConfig:
 def default_search(method: str, has_init: bool) -> str:
     """``wide`` for ``auto`` without an initial guess, else ``fine``.
 
-    The learned global stage ends ~0.6 m and ~1 deg off (README model section), outside the edge fine plan's
+    The learned global stage ends ~0.6 m and ~1 deg off (docs/benchmarks.md), outside the edge fine plan's
     few-cm basin but inside the wide search's grid (``wide.after_global_config``, +-0.825 m after a global stage);
-    measured in README section calibrate (synthetic test set, run w: median 5.6 cm; the global stage alone 62 cm).
+    measured in docs/benchmarks.md ("No guess at all": median 3.0 cm on the synthetic test set's first 40 pairs).
     With --init the guess is the user's, so the fast plan stays the default."""
     return "wide" if method == "auto" and not has_init else "fine"
 

@@ -130,7 +130,7 @@ def _network_notes(method: str, plan: list, has_init: bool, checkpoint_given: bo
         print(f"calib-app calibrate: note: --checkpoint is not used by --method {method}"
               f"{' with --init' if has_init else ''}", file=sys.stderr)
     if has_init and any(s.scorer in FEATURE_SCORERS for s in plan):
-        # measured: from the true pose itself the shipped network's fine stage ends ~0.5 m off (docs/training.md)
+        # measured: from the true pose itself the shipped network's fine stage ends ~0.5 m off (docs/benchmarks.md)
         print(f"calib-app calibrate: note: --method {method} refines with the network, which places the camera only to "
               f"a few tenths of a metre, coarser than most initial guesses; --method edge (or auto, the default) "
               f"refines a guess to centimetres", file=sys.stderr)

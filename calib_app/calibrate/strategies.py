@@ -96,7 +96,7 @@ def keep_better_start(frame, via_global: CalibrationResult, via_start: Calibrati
     the wide search and the edge plan around the default start T_CAM_LIDAR_AXES (camera along LiDAR +x), as for a
     rough guess. On synthetic scenes the first finds the pose from anywhere; on the real KITTI frames the shipped
     network, trained on synthetic scenes only, ends 12-81 deg off while their cameras do look along LiDAR +x
-    (README, calibrate section). The kept result says which it was in ``start_choice``."""
+    (docs/method.md, "How calibrate puts them together"). The kept result says which it was in ``start_choice``."""
     best, scores = _pick_by_edge(frame, (via_global, via_start))
     kept = (via_global, via_start)[best]
     kept.start_choice = {"kept": ("global", "start")[best], "edge_self_scores": {"global": scores[0],
@@ -117,8 +117,8 @@ def keep_better_heading(frame, found: CalibrationResult, turned: CalibrationResu
     (``_pick_by_edge``).
 
     A street or a parking lot looks alike ahead and behind at the network's 20x64 maps: on two unseen synthetic
-    sets every paper-protocol failure of the learned global stage (12 of 100 each) ends 146-179 deg off (README
-    model section), with the camera centre near the truth. The edge scorer, at full resolution, tells the two
+    sets every paper-protocol failure of the learned global stage (12 of 100 each) ends 146-179 deg off
+    (docs/benchmarks.md), with the camera centre near the truth. The edge scorer, at full resolution, tells the two
     headings apart. The kept result says which it was in ``heading_choice``; T_init stays the caller's, and a kept
     turned path's stages begin with the global stage it was turned from, so its iterations are the found path's
     in number (the trace steps from the global stage's end to the turned start)."""
