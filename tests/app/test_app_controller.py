@@ -221,9 +221,10 @@ def test_each_schedule_runs_calibrates_search(new_session, monkeypatch) -> None:
     class Stop(Exception):
         pass
 
-    def spy(frame, **kw):
-        seen.append((kw["global_search"], kw["search"], calibrate.default_search(kw["method"], not kw["global_search"])
-                     if kw["search"] is None else kw["search"]))
+    def spy(frame, T_init, config, model=None, **kw):  # calibrate_frame(frame, T_init, CalibrateConfig, model, ...)
+        seen.append((config.global_search, config.search,
+                     calibrate.default_search(config.method, not config.global_search)
+                     if config.search is None else config.search))
         raise Stop
 
     monkeypatch.setattr(calibrate, "calibrate_frame", spy)
