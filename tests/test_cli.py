@@ -205,7 +205,7 @@ def test_other_overlay_input_errors(inputs, capsys):
     assert f"{inputs['cloud']}: the cloud has no intensity; use --color depth" in capsys.readouterr().err
     inputs["out"] = inputs["out"].with_suffix(".tif")
     assert main(_argv(inputs)) == 2
-    assert "output must be a .png or .jpg" in capsys.readouterr().err
+    assert "--out must end in .png or .jpg or .jpeg" in capsys.readouterr().err
     assert not inputs["out"].parent.exists()
 
 
