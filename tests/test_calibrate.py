@@ -532,7 +532,7 @@ BAD = {  # name: (extra argv builder, file that must be named, problem text)
     "schedule even counts": ("sched_even", "sched.yaml", "must be an odd integer"),
     "init not rigid": ("init_scaled", "init.txt", "T_cam_lidar is not a rigid transform"),
     "out not yaml": (lambda s, t: ["--out", str(t / "out" / "calib.txt")], "calib.txt", "--out must end in .yaml"),
-    "out under a file": ("out_under_file", "calib.yaml", "is not a folder"),
+    "out under a file": ("out_under_file", "calib.yaml", "is a file, not a folder"),
     "trace not npz": (lambda s, t: ["--trace", str(t / "out" / "trace.json")], "trace.json",
                       "--trace must end in .npz"),
     "wide search with a network": (lambda s, t: ["--search", "wide", "--method", "learned"], None,
