@@ -15,7 +15,7 @@ import sys
 from calib_app import __version__
 from calib_app.errors import InputError
 
-COMMANDS = ("demo", "serve", "calibrate", "overlay", "synth", "train", "eval", "bench")
+COMMANDS = ("demo", "serve", "calibrate", "frames", "overlay", "synth", "train", "eval", "bench")
 
 
 def build_parser() -> argparse.ArgumentParser:

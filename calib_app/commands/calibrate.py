@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from calib_app.recordings.options import add_recording_arguments
+
 HELP = 'Estimate T_cam_lidar from a scan and an image (or several of one rig) with MaFreeI2P pose retrieval.'
 DESCRIPTION = '''Global retrieval (paper schedule) without --init; 6-DoF fine retrieval (fine schedule) around --init.
 --method auto: without --init, learned global retrieval (edge when no checkpoint is found) then the wide edge
@@ -20,18 +22,26 @@ example (a KITTI object frame; its calib file serves as intrinsics):
       --init guess.yaml --method edge --out calib.yaml --trace trace.npz --json
   two frames of one rig:
   calib-app calibrate --cloud a.bin b.bin --image a.png b.png --intrinsics calib.txt --init guess.yaml \\
-      --method edge --ego-speed auto --out calib.yaml'''
+      --method edge --ego-speed auto --out calib.yaml
+  a recording (ROS 1 / ROS 2 bag, KITTI raw drive, nuScenes scene; docs/recordings.md): frames picked and paired,
+  clouds moved to their image's time with the bag's /tf odometry; calib.urdf and calib.launch.py written beside:
+  calib-app calibrate --bag drive.mcap --init-from-tf --frames 4 --out calib.yaml'''
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument('--cloud', required=True, nargs='+', metavar='CLOUD',
+    p.add_argument('--cloud', nargs='+', metavar='CLOUD',
                    help='point cloud: KITTI .bin, .pcd, .ply, .npy or .npz; several (with as many --image, in the '
                         'same order): frames of one rig calibrated together by the edge scorer (--method edge, or '
                         'auto with --init)')
-    p.add_argument('--image', required=True, nargs='+', metavar='IMAGE', help='camera image (PNG or JPEG), one per '
+    p.add_argument('--image', nargs='+', metavar='IMAGE', help='camera image (PNG or JPEG), one per '
                                                                               '--cloud')
-    p.add_argument('--intrinsics', required=True, help='camera_info YAML, OpenCV YAML or KITTI calib file')
-    p.add_argument('--init', help='initial T_cam_lidar (calibration YAML, 3x4/4x4 text, KITTI calib)')
+    p.add_argument('--intrinsics', help='camera_info YAML, OpenCV YAML or KITTI calib file (with a recording: '
+                                        'instead of its CameraInfo)')
+    init = p.add_mutually_exclusive_group()
+    init.add_argument('--init', help='initial T_cam_lidar (calibration YAML, 3x4/4x4 text, KITTI calib)')
+    init.add_argument('--init-from-tf', action='store_true',
+                      help='with a recording: start from its LiDAR -> camera transform (/tf_static of a bag, the '
+                           'calibration files of a KITTI raw drive or nuScenes folder)')
     p.add_argument('--method', default='auto', help='scorer: learned, edge, distance or auto (default auto)')
     p.add_argument('--checkpoint', help='model checkpoint for the learned/distance scorers (default: the shipped '
                                         'static/checkpoints/mafree_small_synth.pt when present)')
@@ -70,6 +80,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--sweep-hz', type=float, default=10.0, help='LiDAR sweep rate for --ego-speed (default 10)')
     p.add_argument('--spin', choices=['cw', 'ccw'], default='cw',
                    help='LiDAR spin seen from above for --ego-speed (default cw: Velodyne)')
+    add_recording_arguments(p, frames_default=4, intrinsics=False)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -80,6 +91,12 @@ def run(args: argparse.Namespace) -> int:
 
     from calib_app.calibrate import GLOBAL_TAIL_VIEWS, CalibrationFailed, run_calibrate
     from calib_app.geometry.se3 import invert, rotation_angle
+    from calib_app.recordings import to_calibrate
+
+    files = recording_files(args)
+    cloud, image, intrinsics, init, out = ((args.cloud, args.image, args.intrinsics, args.init, args.out)
+                                           if files is None else
+                                           (files.clouds, files.images, files.intrinsics, files.init, files.out))
 
     bar = None
     if sys.stderr.isatty():
@@ -94,19 +111,25 @@ def run(args: argparse.Namespace) -> int:
             bar.refresh()
 
     try:
-        result, paths = run_calibrate(args.cloud, args.image, args.intrinsics, args.out, init=args.init,
+        result, paths = run_calibrate(cloud, image, intrinsics, out, init=init,
                                       method=args.method, checkpoint=args.checkpoint, schedule=args.schedule,
                                       trace=args.trace, progress=progress, ego_speed=args.ego_speed,
                                       sweep_hz=args.sweep_hz, clockwise=args.spin == 'cw', search=args.search,
                                       hypotheses=args.hypotheses, restarts=args.restarts,
                                       tail_restarts=args.tail_restarts, tail_from_level=args.tail_from_level,
                                       tail_views=GLOBAL_TAIL_VIEWS if args.tail_views is None else args.tail_views)
+        if files is not None:
+            paths = to_calibrate.finish(files, args.out, paths, args.init_from_tf)
     except CalibrationFailed as e:
         print(f'calib-app calibrate: failed: {e}; nothing was written', file=sys.stderr)
         return 1
     finally:
         if bar is not None:
             bar.close()
+        if files is not None:
+            files.cleanup()
+    if files is not None and files.note:
+        print(f'calib-app calibrate: note: {files.note}', file=sys.stderr)
     if result.reverted and result.guard_note:
         print(f'calib-app calibrate: warning: {result.guard_note}', file=sys.stderr)
     elif result.reverted:
@@ -139,7 +162,31 @@ def run(args: argparse.Namespace) -> int:
           + deskew_text(result.ego_speed_mps))
     if paths['trace']:
         print(f'wrote {paths["trace"]} and {paths["trace_json"]}')
+    if files is not None:
+        print(f'wrote {paths["urdf"]} and {paths["launch"]} ({files.recording.lidar_frame} -> '
+              f'{files.recording.camera_frame})')
     return 0
+
+
+def recording_files(args: argparse.Namespace):
+    """With --bag / --kitti-raw / --nuscenes: the recording's picked frames as calibrate's input files
+    (recordings.to_calibrate.CalibrateFiles); None for --cloud/--image/--intrinsics."""
+    from calib_app.errors import InputError
+    from calib_app.recordings import to_calibrate
+    from calib_app.recordings.options import has_recording, read_recording
+
+    if not has_recording(args):
+        if args.init_from_tf:
+            raise InputError(None, "--init-from-tf needs a recording (--bag, --kitti-raw or --nuscenes)")
+        missing = [f"--{k}" for k in ("cloud", "image", "intrinsics") if not getattr(args, k)]
+        if missing:
+            raise InputError(None, f"give --cloud, --image and --intrinsics, or a recording (--bag, --kitti-raw, "
+                                   f"--nuscenes); missing {', '.join(missing)}")
+        return None
+    if args.cloud or args.image:
+        raise InputError(None, "give either a recording or --cloud/--image, not both")
+    to_calibrate.check_out(args.out)
+    return to_calibrate.prepare(read_recording(args), args.out, args.init_from_tf, args.init, args.method)
 
 
 def deskew_text(speed) -> str:

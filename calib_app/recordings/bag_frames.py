@@ -26,8 +26,7 @@ from calib_app.recordings import bag as bagio
 from calib_app.recordings.frames import RecordedFrame, Recording
 from calib_app.recordings.messages import (decode_camera_info, decode_cloud, decode_compressed, decode_image,
                                            frame_id, stamp_s)
-from calib_app.recordings.pairing import (Pair, PickConfig, candidate_slots, choose, image_quality, pair_images,
-                                          pick_table)
+from calib_app.recordings.pairing import Pair, PickConfig, image_quality, pick
 from calib_app.recordings.tf import TfBuffer
 
 log = logging.getLogger(__name__)
@@ -132,17 +131,15 @@ def _frames(path: Path, reader: Any, topics: bagio.TopicChoice, idx: _Index, pic
     return frames
 
 
-def _judge(path: Path, reader: Any, topics: bagio.TopicChoice, idx: _Index,
-           slots: list[list[Pair]]) -> dict[int, tuple[float, float]]:
-    quality = {}
-    for slot in slots:
-        for p in slot:
-            rgb, _, _ = _image(path, topics, _fetch(path, reader, topics.image, idx.images[p.image][1]))
-            if idx.camera is not None and rgb.shape[:2] != (idx.camera.height, idx.camera.width):
-                raise InputError(path, f"the images on {topics.image} are {rgb.shape[1]}x{rgb.shape[0]} but the "
-                                       f"camera info is for {idx.camera.width}x{idx.camera.height}")
-            quality[p.image] = image_quality(rgb)
-    return quality
+def _quality(path: Path, reader: Any, topics: bagio.TopicChoice, idx: _Index):
+    def of(i: int) -> tuple[float, float]:
+        rgb, _, _ = _image(path, topics, _fetch(path, reader, topics.image, idx.images[i][1]))
+        if rgb.shape[:2] != (idx.camera.height, idx.camera.width):
+            raise InputError(path, f"the images on {topics.image} are {rgb.shape[1]}x{rgb.shape[0]} but the "
+                                   f"camera info is for {idx.camera.width}x{idx.camera.height}")
+        return image_quality(rgb)
+
+    return of
 
 
 def _turn_rate(idx: _Index):
@@ -165,12 +162,8 @@ def read_bag(path: str | Path, options: BagOptions = BagOptions()) -> Recording:
             idx.camera = options.camera
         elif idx.camera is None:
             raise InputError(path, f"no message on {topics.camera_info} and no --intrinsics given")
-        pairs, skipped = pair_images(str(path), np.array([s for s, _ in idx.images]),
-                                     np.array([s for s, _ in idx.scans]), options.pick, _turn_rate(idx))
-        slots = candidate_slots(pairs, options.pick.frames, options.pick.per_slot)
-        picked, judged = choose(slots, _judge(path, reader, topics, idx, slots), options.pick)
-        if not picked:
-            raise InputError(path, f"every candidate image was skipped ({', '.join(sorted(set(judged.values())))})")
+        picked, table = pick(str(path), np.array([s for s, _ in idx.images]), np.array([s for s, _ in idx.scans]),
+                             options.pick, _quality(path, reader, topics, idx), _turn_rate(idx))
         frames = _frames(path, reader, topics, idx, picked)
         kind = "ros2" if reader.is2 else "ros1"
     notes = []
@@ -180,9 +173,8 @@ def read_bag(path: str | Path, options: BagOptions = BagOptions()) -> Recording:
     T_init = None
     if idx.lidar_frame and idx.camera_frame:
         T_init = idx.tf.lookup(idx.camera_frame, idx.lidar_frame, picked[0].image_s)
-    t0 = min(s for s, _ in idx.images)
     return Recording(str(path), kind, idx.camera, camera_name(topics.image),
                      idx.lidar_frame or "lidar", idx.camera_frame or "camera", T_init, tuple(frames),
-                     pick_table(picked, judged, skipped, len(idx.images), t0),
+                     table,
                      {"lidar": topics.lidar, "image": topics.image, "camera_info": topics.camera_info},
                      tuple(notes))

@@ -166,3 +166,18 @@ def pick_table(picked: list[Pair], judged: dict[int, str], skipped: dict[int, st
         rows.append(f"not needed: {rest} other paired image(s)")
     rows.append(f"picked {len(picked)} of {n_images} images")
     return "\n".join(rows)
+
+
+def pick(where: str, image_s: np.ndarray, scan_s: np.ndarray, cfg: PickConfig,
+         image_quality_of: Callable[[int], tuple[float, float]],
+         turn_rate: Callable[[float], float | None] | None = None) -> tuple[list[Pair], str]:
+    """Pair, slot, judge and choose: (picked pairs in time order, the printed table).
+
+    image_quality_of(i): ``image_quality`` of image i (decoded on demand, only for the candidates)."""
+    pairs, skipped = pair_images(where, image_s, scan_s, cfg, turn_rate)
+    slots = candidate_slots(pairs, cfg.frames, cfg.per_slot)
+    quality = {p.image: image_quality_of(p.image) for slot in slots for p in slot}
+    picked, judged = choose(slots, quality, cfg)
+    if not picked:
+        raise InputError(where, f"every candidate image was skipped ({', '.join(sorted(set(judged.values())))})")
+    return picked, pick_table(picked, judged, skipped, len(image_s), float(np.min(image_s)))
