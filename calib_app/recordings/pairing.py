@@ -129,17 +129,20 @@ def choose(slots: list[list[Pair]], quality: dict[int, tuple[float, float]],
     dropped. quality: {image index: image_quality(...)} for every candidate."""
     sharp = [q[1] for q in quality.values()]
     median = float(np.median(sharp)) if sharp else 0.0
-    picked, reasons = [], {}
+    picked, reasons, used = [], {}, set()
     for slot in slots:
         chosen = None
         for p in slot:
             bright, s = quality[p.image]
-            if bright < cfg.min_brightness:
+            if p.scan in used:
+                reasons[p.image] = "its scan is paired with an image already picked"
+            elif bright < cfg.min_brightness:
                 reasons[p.image] = f"dark (mean grey {bright:.0f})"
             elif median > 0 and s < cfg.blur_ratio * median:
                 reasons[p.image] = f"blurred (sharpness {s / median:.2f} of the median)"
             elif chosen is None:
                 chosen = p
+                used.add(p.scan)
             else:
                 reasons[p.image] = "slot already has a frame"
         if chosen is not None:
