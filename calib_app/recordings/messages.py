@@ -4,8 +4,8 @@
   padding rows, big or little endian), organised (``height`` > 1) or not. x, y, z; intensity under ``intensity``,
   ``reflectivity`` or ``i``; the ring under ``ring``, ``laser_id`` or ``channel``; the per-point time under ``t``,
   ``time``, ``timestamp`` or ``offset_time``. Integer times are nanoseconds (Ouster ``t``, Livox ``offset_time``),
-  floats seconds (Velodyne ``time``); times that look absolute (above 1e6 s, e.g. Hesai/Robosense ``timestamp``)
-  are made relative to the header stamp. NaN/inf points (no return) are dropped with a logged note.
+  floats seconds (Velodyne ``time``); times that look absolute (a median above 1 s: no sweep lasts that long;
+  e.g. Hesai/Robosense ``timestamp``) are made relative to the header stamp. NaN/inf points (no return) are dropped with a logged note.
 - ``sensor_msgs/Image`` -> (H, W, 3) uint8 RGB: rgb8, bgr8, rgba8, bgra8, mono8, mono16 (stretched to 8 bits with a
   note, as calib_app.io.images does for 16-bit files), bayer_{rggb,bggr,gbrg,grbg}8 (demosaiced with cv2).
 - ``sensor_msgs/CompressedImage`` (JPEG/PNG) -> RGB with cv2.imdecode; the bytes are kept unchanged.
@@ -32,7 +32,7 @@ log = logging.getLogger(__name__)
 POINT_FIELD_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 INTENSITY_FIELDS = ("intensity", "reflectivity", "i")
 TIME_FIELDS = ("t", "time", "timestamp", "offset_time")
-ABSOLUTE_TIME_S = 1e6  # per-point times above this many seconds are absolute (epoch) times
+ABSOLUTE_TIME_S = 1.0  # per-point times with a median above this are absolute (no sweep lasts a second)
 IMAGE_ENCODINGS = ("rgb8", "bgr8", "rgba8", "bgra8", "mono8", "mono16", "8uc1", "8uc3", "16uc1",
                    "bayer_rggb8", "bayer_bggr8", "bayer_gbrg8", "bayer_grbg8")
 _BAYER = {"bayer_rggb8": "COLOR_BayerRG2RGB", "bayer_bggr8": "COLOR_BayerBG2RGB",
@@ -98,7 +98,7 @@ def point_times(values: np.ndarray, stamp: float) -> np.ndarray:
     else:
         t = v.astype(np.float64)
     finite = t[np.isfinite(t)]
-    if finite.size and np.abs(finite).max() > ABSOLUTE_TIME_S:
+    if finite.size and abs(float(np.median(finite))) > ABSOLUTE_TIME_S:
         t = t - stamp
     return t
 
