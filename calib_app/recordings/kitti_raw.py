@@ -74,8 +74,8 @@ def read_kitti_raw_drive(drive: str | Path, cfg: PickConfig = PickConfig(), came
         raise InputError(drive, "no such folder (expected a KITTI raw drive, e.g. 2011_09_26_drive_0001_sync)")
     cam_dir, velo_dir = drive / f"image_0{camera}", drive / "velodyne_points"
     images, scans = _files(cam_dir, ".png"), _files(velo_dir, ".bin")
-    calib = read_kitti_raw(_calib_file(drive, RAW_CAM_TO_CAM), camera)
-    _calib_file(drive, RAW_VELO_TO_CAM)
+    cam_to_cam, _ = _calib_file(drive, RAW_CAM_TO_CAM), _calib_file(drive, RAW_VELO_TO_CAM)
+    calib = read_kitti_raw(cam_to_cam, camera)
     cam = calib.pinhole(*calib.size)
     image_s, scan_s = _stamps(cam_dir, len(images)), _stamps(velo_dir, len(scans))
     if image_s is None or scan_s is None:

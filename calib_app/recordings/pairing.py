@@ -92,19 +92,21 @@ def pair_images(where: str, image_s: np.ndarray, scan_s: np.ndarray, cfg: PickCo
 
 def candidate_slots(pairs: list[Pair], n: int, per_slot: int) -> list[list[Pair]]:
     """N time slots over the pairs' span, each with up to ``per_slot`` pairs nearest its middle (one scan once)."""
-    t = np.array([p.image_s for p in pairs])
     if len(pairs) <= n:
         return [[p] for p in pairs]
-    edges = np.linspace(t.min(), t.max() + 1e-9, n + 1)
+    t0 = min(p.image_s for p in pairs)
+    t = np.array([p.image_s - t0 for p in pairs])  # relative: epoch stamps leave no room for a small epsilon
+    span = max(float(t.max()), 1e-12)
+    slot_of = np.minimum((t / span * n).astype(int), n - 1)  # the last pair belongs to the last slot
     slots = []
-    for a, b in zip(edges[:-1], edges[1:]):
-        inside = [p for p in pairs if a <= p.image_s < b]
-        inside.sort(key=lambda p: abs(p.image_s - 0.5 * (a + b)))
+    for k in range(n):
+        middle = (k + 0.5) * span / n
+        inside = sorted((i for i in range(len(pairs)) if slot_of[i] == k), key=lambda i: abs(t[i] - middle))
         seen, slot = set(), []
-        for p in inside:
-            if p.scan not in seen:
-                seen.add(p.scan)
-                slot.append(p)
+        for i in inside:
+            if pairs[i].scan not in seen:
+                seen.add(pairs[i].scan)
+                slot.append(pairs[i])
             if len(slot) == per_slot:
                 break
         if slot:

@@ -1,0 +1,109 @@
+"""calib-app calibrate --bag: the recording's frames into calibrate; the YAML, URDF and launch snippets beside it."""
+
+from __future__ import annotations
+
+import json
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+from bag_builder import spec, write_bag
+from calib_app.cli import main
+from calib_app.geometry.se3 import euler_to_matrix, invert, make_T, rotation_angle
+from calib_app.io.calibration import read_calibration
+from calib_app.recordings.exports import ros2_launch, urdf_joint
+
+
+def _err(T, ref):
+    D = invert(ref) @ T
+    return float(np.degrees(rotation_angle(D[:3, :3]))), float(np.linalg.norm(T[:3, 3] - ref[:3, 3]))
+
+
+def test_calibrate_bag_init_from_tf(tmp_path, kitti_sample, capsys):
+    bag = write_bag(tmp_path / "drive.mcap", kitti_sample, spec(storage="mcap"))
+    out = tmp_path / "out" / "calib.yaml"
+    rc = main(["calibrate", "--bag", str(bag), "--init-from-tf", "--method", "edge", "--restarts", "0",
+               "--frames", "2", "--out", str(out), "--json"])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert "picked 2 of 3 images" in captured.err
+    calib = read_calibration(out)
+    assert (calib.lidar_frame, calib.camera_frame) == ("velodyne", "camera_optical")
+    inputs = calib.provenance["inputs"]
+    assert inputs["recording"] == str(bag) and inputs["lidar_topic"] == "/velodyne_points"
+    assert inputs["init"] == "/tf_static" and len(inputs["frames"]) == 2
+    np.testing.assert_allclose(calib.provenance["T_start"], kitti_sample.static_T_cam_lidar, atol=1e-7)
+    assert "--frame-id camera_optical --child-frame-id velodyne" in out.read_text()
+    assert sorted(p.name for p in out.parent.iterdir()) == ["calib.launch.py", "calib.urdf", "calib.yaml"]
+    assert str(out) in json.dumps(json.loads(captured.out))
+    joint = ET.fromstring((out.parent / "calib.urdf").read_text().split("-->", 1)[1])
+    assert joint.find("parent").get("link") == "velodyne" and joint.find("child").get("link") == "camera_optical"
+    compile((out.parent / "calib.launch.py").read_text(), "calib.launch.py", "exec")
+
+
+def test_urdf_origin_and_launch_arguments_are_T_lidar_cam():
+    T = make_T(euler_to_matrix(np.radians([-91.0, 1.0, -89.0])), np.array([0.06, -0.08, -0.27]))
+    joint = ET.fromstring(urdf_joint(T, "velodyne", "cam_optical").split("-->", 1)[1])
+    origin = joint.find("origin")
+    xyz = np.array(origin.get("xyz").split(), float)
+    rpy = np.array(origin.get("rpy").split(), float)
+    np.testing.assert_allclose(make_T(euler_to_matrix(rpy), xyz), invert(T), atol=1e-12)
+    text = ros2_launch(T, "velodyne", "cam_optical")
+    args = text.split("arguments=[", 1)[1].split("]", 1)[0].replace('"', "").split(", ")
+    kv = dict(zip(args[::2], args[1::2]))
+    assert kv["--frame-id"] == "velodyne" and kv["--child-frame-id"] == "cam_optical"
+    np.testing.assert_allclose([float(kv[k]) for k in ("--x", "--y", "--z")], invert(T)[:3, 3], atol=1e-12)
+
+
+def test_without_an_init_one_frame_is_searched(tmp_path, kitti_sample):
+    from calib_app.recordings.bag_frames import BagOptions, read_bag
+    from calib_app.recordings.pairing import PickConfig
+    from calib_app.recordings.to_calibrate import prepare
+
+    bag = write_bag(tmp_path / "b", kitti_sample, spec())
+    files = prepare(read_bag(bag, BagOptions(pick=PickConfig(frames=3))), tmp_path / "calib.yaml")
+    try:
+        assert len(files.clouds) == 1 and "searches one frame" in files.note and files.init is None
+    finally:
+        files.cleanup()
+    assert not any(p.name.startswith(".calib") for p in tmp_path.iterdir())
+
+
+def test_bag_and_cloud_together_is_an_error(tmp_path, capsys):
+    rc = main(["calibrate", "--bag", str(tmp_path / "x.bag"), "--cloud", "a.bin", "--image", "a.png", "--out",
+               str(tmp_path / "c.yaml")])
+    assert rc == 2 and "either a recording or --cloud/--image" in capsys.readouterr().err
+    rc = main(["calibrate", "--cloud", "a.bin", "--image", "a.png", "--out", str(tmp_path / "c.yaml")])
+    assert rc == 2 and "missing --intrinsics" in capsys.readouterr().err
+    rc = main(["calibrate", "--init-from-tf", "--cloud", "a.bin", "--image", "a.png", "--intrinsics", "i.yaml",
+               "--out", str(tmp_path / "c.yaml")])
+    assert rc == 2 and "--init-from-tf needs a recording" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_calibrate_bag_result_against_the_reference(tmp_path, kitti_sample_full, capsys):
+    """Whole KITTI scans in a ROS 2 bag, start 1.5 deg / 3 cm off the reference: the rotation lands within 0.6 deg
+    of it (the edge method pins rotation far better than translation on two frames), and the result is the one
+    calibrate gives on the frames' own files."""
+    sample = kitti_sample_full
+    ref = sample.static_T_cam_lidar
+    bag = write_bag(tmp_path / "drive", sample, spec(storage="sqlite3", compressed=True))
+    off = make_T(euler_to_matrix(np.radians([1.0, -0.8, 0.7])), np.array([0.02, -0.015, 0.015])) @ ref
+    init = tmp_path / "init.txt"
+    np.savetxt(init, off)
+    out = tmp_path / "calib.yaml"
+    assert main(["calibrate", "--bag", str(bag), "--init", str(init), "--method", "edge", "--restarts", "0",
+                 "--frames", "2", "--out", str(out)]) == 0, capsys.readouterr().err
+    T = read_calibration(out).T_cam_lidar
+    rot0, tr0 = _err(off, ref)
+    rot, tr = _err(T, ref)
+    assert rot < 0.6 and rot < rot0 / 2 and tr < 0.1, (rot, tr, rot0, tr0)
+    direct = tmp_path / "direct.yaml"
+    rig = [f for f in sample.frames]
+    assert main(["calibrate", "--cloud", *[str(f.image_path.parent.parent / "cloud.bin") for f in rig],
+                 "--image", *[str(f.image_path) for f in rig],
+                 "--intrinsics", str(rig[0].image_path.parent / "camera_info.yaml"), "--init", str(init),
+                 "--method", "edge", "--restarts", "0", "--out", str(direct)]) == 0
+    rot_d, tr_d = _err(T, read_calibration(direct).T_cam_lidar)
+    assert rot_d < 1e-6 and tr_d < 1e-6, (rot_d, tr_d)
