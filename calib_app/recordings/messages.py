@@ -5,7 +5,8 @@
   ``reflectivity`` or ``i``; the ring under ``ring``, ``laser_id`` or ``channel``; the per-point time under ``t``,
   ``time``, ``timestamp`` or ``offset_time``. Integer times are nanoseconds (Ouster ``t``, Livox ``offset_time``),
   floats seconds (Velodyne ``time``); times that look absolute (a median above 1 s: no sweep lasts that long;
-  e.g. Hesai/Robosense ``timestamp``) are made relative to the header stamp. NaN/inf points (no return) are dropped with a logged note.
+  e.g. Hesai/Robosense ``timestamp``) are made relative to the header stamp. NaN/inf points (no return) are
+  dropped with a logged note.
 - ``sensor_msgs/Image`` -> (H, W, 3) uint8 RGB: rgb8, bgr8, rgba8, bgra8, mono8, mono16 (stretched to 8 bits with a
   note, as calib_app.io.images does for 16-bit files), bayer_{rggb,bggr,gbrg,grbg}8 (demosaiced with cv2).
 - ``sensor_msgs/CompressedImage`` (JPEG/PNG) -> RGB with cv2.imdecode; the bytes are kept unchanged.

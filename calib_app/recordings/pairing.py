@@ -5,8 +5,8 @@ centimetres. So: each image is paired with the nearest scan by header stamp, wit
 frames are skipped while the rig turns faster than ``max_turn_deg_s`` (from /tf odometry when the recording has
 it); the recording is cut into N equal time slots and each slot takes its pair nearest the slot's middle whose image
 is neither dark (mean grey below ``min_brightness``) nor blurred (variance of the Laplacian below ``blur_ratio`` times
-the median of the images looked at). Only ``per_slot`` images per slot are decoded to judge them, so a long
-recording costs N * per_slot image decodes. ``pick_table`` prints what was picked and why the rest was skipped.
+the median of the slots' first candidates). A slot's first candidate is decoded to judge it, the next ones (up to
+``per_slot``) only while the slot has no frame, so a long recording costs about N image decodes. ``pick_table`` prints what was picked and why the rest was skipped.
 """
 
 from __future__ import annotations
@@ -125,30 +125,36 @@ def image_quality(rgb: np.ndarray) -> tuple[float, float]:
     return float(grey.mean()), float(cv2.Laplacian(grey, cv2.CV_64F).var())
 
 
-def choose(slots: list[list[Pair]], quality: dict[int, tuple[float, float]],
+def choose(slots: list[list[Pair]], quality_of: Callable[[int], tuple[float, float]],
            cfg: PickConfig) -> tuple[list[Pair], dict[int, str]]:
-    """Per slot the first pair whose image is neither dark nor blurred; {image index: reason} for those judged and
-    dropped. quality: {image index: image_quality(...)} for every candidate."""
-    sharp = [q[1] for q in quality.values()]
-    median = float(np.median(sharp)) if sharp else 0.0
+    """Per slot the first pair whose image is neither dark nor blurred (and whose scan is not taken yet);
+    {image index: reason} for the images judged and dropped.
+
+    quality_of(i): ``image_quality`` of image i. It is asked for each slot's first pair (their median sharpness is
+    the blur reference), then for further pairs of a slot only while the slot has no frame."""
+    cache: dict[int, tuple[float, float]] = {}
+
+    def q(i: int) -> tuple[float, float]:
+        if i not in cache:
+            cache[i] = quality_of(i)
+        return cache[i]
+
+    median = float(np.median([q(slot[0].image)[1] for slot in slots])) if slots else 0.0
     picked, reasons, used = [], {}, set()
     for slot in slots:
-        chosen = None
         for p in slot:
-            bright, s = quality[p.image]
             if p.scan in used:
                 reasons[p.image] = "its scan is paired with an image already picked"
-            elif bright < cfg.min_brightness:
+                continue
+            bright, sharp = q(p.image)
+            if bright < cfg.min_brightness:
                 reasons[p.image] = f"dark (mean grey {bright:.0f})"
-            elif median > 0 and s < cfg.blur_ratio * median:
-                reasons[p.image] = f"blurred (sharpness {s / median:.2f} of the median)"
-            elif chosen is None:
-                chosen = p
-                used.add(p.scan)
+            elif median > 0 and sharp < cfg.blur_ratio * median:
+                reasons[p.image] = f"blurred (sharpness {sharp / median:.2f} of the median)"
             else:
-                reasons[p.image] = "slot already has a frame"
-        if chosen is not None:
-            picked.append(chosen)
+                picked.append(p)
+                used.add(p.scan)
+                break
     return sorted(picked, key=lambda p: p.image_s), reasons
 
 
@@ -181,8 +187,7 @@ def pick(where: str, image_s: np.ndarray, scan_s: np.ndarray, cfg: PickConfig,
     image_quality_of(i): ``image_quality`` of image i (decoded on demand, only for the candidates)."""
     pairs, skipped = pair_images(where, image_s, scan_s, cfg, turn_rate)
     slots = candidate_slots(pairs, cfg.frames, cfg.per_slot)
-    quality = {p.image: image_quality_of(p.image) for slot in slots for p in slot}
-    picked, judged = choose(slots, quality, cfg)
+    picked, judged = choose(slots, image_quality_of, cfg)
     if not picked:
         raise InputError(where, f"every candidate image was skipped ({', '.join(sorted(set(judged.values())))})")
     return picked, pick_table(picked, judged, skipped, len(image_s), float(np.min(image_s)))

@@ -32,6 +32,7 @@ class SampleFrame:
     motion_T_lidar: np.ndarray
     T_world_base_scan: np.ndarray | None = None  # odometry at scan / image time (moving rig)
     T_world_base_image: np.ndarray | None = None
+    ring: np.ndarray | None = None  # (N,) the source's ring field, when it has one
 
 
 @dataclass
@@ -72,7 +73,7 @@ def load_sample(rig_dir: Path, camera: str, frames: list[str], every: int = 8, t
         motion = np.asarray(meta.get("motion_T_lidar", np.eye(4)), dtype=np.float64)
         T = np.loadtxt(cdir / "T_cam_lidar.txt")
         f = SampleFrame(pts, next(p for p in cdir.iterdir() if p.name.startswith("image.")), float(scan_s),
-                        float(image_s), T, motion)
+                        float(image_s), T, motion, ring=None if c.ring is None else c.ring[::every].astype(np.uint16))
         if "ego_pose_at_scan" in meta:
             f.T_world_base_scan = np.asarray(meta["ego_pose_at_scan"]["T_global_ego"])
             f.T_world_base_image = np.asarray(meta["ego_pose_at_image"]["T_global_ego"])
@@ -98,7 +99,8 @@ class BagSpec:
     storage: str = "sqlite3"  # ros2: "sqlite3" or "mcap"
     compressed: bool = False
     encoding: str = "rgb8"
-    ring_time: bool = False
+    ring_time: bool = False  # synthetic ring (elevation bins) and sweep time (azimuth) fields
+    source_ring: bool = True  # the source cloud's own ring field, when it has one (and ring_time is off)
     camera_info: bool = True
     tf_static: bool = True
     moving: bool = False
@@ -152,6 +154,15 @@ def cloud_msg(ts, spec: BagSpec, f: SampleFrame, frame: str):
         arr["ring"], arr["time"] = ring, t
         fields += [PF(name="ring", offset=16, datatype=4, count=1), PF(name="time", offset=20, datatype=7, count=1)]
         data, step = arr.view(np.uint8).reshape(-1), 24
+    elif spec.source_ring and f.ring is not None:
+        dt = np.dtype({"names": ["x", "y", "z", "intensity", "ring"], "formats": ["<f4"] * 4 + ["<u2"],
+                       "offsets": [0, 4, 8, 12, 16], "itemsize": 18})
+        arr = np.zeros(len(pts), dtype=dt)
+        for i, n in enumerate(("x", "y", "z", "intensity")):
+            arr[n] = pts[:, i]
+        arr["ring"] = f.ring
+        fields.append(PF(name="ring", offset=16, datatype=4, count=1))
+        data, step = arr.view(np.uint8).reshape(-1), 18
     else:
         data, step = pts.astype("<f4").view(np.uint8).reshape(-1), 16
     return PC(header=_header(ts, spec.version, f.scan_s, frame), height=1, width=len(pts), fields=fields,
@@ -229,8 +240,8 @@ def write_bag(path: Path, sample: RigSample, spec: BagSpec = BagSpec()) -> Path:
         if spec.extra_image_topic:
             msgs.append((t_img + 0.003, "/camera2/image_raw", img_type, image_msg(ts, spec, f, cf)))
         if spec.camera_info:
-            msgs.append((t_img + 0.002, "/camera/camera_info", "sensor_msgs/msg/CameraInfo",
-                         info_msg(ts, spec, sample, t_img, cf)))
+            info_topic = spec.image_topic.rsplit("/", 1)[0] + "/camera_info"
+            msgs.append((t_img + 0.002, info_topic, "sensor_msgs/msg/CameraInfo", info_msg(ts, spec, sample, t_img, cf)))
         if spec.moving:
             for t, T in ((f.scan_s, f.T_world_base_scan), (f.image_s, f.T_world_base_image)):
                 msgs.append((t, "/tf", "tf2_msgs/msg/TFMessage", tf_msg(ts, spec, [(t, "map", "base_link", T)])))
@@ -260,3 +271,32 @@ def _write(path: Path, spec: BagSpec, ts, msgs: list) -> Path:
 
 def spec(**kw) -> BagSpec:
     return replace(BagSpec(), **kw)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Write a bag from a shared rig folder: python tests/recordings/bag_builder.py RIG CAMERA OUT [options]."""
+    import argparse
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("rig", type=Path)
+    p.add_argument("camera")
+    p.add_argument("out", type=Path, help="a .bag (ROS 1), a .mcap name or a folder (ROS 2)")
+    p.add_argument("--every", type=int, default=1, help="keep every n-th point (default 1: all)")
+    p.add_argument("--compressed", action="store_true")
+    p.add_argument("--ring-time", action="store_true")
+    p.add_argument("--moving", action="store_true", help="/tf odometry from the frames' ego poses (nuScenes)")
+    a = p.parse_args(argv)
+    frames = yaml.safe_load((a.rig / "rig.yaml").read_text())["frames"]
+    sample = load_sample(a.rig, a.camera, frames, every=a.every)
+    sample.lidar_frame, sample.camera_frame = "lidar", f"{a.camera.lower()}_optical"
+    ros1 = a.out.suffix == ".bag"
+    out = a.out.with_suffix("") if a.out.suffix == ".mcap" else a.out
+    write_bag(out, sample, spec(version="ros1" if ros1 else "ros2", storage="mcap" if a.out.suffix == ".mcap"
+                                else "sqlite3", compressed=a.compressed, ring_time=a.ring_time, moving=a.moving,
+                                image_topic=f"/{a.camera.lower()}/image_raw"))
+    print(f"wrote {out}: {len(frames)} frames")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -61,17 +61,19 @@ def _image(level: float, sharp: bool, rng) -> np.ndarray:
 def test_dark_and_blurred_images_are_skipped(rng):
     t = np.arange(6) * 0.1
     pairs, skipped = pair_images("rec", t, t, PickConfig())
-    imgs = [_image(8, True, rng), _image(120, True, rng), _image(120, False, rng), _image(120, True, rng),
+    # slot 1 judges images 1, 2, 0 (nearest its middle first), slot 2 images 4, 3, 5
+    imgs = [_image(120, True, rng), _image(8, True, rng), _image(120, False, rng), _image(120, True, rng),
             _image(120, True, rng), _image(120, True, rng)]
     cfg = PickConfig(frames=2, per_slot=3)
     slots = candidate_slots(pairs, cfg.frames, cfg.per_slot)
-    quality = {p.image: image_quality(imgs[p.image]) for s in slots for p in s}
-    picked, judged = choose(slots, quality, cfg)
-    assert judged[0].startswith("dark (mean grey")
-    assert judged[2].startswith("blurred (sharpness")
-    assert [p.image for p in picked] == [1, 4]
+    asked = []
+    picked, judged = choose(slots, lambda i: asked.append(i) or image_quality(imgs[i]), cfg)
+    assert judged[1].startswith("dark (mean grey") and judged[2].startswith("blurred (sharpness")
+    assert [p.image for p in picked] == [0, 4]
+    assert sorted(asked) == [0, 1, 2, 4]  # images 3 and 5: their slot had a frame already, never decoded
     table = pick_table(picked, judged, skipped, 6, 0.0)
-    assert "  000" in table and "image 0: skipped, dark" in table and "image 2: skipped, blurred" in table
+    assert "  000" in table and "image 1: skipped, dark" in table and "image 2: skipped, blurred" in table
+    assert "not needed: 2 other paired image(s)" in table
     assert table.splitlines()[-1] == "picked 2 of 6 images"
 
 
