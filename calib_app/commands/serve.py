@@ -5,12 +5,15 @@ from __future__ import annotations
 import argparse
 
 from calib_app.errors import InputError
+from calib_app.recordings.options import add_recording_arguments
 
 HELP = 'Serve a calibration session in the browser.'
 DESCRIPTION = '''Opens (or creates) a session under sessions/NAME and serves the web app with viser.
   calib-app serve --session NAME                                 reopen a session exactly as it was left
   calib-app serve [--session NAME] --cloud F --image F --intrinsics F [--init F] [--gt F]   start a new one
       [--ego-speed M_PER_S]                                      (a scan taken driving: de-skew the cloud)
+  calib-app serve [--session NAME] --bag REC [--init-from-tf] [--frame K]   a new one on a frame picked from a
+      recording (also --kitti-raw DIR, --nuscenes DIR --scene NAME; docs/recordings.md)
 Sessions live under $CALIB_APP_SESSIONS (default ./sessions). The URL is printed; Ctrl-C stops the server.'''
 
 
@@ -32,6 +35,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--spin', choices=('cw', 'ccw'), help='LiDAR spin seen from above for --ego-speed (default cw)')
     p.add_argument('--copy-inputs', action='store_true', help='copy the input files into the session folder')
     p.add_argument('--sessions-root', help='folder holding the sessions (default $CALIB_APP_SESSIONS or ./sessions)')
+    p.add_argument('--init-from-tf', action='store_true', help='with a recording: start from its LiDAR -> camera '
+                                                              'transform (/tf_static, a dataset\'s calibration)')
+    p.add_argument('--frame', type=int, default=0, metavar='K',
+                   help='with a recording: which of the picked frames the session shows (default 0, the first)')
+    add_recording_arguments(p, frames_default=4, intrinsics=False)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -40,6 +48,10 @@ def run(args: argparse.Namespace) -> int:
 
     if not 0 <= args.port <= 65535:
         raise InputError(None, f"--port must be 0..65535, got {args.port}")
+    from calib_app.recordings.options import has_recording
+
+    if has_recording(args):
+        return _serve_recording(args)
     files = {k: getattr(args, k) for k in ("cloud", "image", "intrinsics")}
     given = [k for k, v in files.items() if v]
     if not given:
@@ -60,5 +72,39 @@ def run(args: argparse.Namespace) -> int:
                                             root=args.sessions_root, ego_speed=args.ego_speed,
                                             sweep_hz=10.0 if args.sweep_hz is None else args.sweep_hz,
                                             spin=args.spin or "cw")
+    app = start_app(session, host=args.host, port=args.port, root=args.sessions_root)
+    return serve_forever(app)
+
+
+def _serve_recording(args: argparse.Namespace) -> int:
+    """A new session on frame --frame of the frames picked from the recording (its files copied into the session)."""
+    import dataclasses
+    import tempfile
+    from pathlib import Path
+
+    from calib_app.app.launch import create_session_from_files, serve_forever, start_app
+    from calib_app.recordings import to_calibrate
+    from calib_app.recordings.options import read_recording
+
+    if args.cloud or args.image:
+        raise InputError(None, "give either a recording or --cloud/--image, not both")
+    if args.init and args.init_from_tf:
+        raise InputError(None, "give --init or --init-from-tf, not both")
+    rec = read_recording(args)
+    if not 0 <= args.frame < len(rec.frames):
+        raise InputError(rec.source, f"--frame {args.frame}: the recording gave {len(rec.frames)} frames "
+                                     f"(0..{len(rec.frames) - 1})")
+    one = dataclasses.replace(rec, frames=(rec.frames[args.frame],))
+    with tempfile.TemporaryDirectory() as tmp:
+        files = to_calibrate.prepare(one, Path(tmp) / "serve.yaml", args.init_from_tf, args.init, "edge")
+        try:
+            session = create_session_from_files(args.session, cloud=files.clouds[0], image=files.images[0],
+                                                intrinsics=files.intrinsics, init=files.init, gt=args.gt,
+                                                method=args.method, schedule=args.schedule, copy_inputs=True,
+                                                root=args.sessions_root, ego_speed=args.ego_speed,
+                                                sweep_hz=10.0 if args.sweep_hz is None else args.sweep_hz,
+                                                spin=args.spin or "cw")
+        finally:
+            files.cleanup()
     app = start_app(session, host=args.host, port=args.port, root=args.sessions_root)
     return serve_forever(app)

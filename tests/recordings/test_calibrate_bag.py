@@ -107,3 +107,27 @@ def test_calibrate_bag_result_against_the_reference(tmp_path, kitti_sample_full,
                  "--method", "edge", "--restarts", "0", "--out", str(direct)]) == 0
     rot_d, tr_d = _err(T, read_calibration(direct).T_cam_lidar)
     assert rot_d < 1e-6 and tr_d < 1e-6, (rot_d, tr_d)
+
+
+def test_serve_bag_creates_a_session_on_a_picked_frame(tmp_path, kitti_sample, monkeypatch, capsys):
+    import calib_app.app.launch as launch
+    from calib_app.sessions import Session
+
+    served = []
+    monkeypatch.setattr(launch, "start_app", lambda session, **kw: served.append(session) or "app")
+    monkeypatch.setattr(launch, "serve_forever", lambda app: 0)
+    bag = write_bag(tmp_path / "drive.bag", kitti_sample, spec(version="ros1", compressed=True))
+    root = tmp_path / "sessions"
+    assert main(["serve", "--bag", str(bag), "--init-from-tf", "--frame", "1", "--frames", "3", "--session", "s1",
+                 "--sessions-root", str(root)]) == 0, capsys.readouterr().err
+    session = Session.open("s1", root)
+    assert served and served[0].path == session.path
+    np.testing.assert_allclose(session.state["T_init"], kitti_sample.static_T_cam_lidar, atol=1e-7)
+    inputs = session.state["inputs"]
+    assert all(str(session.path) in inputs[k] for k in ("cloud", "image", "intrinsics", "init"))  # copied in
+    from calib_app.io.clouds import read_cloud
+
+    np.testing.assert_array_equal(read_cloud(inputs["cloud"]).points, kitti_sample.frames[1].points[:, :3])
+    assert main(["serve", "--bag", str(bag), "--frame", "5", "--session", "s2", "--sessions-root", str(root)]) == 2
+    assert "--frame 5: the recording gave 3 frames (0..2)" in capsys.readouterr().err
+    assert not (root / "s2").exists()
