@@ -137,11 +137,11 @@ def connections(reader: Any, *topics: str | None) -> list[Any]:
 
 def stream(path: str | Path, reader: Any, conns: list[Any], desc: str, start: int | None = None,
            stop: int | None = None) -> Iterator[tuple[Any, int, Any]]:
-    """(connection, bag time ns, deserialised message) for the given connections in time order, one at a time,
-    with a progress bar on a terminal. A message that cannot be read is an InputError naming the file."""
-    total = sum(c.msgcount for c in conns) if start is None else None
+    """(connection, bag time ns, deserialised message) for the given connections in time order, one at a time
+    (``start``/``stop``: bag times in ns), with a progress bar on a terminal for a whole pass. A message that cannot be read is an InputError naming the file."""
+    total = sum(c.msgcount for c in conns)
     bar = None
-    if sys.stderr.isatty() and (total is None or total > 50):
+    if sys.stderr.isatty() and start is None and total > 50:  # a whole pass, not a look-up by bag time
         from tqdm import tqdm
 
         bar = tqdm(total=total, desc=desc, unit="msg", file=sys.stderr, leave=False)
