@@ -13,6 +13,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+from tqdm import tqdm
+
 from calib_app.errors import InputError
 
 CLOUD_TYPE = "sensor_msgs/msg/PointCloud2"
@@ -65,9 +69,6 @@ def _reason(e: BaseException) -> str:
 def open_bag(path: str | Path) -> Iterator[Any]:
     """AnyReader over the recording, opened; InputError naming the file when it cannot be read (truncated, not a
     bag, no type definitions)."""
-    from rosbags.highlevel import AnyReader
-    from rosbags.typesys import Stores, get_typestore
-
     path = Path(path)
     paths = _bag_paths(path)
     reader = AnyReader(paths, default_typestore=get_typestore(Stores.ROS2_HUMBLE))
@@ -138,12 +139,11 @@ def connections(reader: Any, *topics: str | None) -> list[Any]:
 def stream(path: str | Path, reader: Any, conns: list[Any], desc: str, start: int | None = None,
            stop: int | None = None) -> Iterator[tuple[Any, int, Any]]:
     """(connection, bag time ns, deserialised message) for the given connections in time order, one at a time
-    (``start``/``stop``: bag times in ns), with a progress bar on a terminal for a whole pass. A message that cannot be read is an InputError naming the file."""
+    (``start``/``stop``: bag times in ns), with a progress bar on a terminal for a whole pass. A message that
+    cannot be read is an InputError naming the file."""
     total = sum(c.msgcount for c in conns)
     bar = None
     if sys.stderr.isatty() and start is None and total > 50:  # a whole pass, not a look-up by bag time
-        from tqdm import tqdm
-
         bar = tqdm(total=total, desc=desc, unit="msg", file=sys.stderr, leave=False)
     try:
         for conn, t, raw in reader.messages(connections=conns, start=start, stop=stop):

@@ -53,7 +53,9 @@ def pick_config(args: argparse.Namespace) -> PickConfig:
 
 
 def read_recording(args: argparse.Namespace) -> "Recording":
-    """The recording the arguments name, read and its frames picked (the pick table printed on stderr)."""
+    """The recording the arguments name, read and its frames picked (the pick table printed on stderr).
+
+    The readers are imported here, not at the top: the command modules import this one, and ``--help`` stays fast."""
     sources = [k for k in ("bag", "kitti_raw", "nuscenes") if getattr(args, k, None)]
     if len(sources) != 1:
         raise InputError(None, "give one of --bag, --kitti-raw, --nuscenes")

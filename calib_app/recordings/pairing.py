@@ -6,7 +6,8 @@ frames are skipped while the rig turns faster than ``max_turn_deg_s`` (from /tf 
 it); the recording is cut into N equal time slots and each slot takes its pair nearest the slot's middle whose image
 is neither dark (mean grey below ``min_brightness``) nor blurred (variance of the Laplacian below ``blur_ratio`` times
 the median of the slots' first candidates). A slot's first candidate is decoded to judge it, the next ones (up to
-``per_slot``) only while the slot has no frame, so a long recording costs about N image decodes. ``pick_table`` prints what was picked and why the rest was skipped.
+``per_slot``) only while the slot has no frame, so a long recording costs about N image decodes. ``pick_table``
+prints what was picked and why the rest was skipped.
 """
 
 from __future__ import annotations

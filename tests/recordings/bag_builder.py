@@ -8,11 +8,15 @@ LiDAR and camera frames, so that T_cam_lidar is the rig's static extrinsic) and,
 
 from __future__ import annotations
 
+import argparse
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import yaml
+from rosbags.rosbag1 import Writer as Writer1
+from rosbags.rosbag2 import StoragePlugin, Writer as Writer2
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from calib_app.geometry.se3 import invert, matrix_to_quat
 from calib_app.io.clouds import read_cloud
@@ -113,8 +117,6 @@ class BagSpec:
 
 
 def _typestore(version: str):
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
     ts = get_typestore(Stores.ROS1_NOETIC if version == "ros1" else Stores.ROS2_HUMBLE)
     if "tf2_msgs/msg/TFMessage" not in ts.types:  # the ROS 1 store lacks it
         ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
@@ -241,7 +243,8 @@ def write_bag(path: Path, sample: RigSample, spec: BagSpec = BagSpec()) -> Path:
             msgs.append((t_img + 0.003, "/camera2/image_raw", img_type, image_msg(ts, spec, f, cf)))
         if spec.camera_info:
             info_topic = spec.image_topic.rsplit("/", 1)[0] + "/camera_info"
-            msgs.append((t_img + 0.002, info_topic, "sensor_msgs/msg/CameraInfo", info_msg(ts, spec, sample, t_img, cf)))
+            msgs.append((t_img + 0.002, info_topic, "sensor_msgs/msg/CameraInfo",
+                         info_msg(ts, spec, sample, t_img, cf)))
         if spec.moving:
             for t, T in ((f.scan_s, f.T_world_base_scan), (f.image_s, f.T_world_base_image)):
                 msgs.append((t, "/tf", "tf2_msgs/msg/TFMessage", tf_msg(ts, spec, [(t, "map", "base_link", T)])))
@@ -251,14 +254,10 @@ def write_bag(path: Path, sample: RigSample, spec: BagSpec = BagSpec()) -> Path:
 
 def _write(path: Path, spec: BagSpec, ts, msgs: list) -> Path:
     if spec.version == "ros1":
-        from rosbags.rosbag1 import Writer
-
-        writer = Writer(path)
+        writer = Writer1(path)
     else:
-        from rosbags.rosbag2 import StoragePlugin, Writer
-
         plugin = StoragePlugin.MCAP if spec.storage == "mcap" else StoragePlugin.SQLITE3
-        writer = Writer(path, version=9, storage_plugin=plugin)
+        writer = Writer2(path, version=9, storage_plugin=plugin)
     with writer:
         conns = {}
         for _, topic, msgtype, _ in msgs:
@@ -275,8 +274,6 @@ def spec(**kw) -> BagSpec:
 
 def main(argv: list[str] | None = None) -> int:
     """Write a bag from a shared rig folder: python tests/recordings/bag_builder.py RIG CAMERA OUT [options]."""
-    import argparse
-
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("rig", type=Path)
     p.add_argument("camera")

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bag_builder import spec, write_bag
+from bag_builder import ring_and_time, spec, write_bag
+from calib_app.geometry.camera import PinholeCamera
 from calib_app.io.images import read_image
 from calib_app.recordings.bag_frames import BagOptions, camera_name, read_bag
 from calib_app.recordings.pairing import PickConfig
@@ -65,8 +66,6 @@ def test_compressed_images_keep_their_bytes(tmp_path, kitti_sample, version):
 
 
 def test_clouds_with_ring_and_time_fields(tmp_path, kitti_sample):
-    from bag_builder import ring_and_time
-
     bag = write_bag(tmp_path / "r", kitti_sample, spec(storage="mcap", ring_time=True))
     rec = read_bag(bag, BagOptions(pick=PickConfig(frames=3)))
     for f, src in zip(rec.frames, kitti_sample.frames):
@@ -109,8 +108,6 @@ def test_camera_name_from_topic():
 
 
 def test_intrinsics_option_replaces_a_missing_camera_info(tmp_path, kitti_sample):
-    from calib_app.geometry.camera import PinholeCamera
-
     bag = write_bag(tmp_path / "i", kitti_sample, spec(camera_info=False))
     cam = PinholeCamera(1242, 375, np.array([[700.0, 0, 620], [0, 700, 180], [0, 0, 1]]))
     rec = read_bag(bag, BagOptions(pick=PickConfig(frames=1), camera=cam))
@@ -121,3 +118,11 @@ def test_several_image_topics_resolved_by_option(tmp_path, kitti_sample):
     bag = write_bag(tmp_path / "s", kitti_sample, spec(extra_image_topic=True))
     rec = read_bag(bag, BagOptions(image_topic="/camera2/image_raw", pick=PickConfig(frames=1)))
     assert rec.topics["image"] == "/camera2/image_raw" and rec.camera_name == "camera2"
+
+
+def test_the_source_ring_field_travels_through_the_bag(tmp_path, nuscenes_sample):
+    bag = write_bag(tmp_path / "g", nuscenes_sample, spec(storage="mcap"))
+    rec = read_bag(bag, BagOptions(pick=PickConfig(frames=3)))
+    for f, src in zip(rec.frames, nuscenes_sample.frames):
+        np.testing.assert_array_equal(f.cloud.ring, src.ring)
+        assert f.point_time_s is None

@@ -8,8 +8,14 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
+import calib_app.app.launch as launch
 from bag_builder import spec, write_bag
 from calib_app.cli import main
+from calib_app.io.clouds import read_cloud
+from calib_app.recordings.bag_frames import BagOptions, read_bag
+from calib_app.recordings.pairing import PickConfig
+from calib_app.recordings.to_calibrate import prepare
+from calib_app.sessions import Session
 from calib_app.geometry.se3 import euler_to_matrix, invert, make_T, rotation_angle
 from calib_app.io.calibration import read_calibration
 from calib_app.recordings.exports import ros2_launch, urdf_joint
@@ -57,10 +63,6 @@ def test_urdf_origin_and_launch_arguments_are_T_lidar_cam():
 
 
 def test_without_an_init_one_frame_is_searched(tmp_path, kitti_sample):
-    from calib_app.recordings.bag_frames import BagOptions, read_bag
-    from calib_app.recordings.pairing import PickConfig
-    from calib_app.recordings.to_calibrate import prepare
-
     bag = write_bag(tmp_path / "b", kitti_sample, spec())
     files = prepare(read_bag(bag, BagOptions(pick=PickConfig(frames=3))), tmp_path / "calib.yaml")
     try:
@@ -100,7 +102,7 @@ def test_calibrate_bag_result_against_the_reference(tmp_path, kitti_sample_full,
     rot, tr = _err(T, ref)
     assert rot < 0.6 and rot < rot0 / 2 and tr < 0.1, (rot, tr, rot0, tr0)
     direct = tmp_path / "direct.yaml"
-    rig = [f for f in sample.frames]
+    rig = sample.frames
     assert main(["calibrate", "--cloud", *[str(f.image_path.parent.parent / "cloud.bin") for f in rig],
                  "--image", *[str(f.image_path) for f in rig],
                  "--intrinsics", str(rig[0].image_path.parent / "camera_info.yaml"), "--init", str(init),
@@ -110,9 +112,6 @@ def test_calibrate_bag_result_against_the_reference(tmp_path, kitti_sample_full,
 
 
 def test_serve_bag_creates_a_session_on_a_picked_frame(tmp_path, kitti_sample, monkeypatch, capsys):
-    import calib_app.app.launch as launch
-    from calib_app.sessions import Session
-
     served = []
     monkeypatch.setattr(launch, "start_app", lambda session, **kw: served.append(session) or "app")
     monkeypatch.setattr(launch, "serve_forever", lambda app: 0)
@@ -125,8 +124,6 @@ def test_serve_bag_creates_a_session_on_a_picked_frame(tmp_path, kitti_sample, m
     np.testing.assert_allclose(session.state["T_init"], kitti_sample.static_T_cam_lidar, atol=1e-7)
     inputs = session.state["inputs"]
     assert all(str(session.path) in inputs[k] for k in ("cloud", "image", "intrinsics", "init"))  # copied in
-    from calib_app.io.clouds import read_cloud
-
     np.testing.assert_array_equal(read_cloud(inputs["cloud"]).points, kitti_sample.frames[1].points[:, :3])
     assert main(["serve", "--bag", str(bag), "--frame", "5", "--session", "s2", "--sessions-root", str(root)]) == 2
     assert "--frame 5: the recording gave 3 frames (0..2)" in capsys.readouterr().err

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import yaml
 
 from calib_app.cli import main
 from calib_app.errors import InputError
@@ -44,8 +45,6 @@ def test_kitti_raw_missing_calib(tmp_path, kitti_rig):
 
 
 def test_nuscenes_folder_motion_from_ego_poses(tmp_path, nuscenes_rig):
-    import yaml
-
     root = make_nuscenes(tmp_path, nuscenes_rig, NUSCENES_FRAMES)
     rec = read_nuscenes(root, "scene-0523", "CAM_FRONT", PickConfig(frames=3))
     assert (rec.lidar_frame, rec.camera_frame, rec.camera_name) == ("LIDAR_TOP", "CAM_FRONT", "CAM_FRONT")
