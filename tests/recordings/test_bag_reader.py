@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from bag_builder import ring_and_time, spec, write_bag
+from calib_app.errors import InputError
 from calib_app.geometry.camera import PinholeCamera
 from calib_app.io.images import read_image
 from calib_app.recordings.bag_frames import BagOptions, camera_name, read_bag
@@ -126,3 +127,10 @@ def test_the_source_ring_field_travels_through_the_bag(tmp_path, nuscenes_sample
     for f, src in zip(rec.frames, nuscenes_sample.frames):
         np.testing.assert_array_equal(f.cloud.ring, src.ring)
         assert f.point_time_s is None
+
+
+def test_frames_while_the_rig_turns_are_skipped(tmp_path, nuscenes_sample):
+    bag = write_bag(tmp_path / "t", nuscenes_sample, spec(storage="mcap", moving=True))
+    with pytest.raises(InputError, match=r"every image was skipped \(turning \d+ deg/s"):
+        read_bag(bag, BagOptions(pick=PickConfig(frames=3, max_turn_deg_s=1e-3)))
+    assert len(read_bag(bag, BagOptions(pick=PickConfig(frames=3, max_turn_deg_s=90.0))).frames) == 3
