@@ -7,6 +7,7 @@ tested on the original layouts without the original downloads.
 
 from __future__ import annotations
 
+import argparse
 import datetime as _dt
 import json
 import shutil
@@ -63,36 +64,43 @@ def _pose(T: np.ndarray) -> dict:
     return {"translation": np.asarray(T)[:3, 3].tolist(), "rotation": [w, x, y, z]}
 
 
-def make_nuscenes(out: Path, rig: Path, frames: list[str], camera: str = "CAM_FRONT",
+def make_nuscenes(out: Path, rig: Path, frames: list[str], cameras: tuple[str, ...] = ("CAM_FRONT",),
                   scene: str = "scene-0523") -> Path:
-    """samples/{LIDAR_TOP,camera}/ and v1.0-mini/*.json for the given frames of the nuScenes rig."""
+    """samples/{LIDAR_TOP,CAMERA...}/ and v1.0-mini/*.json for the given frames and cameras of the nuScenes rig."""
     root = out / "nuscenes"
     (root / "samples" / "LIDAR_TOP").mkdir(parents=True)
-    (root / "samples" / camera).mkdir(parents=True)
     tables = {n: [] for n in ("scene", "sample", "sample_data", "calibrated_sensor", "sensor", "ego_pose")}
-    tables["sensor"] = [{"token": "s_lidar", "channel": "LIDAR_TOP", "modality": "lidar"},
-                        {"token": "s_cam", "channel": camera, "modality": "camera"}]
-    metas = [_meta(rig / f / camera / "meta.yaml") for f in frames]
-    K = yaml.safe_load((rig / frames[0] / camera / "camera_info.yaml").read_text())["camera_matrix"]["data"]
-    tables["calibrated_sensor"] = [
-        {"token": "cs_lidar", "sensor_token": "s_lidar", **_pose(metas[0]["T_ego_lidar"]), "camera_intrinsic": []},
-        {"token": "cs_cam", "sensor_token": "s_cam", **_pose(metas[0]["T_ego_cam"]),
-         "camera_intrinsic": np.asarray(K).reshape(3, 3).tolist()}]
-    tokens = [m["sample_token"] for m in metas]
-    for k, (name, m) in enumerate(zip(frames, metas)):
+    tables["sensor"] = [{"token": "s_lidar", "channel": "LIDAR_TOP", "modality": "lidar"}]
+    metas = {cam: [_meta(rig / f / cam / "meta.yaml") for f in frames] for cam in cameras}
+    m0 = metas[cameras[0]]
+    tables["calibrated_sensor"] = [{"token": "cs_lidar", "sensor_token": "s_lidar", **_pose(m0[0]["T_ego_lidar"]),
+                                    "camera_intrinsic": []}]
+    for cam in cameras:
+        (root / "samples" / cam).mkdir()
+        K = yaml.safe_load((rig / frames[0] / cam / "camera_info.yaml").read_text())["camera_matrix"]["data"]
+        tables["sensor"].append({"token": f"s_{cam}", "channel": cam, "modality": "camera"})
+        tables["calibrated_sensor"].append({"token": f"cs_{cam}", "sensor_token": f"s_{cam}",
+                                            **_pose(metas[cam][0]["T_ego_cam"]),
+                                            "camera_intrinsic": np.asarray(K).reshape(3, 3).tolist()})
+    tokens = [m["sample_token"] for m in m0]
+    for k, name in enumerate(frames):
+        m = m0[k]
         ts = m["timestamps"]
         lid_file = f"samples/LIDAR_TOP/{m['lidar_sample_data_token']}.pcd.bin"
-        cam_file = f"samples/{camera}/{m['camera_sample_data_token']}.jpg"
         c = read_cloud(rig / name / "cloud.pcd")
         ring = c.ring if c.ring is not None else np.zeros(len(c))
         np.concatenate([c.points, c.intensity[:, None], ring[:, None]], axis=1).astype("<f4").tofile(root / lid_file)
-        shutil.copy(rig / name / camera / "image.jpg", root / cam_file)
         tables["sample"].append({"token": tokens[k], "scene_token": "scene_tok", "timestamp": ts["scan_us"],
                                  "prev": tokens[k - 1] if k else "",
                                  "next": tokens[k + 1] if k + 1 < len(tokens) else ""})
-        for kind, tok, t_us, f, cs, pose in (
-                ("lidar", m["lidar_sample_data_token"], ts["scan_us"], lid_file, "cs_lidar", m["ego_pose_at_scan"]),
-                ("cam", m["camera_sample_data_token"], ts["image_us"], cam_file, "cs_cam", m["ego_pose_at_image"])):
+        records = [("lidar", m["lidar_sample_data_token"], ts["scan_us"], lid_file, "cs_lidar", m["ego_pose_at_scan"])]
+        for cam in cameras:
+            mc = metas[cam][k]
+            cam_file = f"samples/{cam}/{mc['camera_sample_data_token']}.jpg"
+            shutil.copy(rig / name / cam / "image.jpg", root / cam_file)
+            records.append(("cam", mc["camera_sample_data_token"], mc["timestamps"]["image_us"], cam_file, f"cs_{cam}",
+                            mc["ego_pose_at_image"]))
+        for kind, tok, t_us, f, cs, pose in records:
             tables["ego_pose"].append({"token": f"ep_{tok}", "timestamp": t_us, **_pose(pose["T_global_ego"])})
             tables["sample_data"].append({"token": tok, "sample_token": tokens[k], "ego_pose_token": f"ep_{tok}",
                                           "calibrated_sensor_token": cs, "timestamp": t_us, "filename": f,
@@ -103,3 +111,25 @@ def make_nuscenes(out: Path, rig: Path, frames: list[str], camera: str = "CAM_FR
     for n, rows in tables.items():
         (root / "v1.0-mini" / f"{n}.json").write_text(json.dumps(rows))
     return root
+
+
+def main(argv: list[str] | None = None) -> int:
+    """python tests/recordings/dataset_builder.py {kitti-raw,nuscenes} RIG OUT: rebuild the original layout."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("kind", choices=("kitti-raw", "nuscenes"))
+    p.add_argument("rig", type=Path, help="a shared rig folder (kitti_raw_2011_09_26 or nuscenes_scene-0523)")
+    p.add_argument("out", type=Path, help="a new folder")
+    a = p.parse_args(argv)
+    frames = yaml.safe_load((a.rig / "rig.yaml").read_text())["frames"]
+    a.out.mkdir(parents=True)
+    if a.kind == "kitti-raw":
+        made = make_kitti_raw(a.out, a.rig, frames)
+    else:
+        cameras = tuple(c["name"] for c in yaml.safe_load((a.rig / "rig.yaml").read_text())["cameras"])
+        made = make_nuscenes(a.out, a.rig, frames, cameras)
+    print(f"wrote {made}: {len(frames)} frames")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
