@@ -148,10 +148,10 @@ def _turn_rate(idx: _Index):
     return lambda t: idx.tf.turn_rate_deg_s(idx.lidar_frame, t)
 
 
-def read_bag(path: str | Path, options: BagOptions = BagOptions()) -> Recording:
+def read_bag(path: str | Path, options: BagOptions | None = None) -> Recording:
     """Read a recording and pick its frames (see the module docstring). InputError (one line, naming the file) on a
     missing/ambiguous topic, a truncated bag, no intrinsics, no image near any scan, an unknown image encoding."""
-    path = Path(path)
+    path, options = Path(path), options or BagOptions()
     with bagio.open_bag(path) as reader:
         topics = bagio.choose_topics(path, reader, options.lidar_topic, options.image_topic,
                                      options.camera_info_topic)

@@ -67,9 +67,9 @@ def _files(folder: Path, suffix: str) -> list[Path]:
     return files
 
 
-def read_kitti_raw_drive(drive: str | Path, cfg: PickConfig = PickConfig(), camera: int = 2) -> Recording:
+def read_kitti_raw_drive(drive: str | Path, cfg: PickConfig | None = None, camera: int = 2) -> Recording:
     """Read a KITTI raw drive and pick ``cfg.frames`` frames (image_0{camera} and velodyne_points)."""
-    drive = Path(drive)
+    drive, cfg = Path(drive), cfg or PickConfig()
     if not drive.is_dir():
         raise InputError(drive, "no such folder (expected a KITTI raw drive, e.g. 2011_09_26_drive_0001_sync)")
     cam_dir, velo_dir = drive / f"image_0{camera}", drive / "velodyne_points"

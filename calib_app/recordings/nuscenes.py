@@ -117,9 +117,9 @@ def _camera(scene: _Scene, sd: dict, image: np.ndarray) -> PinholeCamera:
     return PinholeCamera(int(image.shape[1]), int(image.shape[0]), np.asarray(K, dtype=np.float64), "none")
 
 
-def read_nuscenes(root: str | Path, scene: str, camera: str = "CAM_FRONT", cfg: PickConfig = PickConfig()) -> Recording:
+def read_nuscenes(root: str | Path, scene: str, camera: str = "CAM_FRONT", cfg: PickConfig | None = None) -> Recording:
     """Read one scene of a nuScenes-style folder and pick ``cfg.frames`` keyframes (module docstring)."""
-    root = Path(root)
+    root, cfg = Path(root), cfg or PickConfig()
     if not root.is_dir():
         raise InputError(root, "no such folder (expected a nuScenes folder with samples/ and v1.0-*/)")
     sc = _Scene(root, scene, camera)

@@ -41,7 +41,10 @@ def make_kitti_raw(out: Path, rig: Path, frames: list[str], t0: float = 13170421
     offset = np.eye(4)
     offset[:3, 3] = np.linalg.solve(P[:, :3], P[:, 3])
     Rt = invert(offset) @ np.asarray(meta["static_T_cam_lidar"], dtype=np.float64)  # R_rect_00 = I
-    fmt = lambda a: " ".join(f"{x:.12e}" for x in np.asarray(a).reshape(-1))  # noqa: E731
+
+    def fmt(a) -> str:
+        return " ".join(f"{x:.12e}" for x in np.asarray(a).reshape(-1))
+
     (date / "calib_cam_to_cam.txt").write_text(
         f"calib_time: 09-Jan-2012 13:57:47\nS_rect_02: 1.242000e+03 3.750000e+02\nR_rect_00: {fmt(np.eye(3))}\n"
         f"P_rect_02: {fmt(P)}\n")

@@ -131,7 +131,7 @@ def test_unknown_encoding_names_the_supported_ones(rng):
 def test_compressed_jpeg_and_png(rng):
     rgb = rng.integers(0, 256, (16, 24, 3), dtype=np.uint8)
     for ext in (".png", ".jpg"):
-        ok, buf = cv2.imencode(ext, rgb[:, :, ::-1])
+        _, buf = cv2.imencode(ext, rgb[:, :, ::-1])
         msg = T["sensor_msgs/msg/CompressedImage"](header=_header(), format="rgb8; jpeg compressed bgr8",
                                                    data=buf.reshape(-1))
         out, data, got_ext = decode_compressed("b", msg)

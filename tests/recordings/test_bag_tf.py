@@ -44,8 +44,8 @@ def test_odometry_is_interpolated_and_gives_the_motion():
     mid = tf.lookup("odom", "base_link", 10.1)
     np.testing.assert_allclose(mid, _T([0, 0, 10], [1, 0, 0]), atol=1e-9)
     M = tf.motion("lidar", 10.0, 10.1)
-    T_odom_lidar = lambda t: tf.lookup("odom", "lidar", t)  # noqa: E731
-    np.testing.assert_allclose(M, invert(T_odom_lidar(10.1)) @ T_odom_lidar(10.0), atol=1e-12)
+    np.testing.assert_allclose(M, invert(tf.lookup("odom", "lidar", 10.1)) @ tf.lookup("odom", "lidar", 10.0),
+                               atol=1e-12)
     assert tf.turn_rate_deg_s("lidar", 10.1) == pytest.approx(100.0, rel=1e-6)
     assert tf.lookup("odom", "lidar", 11.0) is None  # beyond the odometry (+0.2 s held)
     assert tf.motion("lidar", 10.0, 11.0) is None

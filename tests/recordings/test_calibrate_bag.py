@@ -8,7 +8,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-import calib_app.app.launch as launch
+from calib_app.app import launch
 from bag_builder import spec, write_bag
 from calib_app.cli import main
 from calib_app.io.clouds import read_cloud
