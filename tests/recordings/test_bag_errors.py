@@ -103,3 +103,13 @@ def test_not_a_bag(tmp_path, capsys):
 
 def test_missing_recording(tmp_path, capsys):
     _check(capsys, tmp_path, tmp_path / "nope.mcap", [], "no such file")
+
+
+def test_init_from_tf_without_the_transform(tmp_path, capsys, kitti_sample):
+    bag = write_bag(tmp_path / "g.mcap", kitti_sample, spec(storage="mcap", tf_static=False))
+    out = tmp_path / "out"
+    rc, err = _run(capsys, ["calibrate", "--bag", str(bag), "--init-from-tf", "--out", str(out / "calib.yaml")])
+    assert rc == 2
+    line = _error_line(err)
+    assert str(bag) in line and "no transform between 'velodyne' and 'camera_optical'" in line, line
+    _nothing_written(out)

@@ -26,8 +26,10 @@ def _err(T, ref):
     return float(np.degrees(rotation_angle(D[:3, :3]))), float(np.linalg.norm(T[:3, 3] - ref[:3, 3]))
 
 
-def test_calibrate_bag_init_from_tf(tmp_path, kitti_sample, capsys):
-    bag = write_bag(tmp_path / "drive.mcap", kitti_sample, spec(storage="mcap"))
+@pytest.mark.parametrize("name,sp", [("drive.mcap", spec(storage="mcap")),
+                                     ("drive.bag", spec(version="ros1", compressed=True, ring_time=True))])
+def test_calibrate_bag_init_from_tf(tmp_path, kitti_sample, capsys, name, sp):
+    bag = write_bag(tmp_path / name, kitti_sample, sp)
     out = tmp_path / "out" / "calib.yaml"
     rc = main(["calibrate", "--bag", str(bag), "--init-from-tf", "--method", "edge", "--restarts", "0",
                "--frames", "2", "--out", str(out), "--json"])
@@ -42,6 +44,7 @@ def test_calibrate_bag_init_from_tf(tmp_path, kitti_sample, capsys):
     np.testing.assert_allclose(calib.provenance["T_start"], kitti_sample.static_T_cam_lidar, atol=1e-7)
     assert "--frame-id camera_optical --child-frame-id velodyne" in out.read_text()
     assert sorted(p.name for p in out.parent.iterdir()) == ["calib.launch.py", "calib.urdf", "calib.yaml"]
+    assert not any(p.name.startswith(".") for p in tmp_path.rglob("*"))  # the frames' temporary folder is gone
     assert str(out) in json.dumps(json.loads(captured.out))
     joint = ET.fromstring((out.parent / "calib.urdf").read_text().split("-->", 1)[1])
     assert joint.find("parent").get("link") == "velodyne" and joint.find("child").get("link") == "camera_optical"
