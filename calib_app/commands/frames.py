@@ -11,8 +11,9 @@ DESCRIPTION = '''Reads a ROS 1 bag, a ROS 2 bag (sqlite3 or MCAP), a KITTI raw d
 image with the scan nearest in time (within --tolerance-ms), picks --frames frames spread over the recording
 (skipping fast turns, dark and blurred images; the table of what was picked and why the rest was skipped goes to
 stderr) and writes them in the rig-folder layout (RIG/FRAME/cloud.pcd, RIG/FRAME/CAMERA/{image, camera_info.yaml,
-T_cam_lidar.txt, meta.yaml}, RIG/rig.yaml), which calibrate and the app read. The folder appears whole or not at
-all; on bad input the exit code is 2 and nothing is written.
+T_cam_lidar.txt, meta.yaml}, RIG/rig.yaml: the layout of the shared real rigs, docs/recordings.md), for
+inspection or later runs. The folder appears whole or not at all; on bad input the exit code is 2 and nothing is
+written.
 
 examples:
   calib-app frames --bag drive.bag --out rig/
@@ -23,7 +24,7 @@ examples:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--out', required=True, metavar='DIR', help='the rig folder to write (new, or an empty folder)')
-    add_recording_arguments(p, frames_default=10)
+    add_recording_arguments(p, frames_default=10, title="the recording (one of --bag, --kitti-raw, --nuscenes)")
 
 
 def run(args: argparse.Namespace) -> int:

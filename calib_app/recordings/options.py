@@ -17,8 +17,9 @@ if TYPE_CHECKING:
     from calib_app.recordings.frames import Recording
 
 
-def add_recording_arguments(p: argparse.ArgumentParser, frames_default: int, intrinsics: bool = True) -> None:
-    g = p.add_argument_group("recordings (instead of --cloud/--image)")
+def add_recording_arguments(p: argparse.ArgumentParser, frames_default: int, intrinsics: bool = True,
+                            title: str = "recordings (instead of --cloud/--image)") -> None:
+    g = p.add_argument_group(title)
     g.add_argument("--bag", metavar="REC", help="a ROS 1 .bag, or a ROS 2 bag (folder with metadata.yaml, .mcap or "
                                                 ".db3): topics found automatically when there is one of each kind")
     g.add_argument("--kitti-raw", metavar="DIR", help="a KITTI raw drive folder (image_02/data, "
