@@ -24,6 +24,8 @@ from calib_app.io.images import read_image
 
 KITTI_RIG = "kitti_raw_2011_09_26"
 NUSCENES_RIG = "nuscenes_scene-0523"
+KITTI_FRAMES = ["0000000000", "0000000001", "0000000002"]
+NUSCENES_FRAMES = ["000", "001", "002"]
 
 
 @dataclass

@@ -10,12 +10,10 @@ from pathlib import Path
 
 import pytest
 
-from bag_builder import KITTI_RIG, NUSCENES_RIG, load_sample
+from bag_builder import KITTI_FRAMES, KITTI_RIG, NUSCENES_FRAMES, NUSCENES_RIG, load_sample
 from kitti_data import SHARED_DATA
 
 REAL = SHARED_DATA / "real"
-KITTI_FRAMES = ["0000000000", "0000000001", "0000000002"]
-NUSCENES_FRAMES = ["000", "001", "002"]
 
 
 def _rig(name: str) -> Path:

@@ -12,7 +12,7 @@ from calib_app.io.clouds import read_cloud
 from calib_app.recordings.kitti_raw import read_kitti_raw_drive
 from calib_app.recordings.nuscenes import read_nuscenes
 from calib_app.recordings.pairing import PickConfig
-from conftest import KITTI_FRAMES, NUSCENES_FRAMES
+from bag_builder import KITTI_FRAMES, NUSCENES_FRAMES
 from dataset_builder import make_kitti_raw, make_nuscenes
 
 
