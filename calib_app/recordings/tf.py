@@ -2,8 +2,8 @@
 
 ROS has no Python tf2 without a ROS install, so this is the part of tf2 a calibration needs: edges parent -> child
 (``T_parent_child``, as ``geometry_msgs/TransformStamped`` gives them), static ones from /tf_static and timed ones
-from /tf (kept per edge as arrays: 3 floats + 4 for the quaternion per sample, so a long recording's odometry stays
-small). A lookup walks the tree between two frames; a timed edge is interpolated at the asked time (translation
+from /tf (kept per edge in flat buffers: 3 floats + 4 for the quaternion per sample, so a long recording's odometry
+stays small). A lookup walks the tree between two frames; a timed edge is interpolated at the asked time (translation
 linearly, rotation by slerp) and held at its first/last sample outside its span (``max_extrapolation_s``).
 
 The rig's motion between a scan at ``t_scan`` and an image at ``t_image`` is, with ``root`` the tree's top frame
@@ -12,6 +12,7 @@ The rig's motion between a scan at ``t_scan`` and an image at ``t_image`` is, wi
 
 from __future__ import annotations
 
+from array import array
 from collections import defaultdict
 from dataclasses import dataclass, field
 from typing import Any
@@ -25,20 +26,22 @@ MAX_EXTRAPOLATION_S = 0.2  # a timed edge is held this long past its first/last 
 
 @dataclass
 class _TimedEdge:
-    t: list = field(default_factory=list)  # seconds
-    xyzq: list = field(default_factory=list)  # (7,) x y z qx qy qz qw
+    """One timed edge's samples in flat float64 buffers (64 bytes a sample: an hour of 100 Hz odometry is 23 MB)."""
+
+    t: array = field(default_factory=lambda: array("d"))  # seconds
+    xyzq: array = field(default_factory=lambda: array("d"))  # 7 per sample: x y z qx qy qz qw
     _arrays: tuple | None = None
 
     def add(self, t: float, xyzq: np.ndarray) -> None:
         self.t.append(t)
-        self.xyzq.append(xyzq)
+        self.xyzq.extend(xyzq.tolist())
         self._arrays = None
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
         if self._arrays is None:
-            t = np.asarray(self.t, dtype=np.float64)
+            t = np.array(self.t, dtype=np.float64)  # a copy: the buffer keeps growing
             order = np.argsort(t, kind="stable")
-            self._arrays = (t[order], np.asarray(self.xyzq, dtype=np.float64)[order])
+            self._arrays = (t[order], np.array(self.xyzq, dtype=np.float64).reshape(-1, 7)[order])
         return self._arrays
 
 

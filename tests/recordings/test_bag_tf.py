@@ -49,3 +49,12 @@ def test_odometry_is_interpolated_and_gives_the_motion():
     assert tf.turn_rate_deg_s("lidar", 10.1) == pytest.approx(100.0, rel=1e-6)
     assert tf.lookup("odom", "lidar", 11.0) is None  # beyond the odometry (+0.2 s held)
     assert tf.motion("lidar", 10.0, 11.0) is None
+
+
+def test_samples_added_after_a_lookup_count():
+    tf = TfBuffer()
+    tf.add_message(NS(transforms=[_ts("odom", "base", _T([0, 0, 0], [0, 0, 0]), 1.0)]), static=False)
+    tf.add_message(NS(transforms=[_ts("odom", "base", _T([0, 0, 0], [1, 0, 0]), 2.0)]), static=False)
+    assert tf.lookup("odom", "base", 1.5)[0, 3] == pytest.approx(0.5)
+    tf.add_message(NS(transforms=[_ts("odom", "base", _T([0, 0, 0], [3, 0, 0]), 3.0)]), static=False)
+    assert tf.lookup("odom", "base", 2.5)[0, 3] == pytest.approx(2.0)
