@@ -112,5 +112,6 @@ def finish(files: CalibrateFiles, out: str | Path, paths: dict[str, Any], init_f
     write_calibration(out, calib)
     urdf, launch = write_exports(out, calib.T_cam_lidar, rec.lidar_frame, rec.camera_frame)
     keep = {k: v for k, v in paths.items() if k in ("trace", "trace_json", "checkpoint")}
-    return {"out": str(out), **keep, **provenance["inputs"], "urdf": str(urdf), "launch": str(launch)}
+    named = {k: v for k, v in provenance["inputs"].items() if isinstance(v, str)}  # the frames stay in the YAML
+    return {"out": str(out), **keep, **named, "urdf": str(urdf), "launch": str(launch)}
 

@@ -45,7 +45,8 @@ def test_calibrate_bag_init_from_tf(tmp_path, kitti_sample, capsys, name, sp):
     assert "--frame-id camera_optical --child-frame-id velodyne" in out.read_text()
     assert sorted(p.name for p in out.parent.iterdir()) == ["calib.launch.py", "calib.urdf", "calib.yaml"]
     assert not any(p.name.startswith(".") for p in tmp_path.rglob("*"))  # the frames' temporary folder is gone
-    assert str(out) in json.dumps(json.loads(captured.out))
+    paths = json.loads(captured.out)["paths"]
+    assert paths["out"] == str(out) and paths["recording"] == str(bag) and paths["urdf"].endswith("calib.urdf")
     joint = ET.fromstring((out.parent / "calib.urdf").read_text().split("-->", 1)[1])
     assert joint.find("parent").get("link") == "velodyne" and joint.find("child").get("link") == "camera_optical"
     compile((out.parent / "calib.launch.py").read_text(), "calib.launch.py", "exec")
