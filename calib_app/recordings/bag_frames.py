@@ -167,9 +167,10 @@ def read_bag(path: str | Path, options: BagOptions | None = None) -> Recording:
         frames = _frames(path, reader, topics, idx, picked)
         kind = "ros2" if reader.is2 else "ros1"
     notes = []
-    if idx.tf.has_motion and any(np.allclose(f.motion_T_lidar, np.eye(4)) for f in frames) \
-            and idx.tf.motion(idx.lidar_frame, picked[0].scan_s, picked[0].image_s) is None:
-        notes.append(f"/tf holds no odometry above {idx.lidar_frame!r} at the picked times: no motion compensation")
+    uncovered = [f.name for f, p in zip(frames, picked) if idx.tf.motion(idx.lidar_frame, p.scan_s, p.image_s) is None]
+    if idx.tf.has_motion and uncovered:
+        notes.append(f"/tf odometry above {idx.lidar_frame!r} does not cover the scan and image times of frame(s) "
+                     f"{', '.join(uncovered)}: no motion compensation there")
     T_init = None
     if idx.lidar_frame and idx.camera_frame:
         T_init = idx.tf.lookup(idx.camera_frame, idx.lidar_frame, picked[0].image_s)

@@ -249,6 +249,8 @@ def write_bag(path: Path, sample: RigSample, spec: BagSpec = BagSpec()) -> Path:
                          info_msg(ts, spec, sample, t_img, cf)))
         if spec.moving:
             for t, T in ((f.scan_s, f.T_world_base_scan), (f.image_s, f.T_world_base_image)):
+                if T is None:
+                    continue
                 msgs.append((t, "/tf", "tf2_msgs/msg/TFMessage", tf_msg(ts, spec, [(t, "map", "base_link", T)])))
     msgs.sort(key=lambda m: m[0])
     return _write(path, spec, ts, msgs)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -134,3 +136,13 @@ def test_frames_while_the_rig_turns_are_skipped(tmp_path, nuscenes_sample):
     with pytest.raises(InputError, match=r"every image was skipped \(turning \d+ deg/s"):
         read_bag(bag, BagOptions(pick=PickConfig(frames=3, max_turn_deg_s=1e-3)))
     assert len(read_bag(bag, BagOptions(pick=PickConfig(frames=3, max_turn_deg_s=90.0))).frames) == 3
+
+
+def test_odometry_that_misses_a_frame_is_noted(tmp_path, nuscenes_sample):
+    sample = copy.deepcopy(nuscenes_sample)
+    sample.frames[2].T_world_base_scan = sample.frames[2].T_world_base_image = None  # no /tf near frame 2
+    bag = write_bag(tmp_path / "o", sample, spec(storage="mcap", moving=True))
+    rec = read_bag(bag, BagOptions(pick=PickConfig(frames=3)))
+    np.testing.assert_allclose(rec.frames[0].motion_T_lidar, sample.frames[0].motion_T_lidar, atol=1e-6)
+    np.testing.assert_array_equal(rec.frames[2].motion_T_lidar, np.eye(4))
+    assert any("does not cover the scan and image times of frame(s) 002" in n for n in rec.notes)
