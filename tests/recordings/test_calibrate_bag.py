@@ -16,7 +16,7 @@ from calib_app.recordings.bag_frames import BagOptions, read_bag
 from calib_app.recordings.pairing import PickConfig
 from calib_app.recordings.to_calibrate import prepare
 from calib_app.sessions import Session
-from calib_app.geometry.se3 import euler_to_matrix, invert, make_T, rotation_angle
+from calib_app.geometry.se3 import apply, euler_to_matrix, invert, make_T, rotation_angle
 from calib_app.io.calibration import read_calibration
 from calib_app.recordings.exports import ros2_launch, urdf_joint
 
@@ -132,3 +132,18 @@ def test_serve_bag_creates_a_session_on_a_picked_frame(tmp_path, kitti_sample, m
     assert main(["serve", "--bag", str(bag), "--frame", "5", "--session", "s2", "--sessions-root", str(root)]) == 2
     assert "--frame 5: the recording gave 3 frames (0..2)" in capsys.readouterr().err
     assert not (root / "s2").exists()
+
+
+def test_calibrate_gets_the_scans_moved_to_the_image_time(tmp_path, nuscenes_sample):
+    bag = write_bag(tmp_path / "m", nuscenes_sample, spec(storage="mcap", moving=True))
+    rec = read_bag(bag, BagOptions(pick=PickConfig(frames=3)))
+    files = prepare(rec, tmp_path / "calib.yaml", init_from_tf=True)
+    try:
+        assert len(files.clouds) == 3
+        np.testing.assert_allclose(np.loadtxt(files.init), nuscenes_sample.static_T_cam_lidar, atol=1e-7)
+        for cloud, f in zip(files.clouds, rec.frames):
+            moved = apply(f.motion_T_lidar, f.cloud.points)
+            np.testing.assert_allclose(read_cloud(cloud).points, moved, atol=1e-4)
+            assert np.abs(moved - f.cloud.points).max() > 0.1
+    finally:
+        files.cleanup()
