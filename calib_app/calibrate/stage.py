@@ -34,7 +34,7 @@ class PointsInStartFrame:
 
     ``level``: also turn the points so that their fitted ground is level (``geometry.ground.level_rotation``). The
     network saw only clouds turned about camera y; a start guess tilted by a few degrees (a calibration ``--init``)
-    moves heights by metres at range and its features with them (README section model, learned refinement). The
+    moves heights by metres at range and its features with them (docs/benchmarks.md, learned refinement). The
     rotation changes what the network reads, not where the engine projects the points."""
 
     def __init__(self, features: Callable, T_start_lidar: np.ndarray, level: bool = False):
