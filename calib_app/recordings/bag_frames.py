@@ -56,6 +56,7 @@ class _Index:
     camera_frame: str = ""
     camera: PinholeCamera | None = None
     tf: TfBuffer = field(default_factory=TfBuffer)
+    unstamped: int = 0  # scans and images whose header stamp is 0
 
 
 def camera_name(image_topic: str) -> str:
@@ -72,11 +73,16 @@ def _index(path: Path, reader: Any, topics: bagio.TopicChoice) -> _Index:
     tf_topics = [c.topic for c in reader.connections if c.msgtype == bagio.TF_TYPE]
     conns = bagio.connections(reader, topics.lidar, topics.image, topics.camera_info, *tf_topics)
     for conn, t, msg in bagio.stream(path, reader, conns, "index"):
+        if conn.topic in (topics.lidar, topics.image):
+            stamp = stamp_s(msg)
+            if stamp == 0:  # a driver that leaves the header stamp unset: the recorder's time instead
+                idx.unstamped += 1
+                stamp = t * 1e-9
         if conn.topic == topics.lidar:
-            idx.scans.append((stamp_s(msg), t))
+            idx.scans.append((stamp, t))
             idx.lidar_frame = idx.lidar_frame or frame_id(msg)
         elif conn.topic == topics.image:
-            idx.images.append((stamp_s(msg), t))
+            idx.images.append((stamp, t))
             idx.camera_frame = idx.camera_frame or frame_id(msg)
         elif conn.topic == topics.camera_info:
             if idx.camera is None:
@@ -167,6 +173,9 @@ def read_bag(path: str | Path, options: BagOptions | None = None) -> Recording:
         frames = _frames(path, reader, topics, idx, picked)
         kind = "ros2" if reader.is2 else "ros1"
     notes = []
+    if idx.unstamped:
+        notes.append(f"{idx.unstamped} scans/images have no header stamp (0): paired by the time the recorder "
+                     f"received them, which lags the sensor")
     uncovered = [f.name for f, p in zip(frames, picked) if idx.tf.motion(idx.lidar_frame, p.scan_s, p.image_s) is None]
     if idx.tf.has_motion and uncovered:
         notes.append(f"/tf odometry above {idx.lidar_frame!r} does not cover the scan and image times of frame(s) "

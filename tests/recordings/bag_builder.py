@@ -112,6 +112,7 @@ class BagSpec:
     moving: bool = False
     extra_image_topic: bool = False
     image_delay_s: float = 0.0  # added to every image stamp
+    zero_image_stamps: bool = False  # header stamps of the images left 0 (a driver that does not set them)
     nan_points: int = 0
     lidar_topic: str = "/velodyne_points"
     image_topic: str = "/camera/image_raw"
@@ -174,7 +175,7 @@ def cloud_msg(ts, spec: BagSpec, f: SampleFrame, frame: str):
 
 
 def image_msg(ts, spec: BagSpec, f: SampleFrame, frame: str):
-    t = f.image_s + spec.image_delay_s
+    t = 0.0 if spec.zero_image_stamps else f.image_s + spec.image_delay_s
     if spec.compressed:
         data = np.frombuffer(f.image_path.read_bytes(), dtype=np.uint8)
         fmt = "png" if f.image_path.suffix == ".png" else "jpeg"

@@ -146,3 +146,11 @@ def test_odometry_that_misses_a_frame_is_noted(tmp_path, nuscenes_sample):
     np.testing.assert_allclose(rec.frames[0].motion_T_lidar, sample.frames[0].motion_T_lidar, atol=1e-6)
     np.testing.assert_array_equal(rec.frames[2].motion_T_lidar, np.eye(4))
     assert any("does not cover the scan and image times of frame(s) 002" in n for n in rec.notes)
+
+
+def test_images_without_header_stamps_pair_by_bag_time(tmp_path, kitti_sample):
+    bag = write_bag(tmp_path / "z", kitti_sample, spec(zero_image_stamps=True))
+    rec = read_bag(bag, BagOptions(pick=PickConfig(frames=3)))
+    for f, src in zip(rec.frames, kitti_sample.frames):
+        assert f.image_s == pytest.approx(src.image_s + 0.002, abs=1e-6)  # the bag time the builder wrote it at
+    assert any("3 scans/images have no header stamp" in n for n in rec.notes)
