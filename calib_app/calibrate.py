@@ -324,6 +324,7 @@ class CalibrationResult:
     heading_choice: dict | None = None  # auto's global path or that camera turned round (``keep_better_heading``)
     repeatability: dict | None = None  # the edge plan restarted near the result: spread, kept end (apply_restarts)
     note: str = ""  # for the user, e.g. Repeatability.note()
+    evidence: dict | None = None  # the held-out guard's decision and the per-axis uncertainty (apply_evidence)
     edge_state: tuple | None = field(default=None, repr=False)  # (EdgeScorer, prepared) of the last edge stage
 
     @property
@@ -758,6 +759,45 @@ def apply_restarts(result: CalibrationResult, config=None):
     return rep
 
 
+def apply_evidence(result: CalibrationResult, config=None) -> dict | None:
+    """The last word on an edge run started from a guess (``--init``, fine search): the held-out guard
+    (calib_app.edges.evidence.check_move) with the run's edge plan as the fit, and the per-axis uncertainty.
+
+    Keeps the result, its rotation alone or the start, as held-out data support; sets ``result.evidence`` (kept,
+    reason, test, uncertainty, moved), and on "start" ``reverted`` and ``guard_note``. Other runs (no edge state,
+    a global stage, the wide search) get the uncertainty only. config: an EvidenceConfig (None: the default)."""
+    from calib_app.edges.evidence import EvidenceConfig, axis_uncertainty, check_move
+    from calib_app.retrieval.refine import retrieve_and_refine
+
+    config = EvidenceConfig() if config is None else config
+    if result.edge_state is None or not result.stages:
+        return None
+    t0 = time.perf_counter()
+    scorer, prepared = result.edge_state
+    sched = result.stages[-1].stage.schedule
+    if np.array_equal(result.T_cam_lidar, result.T_start):
+        result.evidence = {"kept": "start", "reason": "the search ended at its start",
+                           "uncertainty": axis_uncertainty(scorer, prepared, result.T_cam_lidar, config)}
+    elif result.T_init is None or result.T_guard is not None or result.wide is not None:
+        result.evidence = {"kept": "result", "reason": "no held-out check (no initial guess, or a wide/global "
+                                                       "search)", "uncertainty": axis_uncertainty(
+                                                           scorer, prepared, result.T_cam_lidar, config)}
+    else:
+        def fit(sc, pp, T0):
+            return retrieve_and_refine(sc, None, T0, sched, prepared=pp).T_cam_lidar
+
+        T, record = check_move(scorer, prepared, result.T_start, result.T_cam_lidar, fit, config)
+        result.evidence = record
+        result.T_cam_lidar = T
+        if record["kept"] == "start":
+            result.reverted = True
+            result.guard_note = record["reason"]
+        elif record["kept"] == "rotation":
+            result.note = (result.note + "; " if result.note else "") + record["reason"]
+    result.timings["evidence_s"] = time.perf_counter() - t0
+    return result.evidence
+
+
 def _pick_by_edge(frame, results: tuple[CalibrationResult, CalibrationResult]) -> tuple[int, list[float]]:
     """Which of two results of one frame the edge scorer rates best (``deskew.pick_by_edge_score``: the fraction of
     each pose's outline weight on image edges, each anchored at itself), and both scores; reuses an edge stage's
@@ -886,7 +926,8 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
                   sweep_hz: float = 10.0, clockwise: bool = True,
                   search: str | None = None, hypotheses: int = GLOBAL_HYPOTHESES, restarts: int = 8,
                   tail_restarts: int = GLOBAL_TAIL_RESTARTS, tail_from_level: int | None = None,
-                  tail_views: int = GLOBAL_TAIL_VIEWS) -> tuple[CalibrationResult, dict[str, Any]]:
+                  tail_views: int = GLOBAL_TAIL_VIEWS,
+                  evidence: Any = "default") -> tuple[CalibrationResult, dict[str, Any]]:
     """The whole ``calib-app calibrate`` job. Every input is read and checked before anything is written.
 
     cloud / image: one path each, or equally long lists: several frames of one rig (same camera, one extrinsic),
@@ -897,7 +938,8 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
     ('9,7.5'), or 'auto' (try deskew.AUTO_SPEEDS_MPS and keep the best-scoring result); sweep_hz / clockwise
     describe the spinning LiDAR (KITTI's Velodyne: 10 Hz, clockwise); restarts: after an edge stage, the edge plan
     restarted this many times near the result, the best-rated end kept and the spread reported
-    (``apply_restarts``; 0 = off).
+    (``apply_restarts``; 0 = off); evidence: the held-out guard's EvidenceConfig (``apply_evidence``; "default" =
+    EvidenceConfig(), None = off).
 
     Returns (result, paths) where paths = {out, trace, trace_json, inputs...}. Raises InputError (bad input,
     nothing written) or CalibrationFailed (nothing written)."""
@@ -926,6 +968,10 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
         repeat_cfg = RepeatabilityConfig(restarts=restarts)
     except ValueError as e:
         raise InputError(None, f"--restarts: {e}") from None
+    if isinstance(evidence, str):
+        from calib_app.edges.evidence import EvidenceConfig
+
+        evidence = EvidenceConfig()
     sched = None if schedule is None else load_schedule(schedule)
     clouds = [cloud] if isinstance(cloud, (str, Path)) else list(cloud)
     images = [image] if isinstance(image, (str, Path)) else list(image)
@@ -962,6 +1008,8 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
                               hypotheses=hypotheses, tail_restarts=tail_restarts, tail_from_level=tail_from_level,
                               tail_views=tail_views)
     apply_restarts(result, repeat_cfg)
+    if evidence is not None:
+        apply_evidence(result, evidence)
     paths: dict[str, Any] = {"out": str(out), "trace": None, "trace_json": None, **inputs.paths,
                              "checkpoint": None if ckpt is None else str(ckpt)}
     if trace_path is not None:
@@ -973,7 +1021,8 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
         start_score=result.start_score, T_start=result.T_start.tolist(), refine=result.refine,
         ego_speed_mps=result.ego_speed_mps, ego_speed_scores=result.ego_speed_scores, wide=result.wide,
         start_choice=result.start_choice, heading_choice=result.heading_choice, repeatability=result.repeatability,
-        T_guard=None if result.T_guard is None else result.T_guard.tolist(), guard_note=result.guard_note,
+        evidence=result.evidence, T_guard=None if result.T_guard is None else result.T_guard.tolist(),
+        guard_note=result.guard_note,
         seconds=time.perf_counter() - t0,
         trace=paths["trace"])
     write_calibration(out, Calibration(result.T_cam_lidar, inputs.camera, method=result.method, score=result.score,
