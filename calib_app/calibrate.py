@@ -398,7 +398,7 @@ class CalibrationResult:
                 "stages": self.stage_summary(), "refine": self.refine, "timings": dict(self.timings),
                 "wide": self.wide, "ego_speed_mps": self.ego_speed_mps, "ego_speed_scores": self.ego_speed_scores,
                 "start_choice": self.start_choice, "heading_choice": self.heading_choice,
-                "repeatability": self.repeatability, "note": self.note,
+                "repeatability": self.repeatability, "evidence": self.evidence, "note": self.note,
                 "paths": {k: None if v is None else path_text(v) for k, v in (paths or {}).items()}}
 
 
@@ -761,12 +761,12 @@ def apply_restarts(result: CalibrationResult, config=None):
 
 def apply_evidence(result: CalibrationResult, config=None) -> dict | None:
     """The last word on an edge run started from a guess (``--init``, fine search): the held-out guard
-    (calib_app.edges.evidence.check_move) with the run's edge plan as the fit, and the per-axis uncertainty.
+    (calib_app.edges.evidence.guarded_walk) with the run's edge plan as the fit, and the per-axis uncertainty.
 
     Keeps the result, its rotation alone or the start, as held-out data support; sets ``result.evidence`` (kept,
     reason, test, uncertainty, moved), and on "start" ``reverted`` and ``guard_note``. Other runs (no edge state,
     a global stage, the wide search) get the uncertainty only. config: an EvidenceConfig (None: the default)."""
-    from calib_app.edges.evidence import EvidenceConfig, axis_uncertainty, check_move
+    from calib_app.edges.evidence import EvidenceConfig, axis_uncertainty, guarded_walk
     from calib_app.retrieval.refine import retrieve_and_refine
 
     config = EvidenceConfig() if config is None else config
@@ -786,12 +786,13 @@ def apply_evidence(result: CalibrationResult, config=None) -> dict | None:
         def fit(sc, pp, T0):
             return retrieve_and_refine(sc, None, T0, sched, prepared=pp).T_cam_lidar
 
-        T, record = check_move(scorer, prepared, result.T_start, result.T_cam_lidar, fit, config)
+        T, record = guarded_walk(scorer, prepared, result.T_start, result.T_cam_lidar, fit, config)
         result.evidence = record
         result.T_cam_lidar = T
         if record["kept"] == "start":
             result.reverted = True
             result.guard_note = record["reason"]
+            result.score = result.start_score
         elif record["kept"] == "rotation":
             result.note = (result.note + "; " if result.note else "") + record["reason"]
     result.timings["evidence_s"] = time.perf_counter() - t0

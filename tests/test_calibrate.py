@@ -694,3 +694,22 @@ def test_calibrate_says_when_it_kept_the_camera_turned_round(synth, monkeypatch,
     choice["kept"] = "found"
     assert main(_argv(synth, tmp_path / "c.yaml", "--json", init=False)) == 0
     assert "turned round" not in capsys.readouterr().err  # nothing to say when the found one was kept
+
+
+def test_the_held_out_guard_decides_last_and_reports_per_axis_uncertainty(synth, tmp_path, capsys):
+    """calibrate --init ends with the held-out guard (calib_app.edges.evidence): its decision, the test and the
+    per-axis uncertainty go into the JSON and the YAML provenance; --guard-steps 0 turns it off."""
+    out = tmp_path / "calib.yaml"
+    assert main(_argv(synth, out, "--json", "--restarts", "0")) == 0
+    cap = capsys.readouterr()
+    res = json.loads(cap.out)
+    ev = res["evidence"]
+    assert ev["kept"] in ("result", "rotation", "start") and ev["reason"]
+    assert read_calibration(out).provenance["evidence"]["kept"] == ev["kept"]
+    assert len(ev["uncertainty"]["rot_deg"]) == 3 and ev["uncertainty"]["units"] >= 4
+    if ev["kept"] == "start":
+        assert res["reverted"] and np.allclose(res["T_cam_lidar"], res["T_start"]) and ev["reason"] in cap.err
+    assert main(_argv(synth, out, "--json", "--restarts", "0", "--guard-steps", "0")) == 0
+    assert json.loads(capsys.readouterr().out)["evidence"] is None
+    assert main(_argv(synth, out, "--guard-steps", "-1")) == 2
+    assert "--guard-steps must be >= 0" in capsys.readouterr().err

@@ -9,8 +9,9 @@ DESCRIPTION = '''Global retrieval (paper schedule) without --init; 6-DoF fine re
 --method auto: without --init, learned global retrieval (edge when no checkpoint is found) then the wide edge
 search and edge fine retrieval, and beside it the same edge search from the default start (camera looking along
 LiDAR +x, LiDAR z up) as if it were a rough guess; the result the edge scorer rates best is kept (the shipped
-network is trained on synthetic scenes only). With --init, edge fine retrieval only. The result never scores
-below the start: if it does, the start is kept and the run says so. Writes the calibration YAML (parent folders
+network is trained on synthetic scenes only). With --init, edge fine retrieval only, then a held-out guard: the
+same plan fit on half the image regions (or frames) must improve the other half, or the start (or the start's
+translation) is kept and the run says so. Writes the calibration YAML (parent folders
 are created); on bad input nothing is written and the exit code is 2; exit 1 when the scores carry no signal
 (nothing written). Several --cloud/--image pairs of one rig (same camera and extrinsic) are calibrated together:
 one extrinsic scored on all frames, which pins translation far better than one frame.
@@ -67,9 +68,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         'the result and the restarts (if it passes the guard against the start), and report how far '
                         'the restarts scatter per camera axis (JSON and YAML "repeatability"; a note when an axis is '
                         'loose, i.e. the frames do not pin it); 0 = off (default 8: 2-5 s on a KITTI frame)')
+    p.add_argument('--guard-steps', type=int, default=1, metavar='N',
+                   help='with --init: the held-out guard (the edge plan fit on half the image regions or frames must '
+                        'improve the other half, or the start is kept; JSON/YAML "evidence", with per-axis '
+                        'uncertainty); N > 1 runs the plan again from each supported move, up to N moves (a guess '
+                        'beyond the plan\'s reach, e.g. 5 deg with 10 frames); 0 = off (default 1)')
     p.add_argument('--sweep-hz', type=float, default=10.0, help='LiDAR sweep rate for --ego-speed (default 10)')
     p.add_argument('--spin', choices=['cw', 'ccw'], default='cw',
                    help='LiDAR spin seen from above for --ego-speed (default cw: Velodyne)')
+
+
+def evidence_config(steps: int):
+    """The EvidenceConfig of --guard-steps (None for 0); InputError for a negative count."""
+    from calib_app.edges.evidence import EvidenceConfig
+    from calib_app.errors import InputError
+
+    if steps < 0:
+        raise InputError(None, f"--guard-steps must be >= 0, got {steps}")
+    return None if steps == 0 else EvidenceConfig(steps=steps)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -100,7 +116,8 @@ def run(args: argparse.Namespace) -> int:
                                       sweep_hz=args.sweep_hz, clockwise=args.spin == 'cw', search=args.search,
                                       hypotheses=args.hypotheses, restarts=args.restarts,
                                       tail_restarts=args.tail_restarts, tail_from_level=args.tail_from_level,
-                                      tail_views=GLOBAL_TAIL_VIEWS if args.tail_views is None else args.tail_views)
+                                      tail_views=GLOBAL_TAIL_VIEWS if args.tail_views is None else args.tail_views,
+                                      evidence=evidence_config(args.guard_steps))
     except CalibrationFailed as e:
         print(f'calib-app calibrate: failed: {e}; nothing was written', file=sys.stderr)
         return 1
@@ -125,6 +142,9 @@ def run(args: argparse.Namespace) -> int:
               f'camera turned round (edge self-scores {sc["turned"]:.3f} against {sc["found"]:.3f})', file=sys.stderr)
     if result.note:
         print(f'calib-app calibrate: note: {result.note}', file=sys.stderr)
+    spread = uncertainty_text((result.evidence or {}).get('uncertainty'))
+    if spread:
+        print(f'calib-app calibrate: note: {spread}', file=sys.stderr)
     if args.json:
         print(json.dumps(result.to_json(paths), indent=1, allow_nan=True))
         return 0
@@ -140,6 +160,20 @@ def run(args: argparse.Namespace) -> int:
     if paths['trace']:
         print(f'wrote {paths["trace"]} and {paths["trace_json"]}')
     return 0
+
+
+def uncertainty_text(unc: dict | None) -> str:
+    """One line of the evidence's per-axis standard deviations ('' when there is none)."""
+    if not unc or unc.get("rot_deg") is None:
+        return ""
+
+    def fmt(v, scale, unit):
+        return "not pinned" if v is None else f"{scale * v:.2f} {unit}"
+
+    r = ", ".join(f"r{a} {fmt(v, 1.0, 'deg')}" for a, v in zip("xyz", unc["rot_deg"]))
+    t = ", ".join(f"t{a} {fmt(v, 100.0, 'cm')}" for a, v in zip("xyz", unc["trans_m"]))
+    return (f"per-axis standard deviation over {unc['units']} image regions/frames (camera axes; the spread of "
+            f"the data, not a bound on the objective's bias): {r}; {t}")
 
 
 def deskew_text(speed) -> str:

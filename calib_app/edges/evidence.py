@@ -11,9 +11,10 @@ out:
   result (``fit``) is run from the start on each fold alone; each fold's result is then scored on the units of
   the other fold, against the start, with the start's anchor set;
 - the held-out improvements d_u of all units (each unit scored by the fit that did not see it) must have a mean
-  above ``t_crit`` standard errors (a one-sided t test over units). A rotation-only move (the rotation of the
-  result, the start's camera centre) is tested the same way when the full move fails, since translation is what
-  single frames pin least.
+  above ``t_crit`` standard errors (a one-sided t test over units), and so must what the translation adds to the
+  rotation alone (the rotation of the result about the start's camera centre): translation is what single frames
+  pin least. Each fold's result must also lie near the result (``agree``): a move that half the data does not
+  reproduce is not the data's.
 
 ``decide`` keeps the result when the full move passes, its rotation when only that passes, else the start; the
 reason goes into the result.
@@ -49,7 +50,9 @@ class EvidenceConfig(Config):
     must exceed this many standard errors (one-sided); min_units: fewer units with outline points give no
     evidence; min_points: a unit needs this many outline points; rotation_only: also test the result's rotation
     alone; agree: each fold's result must lie within agree times the result's own move (median pixel shift of the
-    outline points) of the result, or the move is not reproducible from half the data; step_rot_deg / step_trans_m: finite-difference steps of ``axis_uncertainty``."""
+    outline points) of the result, or the move is not reproducible from half the data; steps: after a supported
+    move, run the plan again from the kept pose and test that move too, up to this many moves in all (a start
+    beyond the plan's reach is walked in, each step checked); step_rot_deg / step_trans_m: finite-difference steps of ``axis_uncertainty``."""
 
     tiles: tuple[int, int] = (6, 3)
     sigma_rel: float = 0.0055
@@ -58,6 +61,7 @@ class EvidenceConfig(Config):
     min_points: int = 8
     rotation_only: bool = True
     agree: float = 0.5
+    steps: int = 1
     step_rot_deg: float = 0.1
     step_trans_m: float = 0.01
 
@@ -65,7 +69,7 @@ class EvidenceConfig(Config):
         if len(self.tiles) != 2 or min(self.tiles) < 1 or self.tiles[0] * self.tiles[1] < 2:
             raise ValueError(f"tiles must be (columns, rows) with at least 2 tiles, got {self.tiles}")
         if not (self.sigma_rel > 0 and self.t_crit >= 0 and self.min_units >= 2 and self.min_points >= 1
-                and self.agree > 0):
+                and self.agree > 0 and self.steps >= 1):
             raise ValueError("sigma_rel > 0, t_crit >= 0, min_units >= 2 and min_points >= 1 are required")
         if not (self.step_rot_deg > 0 and self.step_trans_m > 0):
             raise ValueError("step_rot_deg and step_trans_m must be > 0")
@@ -148,21 +152,24 @@ def held_out_test(scorer, prepared, T_start: np.ndarray, fit: Fit,
                   config: EvidenceConfig = EvidenceConfig()) -> dict:
     """Run ``fit`` on each fold and score its result on the other fold's units against T_start (module docstring).
 
-    Returns {"units", "full": {"mean", "t"}, "rotation": {...}, "fold_T": [T0, T1] as lists}; "units" < min_units
+    Returns {"units", "full": {"mean", "t", ...}, "rotation": {...}, "translation": {...} (full minus rotation
+    alone), "fold_T": [T0, T1] as lists}; "units" < min_units
     means there was no evidence."""
     T_start = np.asarray(T_start, dtype=np.float64)
     S, _, folds = unit_scores(scorer, prepared, T_start, T_start[None], config)
     if len(folds) < config.min_units or min(np.sum(folds == 0), np.sum(folds == 1)) < 1:
-        return {"units": int(len(folds)), "full": None, "rotation": None, "fold_T": None}
+        return {"units": int(len(folds)), "full": None, "rotation": None, "translation": None, "fold_T": None}
     fold_T = [np.asarray(fit(*fold_view(scorer, prepared, k, config), T_start), dtype=np.float64) for k in (0, 1)]
-    d_full, d_rot = [], []
+    d_full, d_rot, d_trans = [], [], []
     for k, Tk in enumerate(fold_T):
         cand = np.stack([T_start, Tk, rotation_part(Tk, T_start)])
         S, _, folds = unit_scores(scorer, prepared, T_start, cand, config)
         held = folds != k  # the units fold k's fit did not see
         d_full.append(S[held, 1] - S[held, 0])
         d_rot.append(S[held, 2] - S[held, 0])
+        d_trans.append(S[held, 1] - S[held, 2])  # what the translation adds to the rotation
     return {"units": int(sum(len(d) for d in d_full)), "full": t_statistic(np.concatenate(d_full)),
+            "translation": t_statistic(np.concatenate(d_trans)),
             "rotation": t_statistic(np.concatenate(d_rot)), "fold_T": [T.tolist() for T in fold_T]}
 
 
@@ -211,14 +218,16 @@ def decide(T_start: np.ndarray, T_result: np.ndarray, test: dict,
         return T_start.copy(), "start", (f"kept the start: only {test.get('units', 0)} image regions/frames with "
                                          f"outlines (need {config.min_units}) to test the move on held-out data")
     full, rot = test["full"], test["rotation"]
-    if full["t"] > config.t_crit and test.get("agree_full", True):
+    trans = test.get("translation") or {"t": np.inf}
+    if full["t"] > config.t_crit and trans["t"] > config.t_crit and test.get("agree_full", True):
         return np.array(T_result, dtype=np.float64), "result", (
             f"held-out check passed: the plan fit on half the data improves the other half "
             f"(t = {full['t']:.1f} over {full['n']} units)")
     if config.rotation_only and rot["t"] > config.t_crit and test.get("agree_rotation", True):
         return rotation_part(T_result, T_start), "rotation", (
             f"kept the start's translation and the result's rotation: held-out data support the rotation "
-            f"(t = {rot['t']:.1f}) but not the whole move (t = {full['t']:.1f}, need > {config.t_crit:g})")
+            f"(t = {rot['t']:.1f}) but not the translation on top of it (t = {trans['t']:.1f}, need > "
+            f"{config.t_crit:g})")
     return T_start.copy(), "start", (
         f"kept the start: held-out data do not support the move (t = {full['t']:.1f}, rotation alone "
         f"t = {rot['t']:.1f}, need > {config.t_crit:g}; halves agree: {test.get('agree_full')}, rotation "
@@ -260,6 +269,27 @@ def axis_uncertainty(scorer, prepared, T: np.ndarray, config: EvidenceConfig = E
         sd[ok] = np.sqrt(np.maximum(np.diag(cov), 0.0))
     rot = [None if not np.isfinite(v) else float(np.degrees(v)) for v in sd[:3]]
     return {**out, "rot_deg": rot, "trans_m": [None if not np.isfinite(v) else float(v) for v in sd[3:]]}
+
+
+def guarded_walk(scorer, prepared, T_start: np.ndarray, T_result: np.ndarray, fit: Fit,
+                 config: EvidenceConfig = EvidenceConfig()) -> tuple[np.ndarray, dict]:
+    """``check_move`` for T_start -> T_result, then, while moves are supported and fewer than config.steps were
+    made, the plan (``fit`` on all the data) again from the kept pose, checked the same way. Returns (T kept, the
+    last check's record with "steps": one {kept, reason} per check)."""
+    T0, T_res = np.asarray(T_start, dtype=np.float64), np.asarray(T_result, dtype=np.float64)
+    steps = []
+    while True:
+        T, record = check_move(scorer, prepared, T0, T_res, fit, config)
+        steps.append({"kept": record["kept"], "reason": record["reason"]})
+        if record["kept"] == "start" or len(steps) >= config.steps:
+            break
+        T0, T_res = T, np.asarray(fit(scorer, prepared, T), dtype=np.float64)
+    if len(steps) > 1 and record["kept"] == "start":  # an earlier step moved: that move is what is kept
+        record = {**record, "kept": steps[-2]["kept"], "reason": steps[-2]["reason"] + f" (then {len(steps) - 1} "
+                  f"supported step(s); the last was not supported)"}
+    moved = camera_axis_offsets(T, T_start)
+    record["moved"] = {"rot_deg": [float(v) for v in moved[:3]], "trans_m": [float(v) for v in moved[3:]]}
+    return T, {**record, "steps": steps}
 
 
 def check_move(scorer, prepared, T_start: np.ndarray, T_result: np.ndarray, fit: Fit,

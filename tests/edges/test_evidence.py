@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from calib_app.edges.evidence import (EvidenceConfig, axis_uncertainty, check_move, decide, fold_view,
+from calib_app.edges.evidence import (EvidenceConfig, axis_uncertainty, check_move, decide, fold_view, guarded_walk,
                                       held_out_test, rotation_part, t_statistic, unit_scores)
 from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
 from calib_app.retrieval.multi_frame import MultiFrame, MultiFrameEdgeScorer
@@ -107,3 +107,13 @@ def test_config_is_checked():
         EvidenceConfig(tiles=(1, 1))
     with pytest.raises(ValueError):
         EvidenceConfig(agree=0.0)
+
+
+def test_a_walk_of_supported_steps_never_ends_further_than_its_start(toy):
+    _, T_gt, scorer, prepared = toy
+    T0 = perturbed(T_gt, 2.0, 0.1, seed=5)
+    T, rec = guarded_walk(scorer, prepared, T0, plan(scorer, prepared, T0), plan, EvidenceConfig(steps=3))
+    assert 1 <= len(rec["steps"]) <= 3 and rec["kept"] in ("result", "rotation", "start")
+    assert rre_geodesic_deg(T, T_gt) <= rre_geodesic_deg(T0, T_gt) + 0.05
+    assert rte_m(T, T_gt) <= rte_m(T0, T_gt) + 0.005
+    assert len(rec["moved"]["rot_deg"]) == 3
