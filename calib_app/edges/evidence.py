@@ -12,7 +12,7 @@ out:
   the other fold, against the start, with the start's anchor set;
 - the held-out improvements d_u of all units (each unit scored by the fit that did not see it) must have a mean
   above ``t_crit`` standard errors (a one-sided t test over units), and so must what the translation adds to the
-  rotation alone (the rotation of the result about the start's camera centre): translation is what single frames
+  rotation alone (the result's rotation with the start's translation): translation is what single frames
   pin least. Each fold's result must also lie near the result (``agree``): a move that half the data does not
   reproduce is not the data's.
 
@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from calib_app.config import Config
-from calib_app.geometry.se3 import invert, make_T
+from calib_app.geometry.se3 import make_T
 from calib_app.retrieval.edge_scorer import EdgePrepared, EdgeScorer, edge_alignment
 from calib_app.retrieval.multi_frame import MultiFramePrepared, frame_parts
 from calib_app.retrieval.repeatability import AXES, camera_axis_offsets
@@ -143,9 +143,9 @@ def fold_view(scorer, prepared, fold: int, config: EvidenceConfig = EvidenceConf
 
 
 def rotation_part(T: np.ndarray, T_start: np.ndarray) -> np.ndarray:
-    """The rotation of the move T_start -> T alone, about the camera centre: [R_D | 0] @ T_start, D = T inv(T_start)."""
-    D = np.asarray(T, dtype=np.float64) @ invert(np.asarray(T_start, dtype=np.float64))
-    return make_T(D[:3, :3], np.zeros(3)) @ T_start
+    """T's rotation with T_start's translation, [R | t_start] (4, 4): the rotation of the move alone, about the
+    LiDAR origin, so the translation (and its error) stays the start's."""
+    return make_T(np.asarray(T, dtype=np.float64)[:3, :3], np.asarray(T_start, dtype=np.float64)[:3, 3])
 
 
 def held_out_test(scorer, prepared, T_start: np.ndarray, fit: Fit,

@@ -86,13 +86,14 @@ def test_uncertainty_is_small_where_the_toy_pins_the_pose(toy):
     assert all(v is not None and 0 <= v < 0.3 for v in unc["rot_deg"])
 
 
-def test_rotation_part_keeps_the_camera_centre():
+def test_rotation_part_keeps_the_start_translation_and_its_error():
     T0 = perturbed(np.eye(4), 1.0, 0.2)
     T1 = perturbed(T0, 2.0, 0.3, seed=2)
     R = rotation_part(T1, T0)
-    centre = lambda T: -T[:3, :3].T @ T[:3, 3]  # noqa: E731
-    np.testing.assert_allclose(centre(R), centre(T0), atol=1e-9)
-    np.testing.assert_allclose(R[:3, :3], T1[:3, :3], atol=1e-9)
+    np.testing.assert_allclose(R[:3, 3], T0[:3, 3], atol=1e-12)
+    np.testing.assert_allclose(R[:3, :3], T1[:3, :3], atol=1e-12)
+    T_gt = perturbed(T0, 0.5, 0.05, seed=3)
+    assert rte_m(R, T_gt) == pytest.approx(rte_m(T0, T_gt), abs=1e-9)
 
 
 def test_t_statistic():
