@@ -95,7 +95,7 @@ def _item_frame(item: dict):
     """The protocol's item as an engine Frame with its points back in the LiDAR frame."""
     from calib_app.geometry.camera import PinholeCamera
     from calib_app.geometry.se3 import apply, invert
-    from calib_app.retrieval.scorers import Frame
+    from calib_app.retrieval.frames import Frame
 
     T_cloud_lidar = item["T_cloud_lidar"].numpy()
     img = (item["image"].permute(1, 2, 0).numpy() * 255.0).round().astype(np.uint8)  # (h, w, 3)
@@ -106,7 +106,7 @@ def _item_frame(item: dict):
 
 def _raw_frame(dataset, i: int):
     from calib_app.geometry.camera import PinholeCamera
-    from calib_app.retrieval.scorers import Frame
+    from calib_app.retrieval.frames import Frame
 
     points, intensity, image, K, _ = dataset.index.load(i)
     return Frame(points=points, image=image, camera=PinholeCamera(image.shape[1], image.shape[0], K),
@@ -138,11 +138,25 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
     """
     from tqdm import tqdm
 
-    from calib_app.calibrate import (FEATURE_SCORERS, GLOBAL_HYPOTHESES, GLOBAL_TAIL_RESTARTS, GLOBAL_TAIL_VIEWS,
-                                     METHODS, CalibrationFailed, apply_restarts, calibrate_frame, check_hypotheses,
-                                     check_search, check_tail_restarts, load_learned_model, plan_stages,
-                                     resolve_checkpoint)
-    from calib_app.retrieval.repeatability import RepeatabilityConfig
+    from calib_app.calibrate import (
+        FEATURE_SCORERS,
+        GLOBAL_HYPOTHESES,
+        GLOBAL_TAIL_RESTARTS,
+        GLOBAL_TAIL_VIEWS,
+        METHODS,
+        CalibrateConfig,
+        CalibrationFailed,
+        TailSettings,
+        apply_restarts,
+        calibrate_frame,
+        check_hypotheses,
+        check_search,
+        check_tail_restarts,
+        load_learned_model,
+        plan_stages,
+        resolve_checkpoint,
+    )
+    from calib_app.edges.repeatability import RepeatabilityConfig
 
     hypotheses = check_hypotheses(GLOBAL_HYPOTHESES if hypotheses is None else hypotheses)
     tail_restarts = GLOBAL_TAIL_RESTARTS if tail_restarts is None else int(tail_restarts)
@@ -152,13 +166,13 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
         repeat_cfg = RepeatabilityConfig(restarts=restarts)
     except ValueError as e:
         raise InputError(None, f"--restarts: {e}") from None
+    from calib_app.calibrate import PointsInStartFrame
     from calib_app.data.protocol import PROTOCOL_SIZES, PROTOCOLS, PairDataset, protocol_config
     from calib_app.geometry.metrics import per_axis_errors, rre_euler_sum_deg, rre_geodesic_deg, rte_m
     from calib_app.geometry.se3 import invert
-    from calib_app.retrieval.cost_volume import CostVolumeConfig
+    from calib_app.mafree.cost_volume import CostVolumeConfig
+    from calib_app.mafree.scorers import run_backbone
     from calib_app.retrieval.schedule import load_schedule
-    from calib_app.retrieval.scorers import run_backbone
-    from calib_app.calibrate import PointsInStartFrame
 
     root = check_data(data)
     if method not in METHODS:
@@ -238,12 +252,12 @@ def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | No
             t0 = time.perf_counter()
             failed = False
             try:
-                res = calibrate_frame(raw if raw is not None else net, T_cloud_lidar, method, model, sched,
-                                      n_iterations=iterations, T_gt=T_gt_lidar, net_frame=net,
-                                      cost_volume=CostVolumeConfig(**switches) if switches else None,
-                                      features=feats, seed=seed, global_search=not has_init, search=search,
-                                      hypotheses=hypotheses, tail_restarts=tail_restarts,
-                                      tail_from_level=tail_from_level, tail_views=tail_views)
+                cfg = CalibrateConfig(method=method, schedule=sched, n_iterations=iterations, seed=seed,
+                                      global_search=not has_init, search=search, hypotheses=hypotheses,
+                                      tail=TailSettings(tail_restarts, tail_from_level, tail_views),
+                                      cost_volume=CostVolumeConfig(**switches) if switches else None)
+                res = calibrate_frame(raw if raw is not None else net, T_cloud_lidar, cfg, model, T_gt=T_gt_lidar,
+                                      net_frame=net, features=feats)
                 apply_restarts(res, repeat_cfg)
                 T_pred = res.T_cam_lidar @ to_cloud
                 after = res.iteration_poses() @ to_cloud

@@ -34,8 +34,8 @@ from calib_app.config import Config
 from calib_app.data.protocol import PairDataset, ProtocolConfig, protocol_config
 from calib_app.errors import InputError
 from calib_app.io.atomic import atomic_path
-from calib_app.model.losses import circle_loss, expected_distance, focal_losses, similarity_ce
-from calib_app.model.mafree import CHECKPOINT_FORMAT, MODEL_PRESETS, MaFreeI2P, ModelConfig, read_checkpoint
+from calib_app.mafree.model.losses import circle_loss, expected_distance, focal_losses, similarity_ce
+from calib_app.mafree.model.mafree import CHECKPOINT_FORMAT, MODEL_PRESETS, MaFreeI2P, ModelConfig, read_checkpoint
 
 
 @dataclass(frozen=True)
@@ -264,7 +264,7 @@ def stage2_losses(model: MaFreeI2P, fs: torch.nn.Module, batch: dict, cfg: Train
     ``cfg.fs_stage1_weight`` x the stage-1 losses of the same forward pass is added. BatchNorm runs on its stored
     statistics either way (eval mode)."""
     from calib_app.geometry.camera import PinholeCamera
-    from calib_app.retrieval.cost_volume import PoseCostVolume
+    from calib_app.mafree.cost_volume import PoseCostVolume
 
     e2e = cfg.fs_train_backbone
     model.eval()
@@ -436,21 +436,29 @@ def load_init(model: MaFreeI2P, path: str | Path, say: Callable[[str], None] = l
     return src, False
 
 
-def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, resume: bool = False,
-          progress: bool = True, log: Callable[[str], None] | None = None,
-          max_steps: int | None = None, init: str | Path | None = None) -> dict:
-    """Run (or continue) both stages; returns {"final": path, "history": [...]}.
+def _step(model: MaFreeI2P, module: torch.nn.Module, batch: dict, cfg: TrainConfig, st: int, rng, opt,
+          sync_params, rt) -> dict:
+    """One optimiser step of stage ``st`` on a batch already on the device: its losses. ``sync_params``: all-reduce
+    these gradients by hand (stage 2 with the backbone under DDP), None: DDP (or one process) does it."""
+    if st == 1:
+        model.train()
+        losses = stage1_losses(module, batch, cfg)
+    else:
+        module.train()
+        losses = stage2_losses(model, module, batch, cfg, rng)
+    opt.zero_grad(set_to_none=True)
+    losses["loss"].backward()
+    if sync_params is not None:
+        _allreduce_grads(sync_params, rt)
+    opt.step()
+    return losses
 
-    ``max_steps`` stops after that many optimiser steps in this call (tests; a later ``resume`` continues).
-    ``init``: start a new run from that checkpoint's weights (fine-tuning; same model config, fresh optimiser)."""
-    from tqdm import tqdm
 
-    out_dir = Path(out_dir)
-    rt = setup_runtime(cfg.device)
-    say = log or (lambda s: print(s, file=sys.stderr, flush=True))
+def _begin(model: MaFreeI2P, cfg: TrainConfig, rt, out_dir: Path, resume: bool, init, say) -> tuple:
+    """Where a run starts: (stage, epoch, step_in_epoch, global_step, history, optimiser state, torch RNG state),
+    from ``out_dir/last.pt`` when resuming (its weights loaded into ``model``), else a new run (``init``'s weights
+    when given; config.yaml written)."""
     last = out_dir / "last.pt"
-    torch.manual_seed(cfg.seed + 1000 * rt.rank)
-    model = MaFreeI2P(cfg.model)
     stage, epoch, step_in_epoch, global_step, history = 1, 0, 0, 0, []
     opt_state, rng_state = None, None
     if resume:
@@ -473,6 +481,26 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, resume: 
         if rt.main:
             out_dir.mkdir(parents=True, exist_ok=True)
             cfg.save(out_dir / "config.yaml")
+    return stage, epoch, step_in_epoch, global_step, history, opt_state, rng_state
+
+
+def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, resume: bool = False,
+          progress: bool = True, log: Callable[[str], None] | None = None,
+          max_steps: int | None = None, init: str | Path | None = None) -> dict:
+    """Run (or continue) both stages; returns {"final": path, "history": [...]}.
+
+    ``max_steps`` stops after that many optimiser steps in this call (tests; a later ``resume`` continues).
+    ``init``: start a new run from that checkpoint's weights (fine-tuning; same model config, fresh optimiser)."""
+    from tqdm import tqdm
+
+    out_dir = Path(out_dir)
+    rt = setup_runtime(cfg.device)
+    say = log or (lambda s: print(s, file=sys.stderr, flush=True))
+    last = out_dir / "last.pt"
+    torch.manual_seed(cfg.seed + 1000 * rt.rank)
+    model = MaFreeI2P(cfg.model)
+    stage, epoch, step_in_epoch, global_step, history, opt_state, rng_state = _begin(model, cfg, rt, out_dir,
+                                                                                     resume, init, say)
     model.to(rt.device)
 
     dataset = PairDataset(data_root, cfg.data, "train", cache=cfg.cache_frames and cfg.num_workers == 0)
@@ -515,18 +543,8 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, resume: 
             step = skip
             t0 = time.time()
             for batch in bar:
-                batch = batch_to_device(batch, rt.device)
-                if st == 1:
-                    model.train()
-                    losses = stage1_losses(module, batch, cfg)
-                else:
-                    module.train()
-                    losses = stage2_losses(model, module, batch, cfg, rng)
-                opt.zero_grad(set_to_none=True)
-                losses["loss"].backward()
-                if manual_sync:
-                    _allreduce_grads(params, rt)
-                opt.step()
+                losses = _step(model, module, batch_to_device(batch, rt.device), cfg, st, rng, opt,
+                               params if manual_sync else None, rt)
                 step += 1
                 global_step += 1
                 steps_done_this_call += 1
@@ -568,7 +586,7 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, resume: 
 # ------------------------------------------------------------------------------------------- retrieval with a model
 def scorer_from_model(model: MaFreeI2P, **kwargs):
     """The engine's learned scorer (``CostVolumeScorer``) over a MaFreeI2P: its ``features`` and its F_s."""
-    from calib_app.retrieval.scorers import CostVolumeScorer
+    from calib_app.mafree.scorers import CostVolumeScorer
 
     model.eval()
     return CostVolumeScorer(model.features, model.similarity, **kwargs)
@@ -576,7 +594,7 @@ def scorer_from_model(model: MaFreeI2P, **kwargs):
 
 def scorer_from_checkpoint(path: str | Path, device: str = "cpu", **kwargs):
     """``CostVolumeScorer`` from a checkpoint written by ``calib-app train`` (kwargs go to CostVolumeScorer)."""
-    from calib_app.model.mafree import load_model
+    from calib_app.mafree.model.mafree import load_model
 
     return scorer_from_model(load_model(path, device), **kwargs)
 
@@ -584,7 +602,7 @@ def scorer_from_checkpoint(path: str | Path, device: str = "cpu", **kwargs):
 def sample_frame(sample: dict):
     """A protocol item -> the engine's Frame (the cloud in its own frame, the cropped image and its camera)."""
     from calib_app.geometry.camera import PinholeCamera
-    from calib_app.retrieval.scorers import Frame
+    from calib_app.retrieval.frames import Frame
 
     img = (sample["image"].permute(1, 2, 0).numpy() * 255.0).round().astype(np.uint8)  # (h, w, 3)
     cam = PinholeCamera(img.shape[1], img.shape[0], sample["K"].numpy())

@@ -34,10 +34,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from calib_app.config import Config
+from calib_app.edges.multi_frame import MultiFramePrepared, frame_parts
+from calib_app.edges.repeatability import AXES, camera_axis_offsets
+from calib_app.edges.scorer import EdgePrepared, EdgeScorer, edge_alignment
 from calib_app.geometry.se3 import make_T
-from calib_app.retrieval.edge_scorer import EdgePrepared, EdgeScorer, edge_alignment
-from calib_app.retrieval.multi_frame import MultiFramePrepared, frame_parts
-from calib_app.retrieval.repeatability import AXES, camera_axis_offsets
 from calib_app.retrieval.sampling import offsets_to_T
 
 Fit = Callable[[object, object, np.ndarray], np.ndarray]  # (scorer, prepared, T_start (4, 4)) -> T (4, 4)

@@ -18,8 +18,8 @@ from search import err, starts
 from calib_app.calibrate import apply_evidence, apply_restarts, calibrate_frame
 from calib_app.edges.evidence import EvidenceConfig
 from calib_app.geometry.se3 import apply
-from calib_app.retrieval.multi_frame import MultiFrame
-from calib_app.retrieval.repeatability import RepeatabilityConfig
+from calib_app.retrieval.frames import MultiFrame
+from calib_app.edges.repeatability import RepeatabilityConfig
 
 
 def runs(spec: str, mode: str):
@@ -51,7 +51,7 @@ def main() -> None:
             for k, D in enumerate(starts(a.seeds, a.rot, a.trans, 1234)):
                 T0 = D @ Tref
                 t0 = time.time()
-                res = calibrate_frame(frame, T0, "auto")
+                res = calibrate_frame(frame, T0)
                 T_plan = res.T_cam_lidar.copy()
                 apply_restarts(res, RepeatabilityConfig(restarts=a.restarts))
                 apply_evidence(res, EvidenceConfig(steps=a.steps))

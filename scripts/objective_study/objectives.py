@@ -3,8 +3,8 @@ anchor(P, T) -> S (the set of points seen at T, fixed while candidates are score
 higher is better. Scratch research code: compact on purpose, not part of the package."""
 import dataclasses
 import numpy as np, cv2
-from calib_app.retrieval.edge_scorer import EdgeScorer, EdgeScorerConfig, edge_alignment, visible_edge_points
-from calib_app.retrieval.image_edges import ImageEdgeConfig, image_gradients
+from calib_app.edges.scorer import EdgeScorer, EdgeScorerConfig, edge_alignment, visible_edge_points
+from calib_app.edges.image_edges import ImageEdgeConfig, image_gradients
 from calib_app.calibrate import undistorted_image
 from calib_app.geometry.se3 import apply
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from calib_app.io.rig import load_view, read_rig
-from calib_app.retrieval.scorers import Frame
+from calib_app.retrieval.frames import Frame
 
 ROOT = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "real"
 RIGS = {"kitti": "kitti_raw_2011_09_26", "nusc": "nuscenes_scene-0523", "ocalib": "opencalib_64beam",

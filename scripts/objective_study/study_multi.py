@@ -15,7 +15,7 @@ from rigdata import views
 from search import compass, err
 from study_single import OBJ
 
-from calib_app.retrieval.repeatability import camera_axis_offsets
+from calib_app.edges.repeatability import camera_axis_offsets
 
 SEL = [("kitti", "image_02", 30), ("nusc", "CAM_FRONT", 40), ("nusc", "CAM_BACK_LEFT", 40), ("tri", "CAMERA_01", 3),
        ("ocalib", "center_camera", 2)]

@@ -13,7 +13,7 @@ from objectives import NID, Combo, Edge, Grad, pinhole
 from rigdata import views
 from search import compass, err, starts
 
-from calib_app.retrieval.repeatability import camera_axis_offsets
+from calib_app.edges.repeatability import camera_axis_offsets
 
 OBJ = {"edge4px": lambda: Edge(4.0), "edge_rel": lambda: Edge(0.0055, rel=True, scaled=True, name="edge_rel"),
        "edge_rel2": lambda: Edge(0.0028, rel=True, scaled=True, name="edge_rel2"),

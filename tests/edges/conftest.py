@@ -1,14 +1,9 @@
-"""The ray-cast toy rig of the edge-scorer tests (tests/retrieval/edge_toy.py) for the edge method's own tests."""
-
-import sys
-from pathlib import Path
+"""Fixtures shared by the edge-scorer tests: the ray-cast toy rig (edge_toy.py) with a prepared edge scorer."""
 
 import pytest
+from edge_toy import toy_frame
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "retrieval"))
-from edge_toy import toy_frame  # noqa: E402
-
-from calib_app.retrieval.edge_scorer import EdgeScorer  # noqa: E402
+from calib_app.edges.scorer import EdgeScorer
 
 
 @pytest.fixture(scope="module")
