@@ -415,7 +415,10 @@ def test_several_frames_run_together_and_a_frame_twice_gives_the_frame_alone(syn
     assert b.provenance["inputs"]["image"] == [str(synth["image"])] * 2
     assert b.provenance["ego_speed_mps"] is not None and len(b.provenance["ego_speed_scores"]) == 5
     # with auto ego speed the chosen speed may differ; compare the static run exactly
-    assert main(_argv(synth, two, "--method", "edge", *pairs)) == 0
+    # the held-out guard holds out whole frames of several (tiles of one), so compare the plans without it
+    assert main(_argv(synth, one, "--method", "edge", "--guard-steps", "0")) == 0
+    a = read_calibration(one)
+    assert main(_argv(synth, two, "--method", "edge", "--guard-steps", "0", *pairs)) == 0
     np.testing.assert_array_equal(read_calibration(two).T_cam_lidar, a.T_cam_lidar)
     assert not np.array_equal(a.T_cam_lidar, synth["T_init"])  # the run did move
 

@@ -5,9 +5,9 @@ On real frames the edge objective's optimum is not the truth: from the reference
 objective at the result and at the start therefore approves the optimiser's own fit. Here the evidence is held
 out:
 
-- units: the frames of a multi-frame run, or, for one frame, tiles of the image (``tiles`` columns x rows; a
-  LiDAR outline point belongs to the tile its projection falls in at the anchor pose);
-- two folds: a checkerboard of the tiles (one frame) or alternate frames (several). The same plan that produced the
+- units: tiles of each image (``tiles`` columns x rows; a LiDAR outline point belongs to the tile its projection
+  falls in at the anchor pose);
+- two folds: a checkerboard of the tiles (one frame) or alternate frames (several: whole frames held out). The same plan that produced the
   result (``fit``) is run from the start on each fold alone; each fold's result is then scored on the units of
   the other fold, against the start, with the start's anchor set;
 - the held-out improvements d_u of all units (each unit scored by the fit that did not see it) must have a mean
@@ -52,7 +52,8 @@ class EvidenceConfig(Config):
     alone; agree: each fold's result must lie within agree times the result's own move (median pixel shift of the
     outline points) of the result, or the move is not reproducible from half the data; steps: after a supported
     move, run the plan again from the kept pose and test that move too, up to this many moves in all (a start
-    beyond the plan's reach is walked in, each step checked); step_rot_deg / step_trans_m: finite-difference steps of ``axis_uncertainty``."""
+    beyond the plan's reach is walked in, each step checked); step_rot_deg / step_trans_m: finite-difference steps
+    of ``axis_uncertainty``."""
 
     tiles: tuple[int, int] = (6, 3)
     sigma_rel: float = 0.0055
@@ -105,7 +106,8 @@ def unit_scores(scorer, prepared, T_anchor: np.ndarray, T_cand: np.ndarray,
     """Per-unit edge scores of T_cand (M, 4, 4), anchored at T_anchor (4, 4), at the test's potential width.
 
     Returns (scores (U, M), weights (U,) outline weight of each unit, fold (U,) 0/1); units with fewer than
-    min_points outline points are left out. One frame: image tiles; several: frames."""
+    min_points outline points are left out. Units are image tiles of every frame; the fold of a unit is the
+    checkerboard colour of its tile (one frame) or the parity of its frame (several: whole frames held out)."""
     base, parts = frame_parts(scorer, prepared)
     T_cand = np.asarray(T_cand, dtype=np.float64).reshape(-1, 4, 4)
     scores, weights, folds = [], [], []
@@ -113,12 +115,10 @@ def unit_scores(scorer, prepared, T_anchor: np.ndarray, T_cand: np.ndarray,
         state = EdgeScorer.anchored(base, part, T_anchor)  # the whole anchor set, whatever scorer fits
         pts, w, chan, slack = base.anchor_arrays(state)
         sigma = config.sigma_rel * 0.5 * (state.camera.fx + state.camera.fy)
-        if len(parts) > 1:
-            groups = [(np.arange(len(pts)), i % 2)]
-        else:
-            tile = tile_ids(state, config.tiles)
-            cols = config.tiles[0]
-            groups = [(np.flatnonzero(tile == k), ((k % cols) + (k // cols)) % 2) for k in np.unique(tile)]
+        tile = tile_ids(state, config.tiles)
+        cols = config.tiles[0]
+        groups = [(np.flatnonzero(tile == k), i % 2 if len(parts) > 1 else ((k % cols) + (k // cols)) % 2)
+                  for k in np.unique(tile)]
         for sel, fold in groups:
             if sel.size < config.min_points:
                 continue

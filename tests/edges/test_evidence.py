@@ -61,14 +61,15 @@ def test_a_fit_that_wanders_off_is_rejected_on_held_out_tiles(toy):
     assert rec["test"]["full"]["mean"] < 0
 
 
-def test_units_are_tiles_of_one_frame_and_frames_of_several(toy):
+def test_units_are_image_tiles_and_folds_alternate_frames_of_several(toy):
     frame, T_gt, scorer, prepared = toy
     S, w, folds = unit_scores(scorer, prepared, T_gt, T_gt[None])
     assert S.shape == (len(w), 1) and len(w) >= 4 and set(folds) == {0, 1} and np.all(w > 0)
     multi = MultiFrameEdgeScorer()
     mp = multi.prepare(MultiFrame((frame, frame, frame)))
-    S, w, folds = unit_scores(multi, mp, T_gt, T_gt[None])
-    assert S.shape == (3, 1) and list(folds) == [0, 1, 0]
+    S3, w3, folds3 = unit_scores(multi, mp, T_gt, T_gt[None])
+    assert S3.shape == (3 * len(w), 1) and list(folds3) == [0] * len(w) + [1] * len(w) + [0] * len(w)
+    np.testing.assert_allclose(S3[:len(w), 0], S[:, 0])  # the same frame: the same tiles
     _, half = fold_view(multi, mp, 1)
     assert len(half.parts) == 1
 
