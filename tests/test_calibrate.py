@@ -415,7 +415,10 @@ def test_several_frames_run_together_and_a_frame_twice_gives_the_frame_alone(syn
     assert b.provenance["inputs"]["image"] == [str(synth["image"])] * 2
     assert b.provenance["ego_speed_mps"] is not None and len(b.provenance["ego_speed_scores"]) == 5
     # with auto ego speed the chosen speed may differ; compare the static run exactly
-    assert main(_argv(synth, two, "--method", "edge", *pairs)) == 0
+    # the held-out guard holds out whole frames of several (tiles of one), so compare the plans without it
+    assert main(_argv(synth, one, "--method", "edge", "--guard-steps", "0")) == 0
+    a = read_calibration(one)
+    assert main(_argv(synth, two, "--method", "edge", "--guard-steps", "0", *pairs)) == 0
     np.testing.assert_array_equal(read_calibration(two).T_cam_lidar, a.T_cam_lidar)
     assert not np.array_equal(a.T_cam_lidar, synth["T_init"])  # the run did move
 
@@ -701,3 +704,22 @@ def test_calibrate_says_when_it_kept_the_camera_turned_round(synth, monkeypatch,
     choice["kept"] = "found"
     assert main(_argv(synth, tmp_path / "c.yaml", "--json", init=False)) == 0
     assert "turned round" not in capsys.readouterr().err  # nothing to say when the found one was kept
+
+
+def test_the_held_out_guard_decides_last_and_reports_per_axis_uncertainty(synth, tmp_path, capsys):
+    """calibrate --init ends with the held-out guard (calib_app.edges.evidence): its decision, the test and the
+    per-axis uncertainty go into the JSON and the YAML provenance; --guard-steps 0 turns it off."""
+    out = tmp_path / "calib.yaml"
+    assert main(_argv(synth, out, "--json", "--restarts", "0")) == 0
+    cap = capsys.readouterr()
+    res = json.loads(cap.out)
+    ev = res["evidence"]
+    assert ev["kept"] in ("result", "rotation", "start") and ev["reason"]
+    assert read_calibration(out).provenance["evidence"]["kept"] == ev["kept"]
+    assert len(ev["uncertainty"]["rot_deg"]) == 3 and ev["uncertainty"]["units"] >= 4
+    if ev["kept"] == "start":
+        assert res["reverted"] and np.allclose(res["T_cam_lidar"], res["T_start"]) and ev["reason"] in cap.err
+    assert main(_argv(synth, out, "--json", "--restarts", "0", "--guard-steps", "0")) == 0
+    assert json.loads(capsys.readouterr().out)["evidence"] is None
+    assert main(_argv(synth, out, "--guard-steps", "-1")) == 2
+    assert "--guard-steps must be >= 0" in capsys.readouterr().err

@@ -3,7 +3,8 @@
 Modules: ``config`` (CalibrateConfig, checks), ``inputs`` (files, checkpoint, the network's view), ``plan`` (stages),
 ``stage`` (one stage and its scorer), ``guard``, ``once`` (``calibrate_once``: one plan), ``strategies`` (auto's
 start hypothesis and turned heading around it), ``pipeline`` (``calibrate_frame``, ``calibrate_moving``),
-``restarts``, ``result``, ``job`` (``run_calibrate``: the command) and ``study`` (the perturbation study).
+``restarts``, ``evidence`` (the held-out guard), ``result``, ``job`` (``run_calibrate``: the command) and ``study``
+(the perturbation study).
 
 Stages (``plan.plan_stages``), each one ``calib_app.retrieval.retrieve`` run with one scorer and one schedule:
 
@@ -56,6 +57,7 @@ from calib_app.calibrate.config import (
                                         check_search,
                                         default_search,
 )
+from calib_app.calibrate.evidence import apply_evidence
 from calib_app.calibrate.guard import start_guard
 from calib_app.calibrate.inputs import (
                                         CalibrationInputs,
@@ -80,7 +82,8 @@ __all__ = [
     "FEATURE_SCORERS", "GLOBAL_HYPOTHESES", "GLOBAL_TAIL_RESTARTS", "GLOBAL_TAIL_VIEWS", "GLOBAL_TRUST_ROT_DEG",
     "METHODS", "SEARCHES", "SHIPPED_CHECKPOINT", "T_CAM_LIDAR_AXES", "CalibrateConfig", "CalibrateJob",
     "CalibrationFailed", "CalibrationInputs", "CalibrationResult", "LearnedModel", "PointsInStartFrame", "Stage",
-    "StageRun", "TailSettings", "apply_restarts", "calibrate_frame", "calibrate_moving", "calibrate_once",
+    "StageRun", "TailSettings", "apply_evidence", "apply_restarts", "calibrate_frame", "calibrate_moving",
+    "calibrate_once",
     "check_hypotheses", "check_output", "check_search", "check_tail_restarts", "default_checkpoint",
     "default_fine_schedule", "default_search",
     "keep_best_restart", "keep_better_heading", "keep_better_start", "learned_frame", "load_inputs",

@@ -21,11 +21,13 @@ from calib_app.calibrate.config import (
     check_several_frames,
     check_tail_restarts,
 )
+from calib_app.calibrate.evidence import apply_evidence
 from calib_app.calibrate.inputs import CalibrationInputs, load_inputs, load_learned_model, resolve_checkpoint
 from calib_app.calibrate.pipeline import calibrate_moving
 from calib_app.calibrate.plan import plan_stages
 from calib_app.calibrate.restarts import apply_restarts
 from calib_app.calibrate.result import CalibrationResult
+from calib_app.edges.evidence import EvidenceConfig
 from calib_app.edges.repeatability import RepeatabilityConfig
 from calib_app.errors import InputError
 from calib_app.io.atomic import atomic_write_text
@@ -43,7 +45,8 @@ class CalibrateJob:
     None / 0 (a static rig), a forward speed in m/s, one per frame comma-separated ('9,7.5'), or 'auto' (try
     io.deskew.AUTO_SPEEDS_MPS, keep the best-scoring result); sweep_hz / clockwise: the spinning LiDAR (KITTI's
     Velodyne: 10 Hz, clockwise); restarts: after an edge stage, the edge plan restarted this many times near the
-    result, the best-rated end kept and the spread reported (0 = off); config: the calibration's settings."""
+    result, the best-rated end kept and the spread reported (0 = off); config: the calibration's settings;
+    evidence: the held-out guard and per-axis uncertainty (``calibrate.evidence.apply_evidence``; None = off)."""
 
     init: str | Path | None = None
     checkpoint: str | Path | None = None
@@ -53,6 +56,7 @@ class CalibrateJob:
     clockwise: bool = True
     restarts: int = 8
     config: CalibrateConfig = field(default_factory=CalibrateConfig)
+    evidence: EvidenceConfig | None = field(default_factory=EvidenceConfig)
 
 
 def _save_trace(result: CalibrationResult, path: Path) -> Path:
@@ -128,7 +132,8 @@ def _provenance(result: CalibrationResult, inputs: CalibrationInputs, paths: dic
         start_score=result.start_score, T_start=result.T_start.tolist(), refine=result.refine,
         ego_speed_mps=result.ego_speed_mps, ego_speed_scores=result.ego_speed_scores, wide=result.wide,
         start_choice=result.start_choice, heading_choice=result.heading_choice, repeatability=result.repeatability,
-        T_guard=None if result.T_guard is None else result.T_guard.tolist(), guard_note=result.guard_note,
+        evidence=result.evidence, T_guard=None if result.T_guard is None else result.T_guard.tolist(),
+        guard_note=result.guard_note,
         seconds=seconds, trace=paths["trace"])
 
 
@@ -155,6 +160,8 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
     result = calibrate_moving(frame, inputs.T_init, speeds, job.sweep_hz, job.clockwise, progress=progress,
                               config=cfg, model=model)
     apply_restarts(result, repeat_cfg)
+    if job.evidence is not None:
+        apply_evidence(result, job.evidence)
     paths: dict[str, Any] = {"out": str(out), "trace": None, "trace_json": None, **inputs.paths,
                              "checkpoint": None if ckpt is None else str(ckpt)}
     if trace_path is not None:  # named in the YAML; written only once the YAML is on disk

@@ -56,6 +56,7 @@ class CalibrationResult:
     heading_choice: dict | None = None  # auto's global path or that camera turned round (``keep_better_heading``)
     repeatability: dict | None = None  # the edge plan restarted near the result: spread, kept end (apply_restarts)
     note: str = ""  # for the user, e.g. Repeatability.note()
+    evidence: dict | None = None  # the held-out guard's decision and the per-axis uncertainty (apply_evidence)
     edge_state: tuple | None = field(default=None, repr=False)  # (EdgeScorer, prepared) of the last edge stage
 
     @property
@@ -122,5 +123,6 @@ class CalibrationResult:
                 "stages": self.stage_summary(), "refine": self.refine, "timings": dict(self.timings),
                 "wide": self.wide, "ego_speed_mps": self.ego_speed_mps, "ego_speed_scores": self.ego_speed_scores,
                 "start_choice": self.start_choice, "heading_choice": self.heading_choice,
-                "repeatability": self.repeatability, "note": self.note,
+                "repeatability": self.repeatability, "evidence": self.evidence,
+                "note": self.note,
                 "paths": {k: None if v is None else path_text(v) for k, v in (paths or {}).items()}}
