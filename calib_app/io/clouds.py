@@ -3,7 +3,10 @@
 Every reader returns a ``Cloud`` of finite float32 points in the LiDAR frame, or raises ``InputError`` naming the file
 (missing, truncated, empty, unknown format, non-finite intensity, a bad ring field). The laser ring of each point is
 kept when the file says it: a ``ring`` field (Velodyne, Ouster, Hesai and Robosense ROS drivers), an ``.npz``
-``ring`` array, or the row of an organised ``.pcd`` (HEIGHT > 1: one row per beam). ROS drivers store points in
+``ring`` array, or the row of an organised ``.pcd`` (HEIGHT > 1: one row per beam). A per-point time field
+(``time``, ``timestamp``, ``t``, ``offset_time``: ROS drivers' names) is kept as the file stores it (float64, in the
+driver's unit: seconds for Velodyne/OpenCalib, nanoseconds for Ouster's ``t``). PCDs of every DATA kind (ascii,
+binary, binary_compressed) are read with open3d's tensor reader, which keeps these extra fields. ROS drivers store points in
 firing order, column by column, so the rings cannot be read from the scan order as they can for KITTI's ``.bin``.
 Points that mark a missing return are dropped with a logged note: NaN/inf coordinates (ROS REP 117; organised PCL
 clouds with ``is_dense`` false) and points exactly at the sensor origin (the no-return value of Ouster, Hesai and
@@ -37,6 +40,7 @@ class Cloud:
     path: the file it came from ("" when built in memory).
     dropped: how many no-return points (NaN/inf, or at the origin) the reader removed.
     ring: (N,) int64 laser ring of each point as the file gives it (see the module docstring), or None.
+    time: (N,) float64 per-point time as the file stores it (see the module docstring), or None.
     """
 
     points: np.ndarray
@@ -44,6 +48,7 @@ class Cloud:
     path: str = ""
     dropped: int = 0
     ring: np.ndarray | None = None
+    time: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         points = np.ascontiguousarray(self.points, dtype=np.float32)
@@ -60,6 +65,11 @@ class Cloud:
             if ring.shape[0] != points.shape[0]:
                 raise ValueError(f"ring must be ({points.shape[0]},), got {ring.shape}")
             object.__setattr__(self, "ring", ring)
+        if self.time is not None:
+            t = np.ascontiguousarray(self.time, dtype=np.float64).reshape(-1)
+            if t.shape[0] != points.shape[0]:
+                raise ValueError(f"time must be ({points.shape[0]},), got {t.shape}")
+            object.__setattr__(self, "time", t)
         object.__setattr__(self, "points", points)
         object.__setattr__(self, "intensity", intensity)
         object.__setattr__(self, "path", str(self.path))
@@ -78,16 +88,16 @@ def read_cloud(path: str | Path) -> Cloud:
                                f"expected one of {', '.join(CLOUD_SUFFIXES)}")
     if not path.is_file():
         raise InputError(path, "no such file")
-    ring = None
+    ring = time = None
     if suffix == ".bin":
         points, intensity = _read_kitti_bin(path)
     elif suffix in (".pcd", ".ply"):
-        points, intensity, ring = _read_open3d(path)
+        points, intensity, ring, time = _read_open3d(path)
     elif suffix == ".npy":
         points, intensity = _split_array(path, _load_npy(path, path.read_bytes()))
     else:
         points, intensity, ring = _read_npz(path)
-    return _validated(path, points, intensity, ring)
+    return _validated(path, points, intensity, ring, time)
 
 
 def _read_kitti_bin(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -100,14 +110,18 @@ def _read_kitti_bin(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 RING_FIELDS = ("ring", "laser_id", "channel")  # Velodyne/Ouster/Hesai/Robosense; Ouster SDK; some exporters
+TIME_FIELDS = ("time", "timestamp", "t", "offset_time")  # Velodyne/Hesai/OpenCalib; Ouster (ns); Livox
 
 
-def _read_open3d(path: Path) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+def _read_open3d(path: Path) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray | None]:
     import open3d as o3d
 
     # The tensor API keeps extra per-point attributes (intensity) that the legacy reader drops.
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):  # our error replaces its warning
-        pcd = o3d.t.io.read_point_cloud(str(path))
+        try:
+            pcd = o3d.t.io.read_point_cloud(str(path))
+        except RuntimeError as e:
+            raise InputError(path, f"not a readable {path.suffix.lower()[1:].upper()} file ({_reason(e)})") from None
     if "positions" not in pcd.point or pcd.point["positions"].shape[0] == 0:
         raise InputError(path, "no points (empty cloud, or not a readable "
                                f"{path.suffix.lower()[1:].upper()} file)")
@@ -126,7 +140,12 @@ def _read_open3d(path: Path) -> tuple[np.ndarray, np.ndarray | None, np.ndarray 
         width, height = _pcd_shape(path)
         if height > 1 and width * height == points.shape[0]:
             ring = np.repeat(np.arange(height), width)  # an organised scan: row = beam
-    return points, intensity, ring
+    time = None
+    for key in TIME_FIELDS:
+        if key in pcd.point:
+            time = pcd.point[key].numpy().astype(np.float64).reshape(-1)  # (N,)
+            break
+    return points, intensity, ring, time
 
 
 def _pcd_shape(path: Path) -> tuple[int, int]:
@@ -201,7 +220,7 @@ def _ring_ids(path: Path, ring: np.ndarray | None) -> np.ndarray | None:
 
 
 def _validated(path: Path, points: np.ndarray, intensity: np.ndarray | None,
-               ring: np.ndarray | None = None) -> Cloud:
+               ring: np.ndarray | None = None, time: np.ndarray | None = None) -> Cloud:
     points = np.asarray(points, dtype=np.float32)
     n = points.shape[0]
     if n == 0:
@@ -218,13 +237,16 @@ def _validated(path: Path, points: np.ndarray, intensity: np.ndarray | None,
             raise InputError(path, f"{int(bad.sum())} of {n} intensity values are NaN/inf "
                                    f"(first at point {int(np.argmax(bad))})")
     ring = _ring_ids(path, ring)
+    if time is not None and time.shape[0] != n:
+        raise InputError(path, f"the time field has {time.shape[0]} values for {n} points")
     if kept < n:
         log.warning("%s: dropped %d of %d points with no return (NaN/inf coordinates or at the sensor origin)",
                     path, n - kept, n)
         points = points[returned]
         intensity = None if intensity is None else intensity[returned]
         ring = None if ring is None else ring[returned]
-    return Cloud(points, intensity, str(path), dropped=n - kept, ring=ring)
+        time = None if time is None else time[returned]
+    return Cloud(points, intensity, str(path), dropped=n - kept, ring=ring, time=time)
 
 
 # ------------------------------------------------------------------------------------------------------------ writing
@@ -251,6 +273,8 @@ def write_cloud(path: str | Path, cloud: Cloud) -> Path:
             pcd.point["intensity"] = o3d.core.Tensor(cloud.intensity[:, None].copy())  # (N, 1)
         if cloud.ring is not None:
             pcd.point["ring"] = o3d.core.Tensor(cloud.ring[:, None].astype(np.int32))  # (N, 1)
+        if cloud.time is not None:
+            pcd.point["time"] = o3d.core.Tensor(cloud.time[:, None].copy())  # (N, 1) float64
         with atomic_path(path) as tmp:
             if not o3d.t.io.write_point_cloud(str(tmp), pcd):
                 raise OSError(f"{path}: open3d could not write the point cloud")
