@@ -13,11 +13,21 @@ perturbed extrinsic. A per-pair CSV goes to --csv, or beside --json (same name, 
 from it, or extends a finished one to a larger --limit. Bad input: exit 2.
 
 example (a synthetic set from `calib-app synth`, training-free scorer, calibration protocol):
-  calib-app eval --data synth_set --split all --protocol calib --method edge --json eval.json'''
+  calib-app eval --data synth_set --split all --protocol calib --method edge --json eval.json
+
+The calibration benchmark: --protocol calib on rig folders (FRAME/cloud.*, FRAME/CAMERA/{image.*,
+camera_info.yaml,T_cam_lidar.txt,meta.yaml}; docs/input-files.md), KITTI object-layout folders or --synth N demo
+frames runs calibrate's own function (as calibrate --init) per rig and camera from seeded starts at each --levels
+DEG,CM (uniform per axis in the camera frame), on windows of --frames N consecutive frames calibrated together (the
+cloud moved by meta.yaml's motion_T_lidar first), and tabulates median / p90 / worst errors, per-axis errors, runs
+that ended worse than their start and seconds per calibration; --out DIR gets calib_bench.{json,csv,md}.
+  calib-app eval --protocol calib --data ../shared/data/real --frames 1 --limit 3 --seeds 3 --levels 2,10 \\
+      --out bench_single'''
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument('--data', required=True, help='dataset folder in the KITTI Odometry layout')
+    p.add_argument('--data', help='dataset folder: KITTI Odometry layout (paper/calib protocols), or for the calib '
+                                  'benchmark a rig folder, a folder of rigs or KITTI object-layout folders')
     p.add_argument('--checkpoint', help='model checkpoint (default: the shipped one when the method needs it)')
     p.add_argument('--method', default='auto', help='learned, edge, distance or auto (as in calibrate; default auto)')
     p.add_argument('--protocol', default='paper', help='paper (global registration) or calib (6-DoF perturbation)')
@@ -45,18 +55,82 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--tail-views', type=int, default=None, metavar='V',
                    help='spread those reruns over V half-feature-pixel views of the image (1, 2 or 4; default as '
                         'calibrate)')
-    p.add_argument('--restarts', type=int, default=0, metavar='N',
+    p.add_argument('--restarts', type=int, default=None, metavar='N',
                    help='after an edge stage, restart the edge plan N times near the result and keep the best-rated '
-                        'end, as calibrate --restarts does (default 0 here: the plan alone)')
+                        'end, as calibrate --restarts does (default 0 for KITTI Odometry-layout data: the plan alone; '
+                        'calibrate\'s 8 for the calibration benchmark)')
     p.add_argument('--ablation', action='store_true', help='also report baseline, +ZOIF, +W2d, +W3d')
     p.add_argument('--json', help='write the metrics as JSON here')
     p.add_argument('--csv', help='write the per-pair CSV here (default: beside --json)')
     p.add_argument('--resume', action='store_true',
                    help='continue from the .state.npz beside --json/--csv (same settings; a larger --limit extends it)')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
+    b = p.add_argument_group('calibration benchmark (--protocol calib on rig folders, KITTI object folders, --synth)')
+    b.add_argument('--synth', type=int, metavar='N', help='use the simulator\'s demo frames with seeds 0..N-1 '
+                                                          '(instead of --data)')
+    b.add_argument('--lidar', default='hdl64', help='with --synth: the simulated LiDAR (hdl64, vlp32, os128)')
+    b.add_argument('--rigs', nargs='+', metavar='RIG', help='only these rigs (rig.yaml\'s name or folder name)')
+    b.add_argument('--cameras', nargs='+', metavar='CAMERA', help='only these cameras (folder names)')
+    b.add_argument('--frames', type=int, default=1, metavar='N',
+                   help='frames calibrated together per run: N consecutive frames of one camera (default 1)')
+    b.add_argument('--levels', nargs='+', metavar='DEG,CM',
+                   help='start errors, uniform per axis (default: 2,10 5,25)')
+    b.add_argument('--seeds', type=int, default=3, metavar='K', help='starts per window and level (default 3; '
+                                                                     'seeds --seed .. --seed+K-1)')
+    b.add_argument('--ego-speed', default='0', help='as calibrate --ego-speed (default 0)')
+    b.add_argument('--sweep-hz', type=float, default=10.0, help='as calibrate --sweep-hz (default 10)')
+    b.add_argument('--spin', choices=['cw', 'ccw'], default='cw', help='as calibrate --spin (default cw)')
+    b.add_argument('--no-refine', action='store_true', help='skip the point-to-line refinement after the edge stage')
+    b.add_argument('--order', choices=['file', 'firing', 'firing-no-ring'], default='file',
+                   help='store each scan as read (default), or as ROS drivers do: column by column with a ring field '
+                        '(firing) or without (firing-no-ring)')
+    b.add_argument('--rings-every', type=int, default=1, metavar='K',
+                   help='keep every K-th laser ring (a sparser LiDAR on the same scene; default 1 = all)')
+    b.add_argument('--out', help='folder for calib_bench.json, .csv and .md (rewritten after every run)')
 
 
 def run(args: argparse.Namespace) -> int:
+    from calib_app.errors import InputError
+    from calib_app.eval_calib import is_bench_data
+
+    if args.synth is not None and args.data is not None:
+        raise InputError(None, 'give --data or --synth, not both')
+    if args.protocol == 'calib' and (args.synth is not None or is_bench_data(args.data)):
+        return run_bench(args)
+    if args.data is None:
+        raise InputError(None, '--data is required (or --synth N with --protocol calib)')
+    return run_pairs(args)
+
+
+def run_bench(args: argparse.Namespace) -> int:
+    """The calibration benchmark on rig folders, KITTI object folders or --synth frames."""
+    import sys
+
+    from calib_app.eval_calib import (BenchConfig, bench_sources, format_spread, format_tables, parse_levels,
+                                      run_bench as bench, select_sources, write_report)
+
+    config = BenchConfig(levels=parse_levels(args.levels), seeds=args.seeds, first_seed=args.seed,
+                         n_frames=args.frames, windows=args.limit, rigs=tuple(args.rigs) if args.rigs else None,
+                         cameras=tuple(args.cameras) if args.cameras else None, method=args.method,
+                         checkpoint=args.checkpoint, schedule=args.schedule, search=args.search,
+                         restarts=8 if args.restarts is None else args.restarts, ego_speed=args.ego_speed,
+                         sweep_hz=args.sweep_hz, clockwise=args.spin == 'cw', refine=not args.no_refine,
+                         order=args.order, rings_every=args.rings_every)
+    sources = select_sources(bench_sources(args.data, args.synth, args.lidar), config.rigs, config.cameras)
+    save = None if args.out is None else (lambda rep: write_report(rep, args.out))
+    report = bench(sources, config, progress=not args.no_progress, on_run=save)
+    print(format_tables(report))
+    if any('spread' in r for r in report.runs):
+        print(format_spread(report))
+    print(f"{len(report.runs)} runs in {report.settings['seconds']:.0f} s")
+    if args.out is not None:
+        for p in write_report(report, args.out):
+            print(f'wrote {p}')
+    return 0
+
+
+def run_pairs(args: argparse.Namespace) -> int:
+    """The paper / calib protocols on a KITTI Odometry-layout dataset."""
     import sys
     from pathlib import Path
 
@@ -81,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
                       size=args.size, schedule=args.schedule, rotation_deg=args.rotation_deg,
                       translation_m=args.translation_m, seed=args.seed, progress=not args.no_progress,
                       search=args.search, hypotheses=args.hypotheses, state=state, resume=args.resume,
-                      restarts=args.restarts, tail_restarts=args.tail_restarts,
+                      restarts=0 if args.restarts is None else args.restarts, tail_restarts=args.tail_restarts,
                       tail_from_level=args.tail_from_level, tail_views=args.tail_views)
     print(format_report(report))
     for p in write_outputs(report, json_path, csv_path):
