@@ -1,4 +1,5 @@
-"""Shared fixtures: the real KITTI frames in ../shared/data (skipped when absent) and small synthetic inputs.
+"""Shared fixtures: the real KITTI frames and rigs in ../shared/data (skipped when absent, failed under CI=true:
+``kitti_data.require_shared``) and small synthetic inputs.
 
 The KITTI frames are CC BY-NC-SA: tests read them in place and never copy them into the repository.
 """
@@ -10,22 +11,27 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from kitti_data import KITTI_FRAME_IDS, KITTI_OBJECT, REPO, SHARED_DATA, KittiFrame, kitti_frame_paths  # noqa: F401
+from kitti_data import (KITTI_FRAME_IDS, KITTI_OBJECT, REAL_RIGS, REPO, SHARED_DATA, KittiFrame,  # noqa: F401
+                        kitti_frame_paths, require_shared)
 
 
 def _require(frame: KittiFrame) -> KittiFrame:
-    missing = [p for p in (frame.cloud, frame.image, frame.calib, frame.label) if not p.is_file()]
-    if missing:
-        pytest.skip(f"KITTI frame {frame.id} not available ({missing[0]} missing)")
+    for p in (frame.cloud, frame.image, frame.calib, frame.label):
+        require_shared(p, f"KITTI frame {frame.id}")
     return frame
 
 
 @pytest.fixture(scope="session")
 def kitti_object() -> Path:
-    """The folder ../shared/data/kitti_object; skips the test when it is absent."""
-    if not KITTI_OBJECT.is_dir():
-        pytest.skip(f"KITTI object frames not available at {KITTI_OBJECT}")
-    return KITTI_OBJECT
+    """The folder ../shared/data/kitti_object (skipped when absent; CI=true: failed)."""
+    return require_shared(KITTI_OBJECT, "KITTI object frames")
+
+
+@pytest.fixture(scope="session")
+def real_rigs() -> Path:
+    """The folder ../shared/data/real: four real rigs in the rig layout (calib_app.io.rig; skipped when absent;
+    CI=true: failed)."""
+    return require_shared(REAL_RIGS / "README.md", "the real rigs").parent
 
 
 @pytest.fixture(scope="session")

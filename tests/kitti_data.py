@@ -1,6 +1,9 @@
-"""Where the real KITTI frames are: ../shared/data beside the checkout (CC BY-NC-SA, read in place, never copied).
+"""Where the shared real data are: ../shared/data beside the checkout (KITTI object frames, the real rigs; their
+licences are non-commercial: read in place, never copied).
 
 A plain module (not conftest) so test files can import it without clashing with the sub-folders' conftest modules.
+``require_shared`` is how a test asks for a path in it: skipped when it is missing, but failed with a clear message
+when the environment says CI=true (a CI run must not pass by skipping the real-data tests).
 """
 
 from __future__ import annotations
@@ -10,13 +13,41 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-# ../shared/data beside the checkout; CALIB_APP_SHARED_DATA overrides it (e.g. a CI clone elsewhere).
-SHARED_DATA = Path(os.environ.get("CALIB_APP_SHARED_DATA", REPO / ".." / "shared" / "data"))
-if not SHARED_DATA.is_dir() and Path("/work/shared/data").is_dir():
-    SHARED_DATA = Path("/work/shared/data")
+
+
+def _find_shared_data() -> Path:
+    """CALIB_APP_SHARED_DATA when set; else shared/data beside the checkout or beside a folder above it (a git
+    worktree kept in a sub-folder of the main checkout's parent)."""
+    if os.environ.get("CALIB_APP_SHARED_DATA"):
+        return Path(os.environ["CALIB_APP_SHARED_DATA"])
+    for parent in REPO.parents:
+        if (parent / "shared" / "data").is_dir():
+            return parent / "shared" / "data"
+    return REPO.parent / "shared" / "data"
+
+
+SHARED_DATA = _find_shared_data()
 KITTI_OBJECT = SHARED_DATA / "kitti_object"
+REAL_RIGS = SHARED_DATA / "real"
+
+
+def in_ci() -> bool:
+    return os.environ.get("CI", "").strip().lower() in ("true", "1", "yes")
+
+
+def require_shared(path: Path, what: str) -> Path:
+    """``path`` when it exists; else skip the test, or fail it when CI=true, saying what is missing and where."""
+    path = Path(path)
+    if path.exists():
+        return path
+    message = (f"{what} not available: {path} is missing (the shared data belong in ../shared/data beside the "
+               f"checkout, or set CALIB_APP_SHARED_DATA)")
+    if in_ci():
+        pytest.fail(f"CI=true: {message}", pytrace=False)
+    pytest.skip(message)
 KITTI_FRAME_IDS = ("000000", "000001", "000002")
 
 

@@ -15,7 +15,7 @@ from calib_app.io.images import read_image
 from calib_app.io.intrinsics import read_intrinsics
 from calib_app.io.kitti import read_kitti_calib
 from calib_app.overlay import draw_overlay, point_colors, project_cloud
-from kitti_data import KITTI_FRAME_IDS, kitti_frame_paths, write_raw_calib
+from kitti_data import KITTI_FRAME_IDS, kitti_frame_paths, require_shared, write_raw_calib
 
 K = np.array([[500.0, 0.0, 319.5], [0.0, 500.0, 239.5], [0.0, 0.0, 1.0]])
 CAM = PinholeCamera(640, 480, K)
@@ -143,8 +143,7 @@ def _all_scores(T_error: np.ndarray) -> np.ndarray:
 @pytest.fixture(scope="module")
 def truth_scores(kitti_object):
     for fid in KITTI_FRAME_IDS:
-        if not kitti_frame_paths(fid).label.is_file():
-            pytest.skip(f"KITTI frame {fid} not available")
+        require_shared(kitti_frame_paths(fid).label, f"KITTI frame {fid}")
     return _all_scores(np.eye(4))
 
 

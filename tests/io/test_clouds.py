@@ -230,3 +230,14 @@ def test_npz_ring_and_bad_ring_fields(tmp_path, rng):
     # float ring numbers (some exporters) are accepted when they are whole
     c = read_cloud(_velodyne_pcd(tmp_path / "float.pcd", pts, np.ones(40), ring.astype(np.float32), ring_type="F 4"))
     np.testing.assert_array_equal(c.ring, ring)
+
+
+def test_a_pcd_time_field_is_kept_with_the_points(tmp_path, cloud):
+    t = np.linspace(0.0, 0.1, len(cloud))
+    ring = np.arange(len(cloud)) % 16
+    path = write_cloud(tmp_path / "timed.pcd", Cloud(cloud.points, cloud.intensity, ring=ring, time=t))
+    back = read_cloud(path)
+    np.testing.assert_allclose(back.time, t) and np.testing.assert_array_equal(back.ring, ring)
+    assert read_cloud(write_cloud(tmp_path / "plain.pcd", cloud)).time is None
+    with pytest.raises(ValueError, match="time must be"):
+        Cloud(cloud.points, time=t[:-1])
