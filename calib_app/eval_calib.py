@@ -371,11 +371,13 @@ def run_one(frames: list[Frame], T_true: np.ndarray, T_init: np.ndarray, config:
         res = calibrate_views(frames, T_init, config, settings)
         T, row["reverted"], row["method"] = res.T_cam_lidar, bool(res.reverted), res.method
         rep = res.repeatability or {}
+        row["restarts"] = int(rep.get("restarts", 0))
         if rep.get("rot_deg"):
             row["spread"] = [*rep["rot_deg"], *(100.0 * np.asarray(rep["trans_m"])).tolist()]
             row["loose_axes"] = list(rep.get("loose_axes", []))
     except CalibrationFailed as e:  # exit 1 in calibrate: the start is what the user keeps
         T, row["reverted"], row["method"], row["failed"], row["error"] = T_init, True, "", True, str(e)
+        row["restarts"] = 0
     row["seconds"] = time.perf_counter() - t0
     row["rot_deg"] = float(rre_geodesic_deg(T, T_true))
     row["trans_cm"] = 100.0 * float(rte_m(T, T_true))

@@ -461,10 +461,10 @@ def demo_full(tmp_path_factory) -> dict:
 @pytest.mark.slow
 def test_wide_search_recovers_a_rough_guess_with_the_real_edge_scorer(demo_full, tmp_path, capsys):
     from calib_app.retrieval.sampling import offsets_to_T
-    from calib_app.targetless_eval import perturbations
 
-    # the first +-10 deg / +-0.5 m start of `targetless_eval --synth` on this frame: 10.5 deg / 70 cm from the truth
-    rough = offsets_to_T(perturbations(1, 0, 0, 10.0, 0.5))[0] @ demo_full["T_true"]
+    # a +-10 deg / +-0.5 m per-axis start drawn with seed (0, 0): 10.5 deg / 70 cm from the truth
+    offsets = np.random.default_rng([0, 0]).uniform(-1.0, 1.0, (1, 6)) * np.array([np.radians(10.0)] * 3 + [0.5] * 3)
+    rough = offsets_to_T(offsets)[0] @ demo_full["T_true"]
     assert rre_geodesic_deg(rough, demo_full["T_true"]) > 10.0 and rte_m(rough, demo_full["T_true"]) > 0.6
     (tmp_path / "rough.txt").write_text(_matrix_text(rough))
     out = tmp_path / "calib.yaml"
@@ -626,24 +626,24 @@ def test_a_learned_global_stage_spreads_its_tail_over_phase_views(synth, checkpo
         cal.calibrate_frame(inputs.frame(), None, tail_views=3, **run)
 
 
-def test_perturbation_study_runs_calibrate_with_its_restarts_and_rejects_missing_frames(kitti_frame, capsys):
-    from calib_app.calibrate import _study_main, perturbation_study
-
+def test_eval_on_a_kitti_object_frame_runs_calibrate_with_its_restarts(kitti_frame, tmp_path, capsys):
+    """The perturbation study is ``calib-app eval --protocol calib`` on KITTI object-layout folders: calibrate's
+    own function from seeded starts, calibrate's default restarts unless told."""
     folder = kitti_frame.cloud.parent.parent
-    frames = [(kitti_frame.id, str(kitti_frame.cloud), str(kitti_frame.image), str(kitti_frame.calib))]
-    plan = perturbation_study(frames, n=1, restarts=0)
-    default = perturbation_study(frames, n=1)  # calibrate's default restarts
-    a, b = plan["frames"][kitti_frame.id], default["frames"][kitti_frame.id]
-    assert plan["settings"]["restarts"] == 0 and default["settings"]["restarts"] is None
-    assert a["ok"] == b["ok"] == 1
-    assert a["runs"][0]["start_trans_cm"] == b["runs"][0]["start_trans_cm"] > 0  # the same seeded start
-    assert a["runs"][0]["restarts"] == 0 and b["runs"][0]["restarts"] == 8  # calibrate's default restarts ran
-    assert b["median_rot_deg"] < b["start_median_rot_deg"]
-
-    capsys.readouterr()  # calibrate's own notes
-    assert _study_main([str(folder / "nope")]) == 2
+    base = ["eval", "--protocol", "calib", "--data", str(folder), "--seeds", "1", "--levels", "2,10", "--no-progress"]
+    assert main(base + ["--restarts", "0", "--out", str(tmp_path / "plan")]) == 0
+    assert main(base + ["--out", str(tmp_path / "default")]) == 0
+    (a,), (b,) = (json.loads((tmp_path / d / "calib_bench.json").read_text())["runs"] for d in ("plan", "default"))
+    assert a["start_trans_cm"] == b["start_trans_cm"] > 0  # the same seeded start
+    assert a["restarts"] == 0 and b["restarts"] == 8  # calibrate's default restarts ran
+    assert b["rot_deg"] < b["start_rot_deg"]
+    capsys.readouterr()
+    broken = tmp_path / "broken" / "000000"
+    (broken / "calib").mkdir(parents=True)
+    (broken / "calib" / "000000.txt").write_text(kitti_frame.calib.read_text())
+    assert main(["eval", "--protocol", "calib", "--data", str(broken), "--no-progress"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "nope.bin: missing" in err[0]
+    assert len(err) == 1 and "000000.png: missing" in err[0]
 
 
 def test_several_frames_take_one_ego_speed_each(synth, tmp_path, capsys, monkeypatch):

@@ -257,3 +257,13 @@ def test_one_frame_of_each_real_rig_calibrates_without_a_traceback(real_rigs):
     assert len(report.runs) == 4 and not any(r["failed"] for r in report.runs)
     for r in report.runs:
         assert np.isfinite(r["rot_deg"]) and r["rot_deg"] < 10.0 and r["trans_cm"] < 50.0, r["rig"]
+
+
+@pytest.mark.slow
+def test_wide_search_runs_from_rough_starts():
+    """--search wide: calibrate's wide-basin search before the edge plan, from a +-8 deg / +-30 cm start."""
+    config = BenchConfig(levels=((8.0, 0.30),), seeds=1, restarts=0, search="wide")
+    report = run_bench([toy_source()], config, progress=False)
+    (r,) = report.runs
+    assert report.settings["search"] == "wide" and r["start_rot_deg"] > 4.0 and "wide" in r["method"]
+    assert r["rot_deg"] < 0.6 and r["trans_cm"] < 5.0

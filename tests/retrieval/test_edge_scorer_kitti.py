@@ -7,19 +7,25 @@ from calib_app.retrieval.edge_scorer import EdgeScorer
 from calib_app.retrieval.refine import retrieve_and_refine
 from calib_app.retrieval.sampling import offsets_to_T
 from calib_app.retrieval.scorers import Frame
-from calib_app.targetless_eval import kitti_object_frames
+from calib_app.eval_calib import kitti_object_sources
+
+
+def kitti_object_frames(folder):
+    """The frames of a KITTI object-layout folder with their truth, as (frame, T_cam_lidar)."""
+    (src,) = kitti_object_sources(folder)
+    return [(it.load(), it.T_true) for it in src.items]
 
 
 def test_fixed_perturbation_is_reduced_on_kitti_000002(kitti_object):
-    (f,) = kitti_object_frames(kitti_object / "000002")
+    ((f, T_true),) = kitti_object_frames(kitti_object / "000002")
     scorer = EdgeScorer()
     prepared = scorer.prepare(Frame(points=f.points, image=f.image, camera=f.camera, intensity=f.intensity))
     # 1 deg about every camera axis and 5 cm along every one: 1.7 deg, 8.7 cm
     d = np.array([1, -1, 1, 1, -1, 1], float) * np.array([np.radians(1.0)] * 3 + [0.05] * 3)
-    T0 = offsets_to_T(d[None])[0] @ f.T_cam_lidar
+    T0 = offsets_to_T(d[None])[0] @ T_true
     out = retrieve_and_refine(scorer, None, T0, prepared=prepared)
-    rot0, rot1 = rre_geodesic_deg(T0, f.T_cam_lidar), rre_geodesic_deg(out.T_cam_lidar, f.T_cam_lidar)
-    tr0, tr1 = rte_m(T0, f.T_cam_lidar), rte_m(out.T_cam_lidar, f.T_cam_lidar)
+    rot0, rot1 = rre_geodesic_deg(T0, T_true), rre_geodesic_deg(out.T_cam_lidar, T_true)
+    tr0, tr1 = rte_m(T0, T_true), rte_m(out.T_cam_lidar, T_true)
     assert rot1 < 0.3 * rot0  # measured: 1.74 -> 0.20 deg
     assert tr1 < 0.6 * tr0  # measured: 8.7 -> 3.2 cm
 
@@ -30,7 +36,7 @@ def test_firing_order_pcd_with_a_ring_field_gives_the_bin_outlines(kitti_object,
     from calib_app.io.clouds import Cloud, read_cloud, write_cloud
     from calib_app.retrieval.lidar_edges import detect_depth_edges, rings_from_scan_order
 
-    (f,) = kitti_object_frames(kitti_object / "000002")
+    ((f, _),) = kitti_object_frames(kitti_object / "000002")
     rings = rings_from_scan_order(f.points)
     az = np.degrees(np.arctan2(f.points[:, 1], f.points[:, 0]))
     order = np.lexsort((rings, np.round(az / 0.17)))
