@@ -34,8 +34,16 @@ from typing import Any, Callable
 
 import numpy as np
 
-from calib_app.calibrate import (CalibrationFailed, apply_restarts, calibrate_moving, check_search,
-                                 load_learned_model, plan_stages, resolve_checkpoint, check_several_frames)
+from calib_app.calibrate import (
+    CalibrationFailed,
+    apply_restarts,
+    calibrate_moving,
+    check_search,
+    check_several_frames,
+    load_learned_model,
+    plan_stages,
+    resolve_checkpoint,
+)
 from calib_app.errors import InputError
 from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
 from calib_app.geometry.se3 import invert, matrix_to_axis_angle

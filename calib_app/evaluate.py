@@ -19,6 +19,8 @@ baseline (no ZOIF, no W2d, no W3d), +ZOIF, +W2d, +W3d (= the full model), on the
 from __future__ import annotations
 
 import csv
+import dataclasses
+import hashlib
 import io
 import json
 import math
@@ -29,8 +31,19 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
+from calib_app import calibrate as cal  # module-level access, so that tests can wrap its functions
+from calib_app.data.protocol import PROTOCOL_SIZES, PROTOCOLS, PairDataset, protocol_config
 from calib_app.errors import InputError
+from calib_app.geometry.camera import PinholeCamera
+from calib_app.geometry.metrics import per_axis_errors, registration_summary, rre_euler_sum_deg, rre_geodesic_deg, rte_m
+from calib_app.geometry.se3 import apply, invert
+from calib_app.io.atomic import atomic_write_bytes, atomic_write_text
+from calib_app.retrieval.cost_volume import CostVolumeConfig
+from calib_app.retrieval.repeatability import RepeatabilityConfig
+from calib_app.retrieval.schedule import load_schedule
+from calib_app.retrieval.scorers import Frame, run_backbone
 
 TABLE3_ITERATIONS = (1, 3, 5, 7, 9)
 ABLATION = (("baseline", dict(zoif=False, use_w2d=False, use_w3d=False)),
@@ -58,8 +71,6 @@ class EvalReport:
 # -------------------------------------------------------------------------------------------------------- metrics
 def summarize(T_pred: np.ndarray, T_gt: np.ndarray) -> dict[str, float]:
     """registration_summary (RR, mean/std over successes) plus medians and maxima over all pairs, for (B, 4, 4)."""
-    from calib_app.geometry.metrics import registration_summary, rre_geodesic_deg, rte_m
-
     out = registration_summary(T_pred, T_gt)
     rte = rte_m(T_pred, T_gt)
     geo = rre_geodesic_deg(T_pred, T_gt)
@@ -93,10 +104,6 @@ def check_data(data: str | Path) -> Path:
 
 def _item_frame(item: dict):
     """The protocol's item as an engine Frame with its points back in the LiDAR frame."""
-    from calib_app.geometry.camera import PinholeCamera
-    from calib_app.geometry.se3 import apply, invert
-    from calib_app.retrieval.scorers import Frame
-
     T_cloud_lidar = item["T_cloud_lidar"].numpy()
     img = (item["image"].permute(1, 2, 0).numpy() * 255.0).round().astype(np.uint8)  # (h, w, 3)
     cam = PinholeCamera(img.shape[1], img.shape[0], item["K"].numpy())
@@ -105,195 +112,295 @@ def _item_frame(item: dict):
 
 
 def _raw_frame(dataset, i: int):
-    from calib_app.geometry.camera import PinholeCamera
-    from calib_app.retrieval.scorers import Frame
-
     points, intensity, image, K, _ = dataset.index.load(i)
     return Frame(points=points, image=image, camera=PinholeCamera(image.shape[1], image.shape[0], K),
                  intensity=intensity)
 
 
-def evaluate(data: str | Path, method: str = "auto", checkpoint: str | Path | None = None, protocol: str = "paper",
-             split: str = "test", limit: int | None = None, iterations: int | None = None, ablation: bool = False,
-             size: str | None = None, schedule: str | None = None, rotation_deg: float | None = None,
-             translation_m: float | None = None, seed: int = 0, progress: bool = True,
-             search: str | None = None, hypotheses: int | None = None, state: str | Path | None = None,
-             resume: bool = False, restarts: int = 0, tail_restarts: int | None = None,
-             tail_from_level: int | None = None, tail_views: int | None = None) -> EvalReport:
-    """Evaluate ``method`` on the pairs of ``data`` under ``protocol``; see the module docstring.
+@dataclass(frozen=True)
+class EvalConfig:
+    """What ``evaluate`` runs (the ``calib-app eval`` options on a KITTI Odometry-layout dataset).
 
-    size: the protocol size (paper/small), default the checkpoint's training size, else paper; rotation_deg /
-    translation_m: the calib protocol's per-axis perturbation bounds (default +-10 deg, +-0.5 m); seed: the
-    protocol's test transforms; search: fine, wide or None (``calibrate.check_search`` picks the default);
-    hypotheses: paths of the global stage (paper protocol; default ``calibrate.GLOBAL_HYPOTHESES``, 1 = the seed's
-    single path); restarts: after an edge stage, restart the edge plan this many times near the result and keep the
-    best-rated end (``calibrate.apply_restarts``, as ``calibrate --restarts``; 0 = the plan alone, the default here);
-    tail_restarts: reruns of the global stage's last levels averaged into its result (paper protocol; default
-    ``calibrate.GLOBAL_TAIL_RESTARTS``, as calibrate; 0 = off), of the levels from index tail_from_level on (None:
-    TailConfig's default), spread over tail_views image phase views (default ``calibrate.GLOBAL_TAIL_VIEWS``).
-    state: a ``.npz`` rewritten atomically after every pair (the per-pair poses and rows, see ``save_state``);
-    resume: continue from ``state`` when it exists, skipping its pairs (it must come from the same settings, any
-    ``limit``: a longer run extends it).
-    Raises InputError for bad inputs (before any pair is run).
+    method / checkpoint / schedule / search: as in calibrate; protocol: paper or calib; split: train, test or all;
+    limit: at most this many pairs; iterations: only the first K iterations of every stage; ablation: also the
+    cost-volume rows baseline, +ZOIF, +W2d, +W3d; size: the protocol size (paper/small; default the checkpoint's
+    training size, else paper); rotation_deg / translation_m: the calib protocol's per-axis perturbation bounds
+    (default +-10 deg, +-0.5 m); seed: the protocol's test transforms; hypotheses: paths of the global stage (paper
+    protocol; default ``calibrate.GLOBAL_HYPOTHESES``, 1 = the seed's single path); restarts: after an edge stage,
+    restart the edge plan this many times near the result and keep the best-rated end (``calibrate.apply_restarts``,
+    as ``calibrate --restarts``; 0 = the plan alone, the default here); tail_restarts: reruns of the global stage's
+    last levels averaged into its result (paper protocol; default ``calibrate.GLOBAL_TAIL_RESTARTS``; 0 = off), of
+    the levels from index tail_from_level on (None: TailConfig's default), spread over tail_views image phase views
+    (default ``calibrate.GLOBAL_TAIL_VIEWS``).
     """
-    from tqdm import tqdm
 
-    from calib_app.calibrate import (FEATURE_SCORERS, GLOBAL_HYPOTHESES, GLOBAL_TAIL_RESTARTS, GLOBAL_TAIL_VIEWS,
-                                     METHODS, CalibrationFailed, apply_restarts, calibrate_frame, check_hypotheses,
-                                     check_search, check_tail_restarts, load_learned_model, plan_stages,
-                                     resolve_checkpoint)
-    from calib_app.retrieval.repeatability import RepeatabilityConfig
+    method: str = "auto"
+    checkpoint: str | Path | None = None
+    protocol: str = "paper"
+    split: str = "test"
+    limit: int | None = None
+    iterations: int | None = None
+    ablation: bool = False
+    size: str | None = None
+    schedule: str | None = None
+    rotation_deg: float | None = None
+    translation_m: float | None = None
+    seed: int = 0
+    search: str | None = None
+    hypotheses: int | None = None
+    restarts: int = 0
+    tail_restarts: int | None = None
+    tail_from_level: int | None = None
+    tail_views: int | None = None
 
-    hypotheses = check_hypotheses(GLOBAL_HYPOTHESES if hypotheses is None else hypotheses)
-    tail_restarts = GLOBAL_TAIL_RESTARTS if tail_restarts is None else int(tail_restarts)
-    tail_views = GLOBAL_TAIL_VIEWS if tail_views is None else int(tail_views)
-    tail_cfg = check_tail_restarts(tail_restarts, tail_from_level, tail_views)
+    def check(self) -> None:
+        """InputError for an unknown method, protocol, split or size, and for bounds out of range."""
+        if self.method not in cal.METHODS:
+            raise InputError(None, f"unknown --method {self.method!r}; expected one of {', '.join(cal.METHODS)}")
+        if self.protocol not in PROTOCOLS:
+            raise InputError(None, f"unknown --protocol {self.protocol!r}; expected one of {', '.join(PROTOCOLS)}")
+        if self.split not in ("train", "test", "all"):
+            raise InputError(None, f"unknown --split {self.split!r}; expected train, test or all")
+        if self.size is not None and self.size not in PROTOCOL_SIZES:
+            raise InputError(None, f"unknown --size {self.size!r}; expected one of {', '.join(PROTOCOL_SIZES)}")
+        if self.limit is not None and self.limit < 1:
+            raise InputError(None, f"--limit must be >= 1, got {self.limit}")
+        if self.iterations is not None and self.iterations < 1:
+            raise InputError(None, f"--iterations must be >= 1, got {self.iterations}")
+        for name, v in (("rotation", self.rotation_deg), ("translation", self.translation_m)):
+            if v is not None and not (math.isfinite(v) and v > 0):
+                raise InputError(None, f"the calib protocol's {name} bound must be > 0, got {v}")
+
+
+@dataclass(frozen=True, eq=False)
+class EvalPlan:
+    """An EvalConfig resolved against its data: the stages, the model, the protocol's dataset and the run's knobs."""
+
+    root: Path
+    has_init: bool
+    hypotheses: int
+    tail_restarts: int
+    tail_views: int
+    tail_used: int  # the tail reruns that run (the calib protocol has no global stage)
+    tail_level: int | None
+    views_used: int | None
+    search: str
+    schedule: Any
+    checkpoint: Path | None
+    model: Any
+    stages: list
+    repeat: RepeatabilityConfig
+    protocol: Any  # ProtocolConfig
+    dataset: Any  # PairDataset
+    variants: tuple
+
+    @property
+    def uses_features(self) -> bool:
+        return any(s.scorer in cal.FEATURE_SCORERS for s in self.stages)
+
+    @property
+    def uses_raw(self) -> bool:
+        return any(s.scorer not in cal.FEATURE_SCORERS for s in self.stages)
+
+
+def _tail_settings(config: EvalConfig) -> tuple[int, int, int, Any]:
+    """(hypotheses, tail_restarts, tail_views, TailConfig or None), checked."""
+    hypotheses = cal.check_hypotheses(cal.GLOBAL_HYPOTHESES if config.hypotheses is None else config.hypotheses)
+    tail_restarts = cal.GLOBAL_TAIL_RESTARTS if config.tail_restarts is None else int(config.tail_restarts)
+    tail_views = cal.GLOBAL_TAIL_VIEWS if config.tail_views is None else int(config.tail_views)
+    return hypotheses, tail_restarts, tail_views, cal.check_tail_restarts(tail_restarts, config.tail_from_level,
+                                                                          tail_views)
+
+
+def _protocol_config(config: EvalConfig, model: Any):
+    """The protocol's config: the checkpoint's training view (unless --size) with the run's changes."""
+    changes: dict[str, Any] = {"seed": config.seed}
+    if config.rotation_deg is not None:
+        changes["calib_rotation_deg"] = float(config.rotation_deg)
+    if config.translation_m is not None:
+        changes["calib_translation_m"] = float(config.translation_m)
+    if config.size is None and model is not None:
+        return model.data.replace(protocol=config.protocol, **changes)
+    return protocol_config(config.protocol, config.size or "paper", **changes)
+
+
+def plan_eval(data: str | Path, config: EvalConfig) -> EvalPlan:
+    """Check everything (InputError before any pair runs) and load the model and the dataset."""
+    hypotheses, tail_restarts, tail_views, tail_cfg = _tail_settings(config)
     try:
-        repeat_cfg = RepeatabilityConfig(restarts=restarts)
+        repeat = RepeatabilityConfig(restarts=config.restarts)
     except ValueError as e:
         raise InputError(None, f"--restarts: {e}") from None
-    from calib_app.data.protocol import PROTOCOL_SIZES, PROTOCOLS, PairDataset, protocol_config
-    from calib_app.geometry.metrics import per_axis_errors, rre_euler_sum_deg, rre_geodesic_deg, rte_m
-    from calib_app.geometry.se3 import invert
-    from calib_app.retrieval.cost_volume import CostVolumeConfig
-    from calib_app.retrieval.schedule import load_schedule
-    from calib_app.retrieval.scorers import run_backbone
-    from calib_app.calibrate import PointsInStartFrame
-
     root = check_data(data)
-    if method not in METHODS:
-        raise InputError(None, f"unknown --method {method!r}; expected one of {', '.join(METHODS)}")
-    if protocol not in PROTOCOLS:
-        raise InputError(None, f"unknown --protocol {protocol!r}; expected one of {', '.join(PROTOCOLS)}")
-    if split not in ("train", "test", "all"):
-        raise InputError(None, f"unknown --split {split!r}; expected train, test or all")
-    if size is not None and size not in PROTOCOL_SIZES:
-        raise InputError(None, f"unknown --size {size!r}; expected one of {', '.join(PROTOCOL_SIZES)}")
-    if limit is not None and limit < 1:
-        raise InputError(None, f"--limit must be >= 1, got {limit}")
-    if iterations is not None and iterations < 1:
-        raise InputError(None, f"--iterations must be >= 1, got {iterations}")
-    for name, v in (("rotation", rotation_deg), ("translation", translation_m)):
-        if v is not None and not (math.isfinite(v) and v > 0):
-            raise InputError(None, f"the calib protocol's {name} bound must be > 0, got {v}")
-    has_init = protocol == "calib"
-    tail_used = 0 if has_init else tail_restarts  # the calib protocol has no global stage
+    config.check()
+    has_init = config.protocol == "calib"
+    tail_used = 0 if has_init else tail_restarts
     tail_level = tail_cfg.from_level if tail_cfg is not None and tail_used else None
-    search = check_search(search, has_init, method)
-    sched = None if schedule is None else load_schedule(schedule)
-    ckpt = resolve_checkpoint(method, checkpoint, has_init)
-    if ablation and ckpt is None:
+    search = cal.check_search(config.search, has_init, config.method)
+    sched = None if config.schedule is None else load_schedule(config.schedule)
+    ckpt = cal.resolve_checkpoint(config.method, config.checkpoint, has_init)
+    if config.ablation and ckpt is None:
         raise InputError(None, "--ablation switches the learned scorer's cost volume: it needs a checkpoint")
-    model = None if ckpt is None else load_learned_model(ckpt)
-    stages = plan_stages(method, has_init, model is not None, sched)
-    if ablation and stages[0].scorer != "learned":
-        raise InputError(None, f"--ablation needs the learned scorer as the first stage; --method {method} runs "
-                               f"{'+'.join(s.scorer for s in stages)}")
+    model = None if ckpt is None else cal.load_learned_model(ckpt)
+    stages = cal.plan_stages(config.method, has_init, model is not None, sched)
+    if config.ablation and stages[0].scorer != "learned":
+        raise InputError(None, f"--ablation needs the learned scorer as the first stage; --method {config.method} "
+                               f"runs {'+'.join(s.scorer for s in stages)}")
     # phase views wrap a global feature scorer that computes its own features (not the ablation's shared ones)
-    views_used = ((tail_cfg.views if stages[0].scorer in FEATURE_SCORERS and not ablation else 1)
+    views_used = ((tail_cfg.views if stages[0].scorer in cal.FEATURE_SCORERS and not config.ablation else 1)
                   if tail_level else None)
-    changes: dict[str, Any] = {"seed": seed}
-    if rotation_deg is not None:
-        changes["calib_rotation_deg"] = float(rotation_deg)
-    if translation_m is not None:
-        changes["calib_translation_m"] = float(translation_m)
-    if size is None and model is not None:
-        cfg = model.data.replace(protocol=protocol, **changes)
-    else:
-        cfg = protocol_config(protocol, size or "paper", **changes)
-    dataset = PairDataset(root, cfg, split, limit)  # InputError when the split has no pairs
-    uses_features = any(s.scorer in FEATURE_SCORERS for s in stages)
-    uses_raw = any(s.scorer not in FEATURE_SCORERS for s in stages)
-    variants = ABLATION if ablation else (("result", {}),)
+    cfg = _protocol_config(config, model)
+    dataset = PairDataset(root, cfg, config.split, config.limit)  # InputError when the split has no pairs
+    return EvalPlan(root, has_init, hypotheses, tail_restarts, tail_views, tail_used, tail_level, views_used, search,
+                    sched, ckpt, model, stages, repeat, cfg, dataset,
+                    ABLATION if config.ablation else (("result", {}),))
 
-    n = len(dataset)
-    rows: list[dict] = []
-    per_variant: dict[str, dict[str, list]] = {name: {"pred": [], "after": []} for name, _ in variants}
-    gts, inits, stage_ends = [], [], []
-    fingerprint = dict(data=str(root), method=method, protocol=protocol, split=split, size=size, search=search,
-                       hypotheses=hypotheses, iterations=iterations, ablation=ablation, seed=seed, restarts=restarts,
-                       tail_restarts=tail_used, **({"tail_from_level": tail_level} if tail_level else {}),
-                       **({"tail_views": views_used} if views_used and views_used > 1 else {}),
-                       checkpoint=None if ckpt is None else file_digest(ckpt),
-                       schedule=None if sched is None else sched.to_dict(), protocol_config=cfg.to_dict())
+
+def run_fingerprint(config: EvalConfig, plan: EvalPlan) -> dict[str, Any]:
+    """The settings a saved state must match to be resumed."""
+    return dict(data=str(plan.root), method=config.method, protocol=config.protocol, split=config.split,
+                size=config.size, search=plan.search, hypotheses=plan.hypotheses, iterations=config.iterations,
+                ablation=config.ablation, seed=config.seed, restarts=config.restarts, tail_restarts=plan.tail_used,
+                **({"tail_from_level": plan.tail_level} if plan.tail_level else {}),
+                **({"tail_views": plan.views_used} if plan.views_used and plan.views_used > 1 else {}),
+                checkpoint=None if plan.checkpoint is None else file_digest(plan.checkpoint),
+                schedule=None if plan.schedule is None else plan.schedule.to_dict(),
+                protocol_config=plan.protocol.to_dict())
+
+
+@dataclass
+class EvalProgress:
+    """What the pairs so far gave: the CSV rows, per variant the predictions ``pred`` (4, 4) and per-iteration poses
+    ``after`` (K, 4, 4) in the cloud frame, the truths and starts, and the stages' last iterations."""
+
+    rows: list[dict] = field(default_factory=list)
+    per_variant: dict[str, dict[str, list]] = field(default_factory=dict)
+    gts: list[np.ndarray] = field(default_factory=list)
+    inits: list[np.ndarray] = field(default_factory=list)
+    stage_ends: list[int] = field(default_factory=list)
+
+
+def _calibrate_variant(plan: EvalPlan, config: EvalConfig, pair: dict, switches: dict) -> tuple:
+    """One variant on one pair -> (T_pred (4, 4), after (K, 4, 4), info, failed), poses in the cloud frame."""
+    to_cloud = invert(pair["T_cloud_lidar"])
+    try:
+        res = cal.calibrate_frame(pair["raw"] if pair["raw"] is not None else pair["net"], pair["T_cloud_lidar"],
+                                  config.method, plan.model, plan.schedule, n_iterations=config.iterations,
+                                  T_gt=pair["T_gt_lidar"], net_frame=pair["net"],
+                                  cost_volume=CostVolumeConfig(**switches) if switches else None,
+                                  features=pair["features"], seed=config.seed, global_search=not plan.has_init,
+                                  search=plan.search, hypotheses=plan.hypotheses, tail_restarts=plan.tail_restarts,
+                                  tail_from_level=config.tail_from_level, tail_views=plan.tail_views)
+        cal.apply_restarts(res, plan.repeat)
+    except cal.CalibrationFailed:
+        K = sum(s.schedule.n_iterations if config.iterations is None
+                else min(config.iterations, s.schedule.n_iterations) for s in plan.stages)
+        info = dict(method="", score=float("nan"), start_score=float("nan"), reverted=False, iterations=K, heading="")
+        return np.eye(4), np.repeat(np.eye(4)[None], K, axis=0), info, [], True
+    info = dict(method=res.method, score=res.score, start_score=res.start_score, reverted=res.reverted,
+                iterations=res.iterations, heading=res.heading_choice["kept"] if res.heading_choice else "")
+    ends = [s["iterations"][1] for s in res.stage_summary()]
+    return res.T_cam_lidar @ to_cloud, res.iteration_poses() @ to_cloud, info, ends, False
+
+
+def _load_pair(plan: EvalPlan, config: EvalConfig, i: int) -> dict[str, Any]:
+    """Pair i: its poses, the scorers' frames (raw: the whole scan and image; net: the protocol's item) and, for the
+    ablation, the network's features shared by its variants."""
+    item = plan.dataset[i]
+    T_cloud_lidar = item["T_cloud_lidar"].numpy()
+    net = _item_frame(item) if plan.uses_features else None
+    features = None
+    if config.ablation:
+        features = run_backbone(cal.PointsInStartFrame(plan.model.model.features, T_cloud_lidar,
+                                                       level=plan.has_init), net)
+    return {"item": item, "T_cloud_lidar": T_cloud_lidar, "T_gt_cloud": item["T_cam_cloud"].numpy(),
+            "T_gt_lidar": item["T_cam_lidar"].numpy(), "raw": _raw_frame(plan.dataset, i) if plan.uses_raw else None,
+            "net": net, "features": features}
+
+
+def _pair_row(name: str, i: int, pair: dict, T_pred: np.ndarray, info: dict, failed: bool,
+              seconds: float) -> dict[str, Any]:
+    """The per-pair CSV row of one variant (CSV_FIELDS), errors in the protocol's cloud frame."""
+    T_gt = pair["T_gt_cloud"]
+    item = pair["item"]
+    rte, rre = float(rte_m(T_pred, T_gt)), float(rre_euler_sum_deg(T_pred, T_gt))
+    return {"variant": name, "index": i, "sequence": item["sequence"], "frame": item["frame"],
+            "camera": item["camera"], "success": bool(rte < 5.0 and rre < 10.0), "rte_m": rte, "rre_deg": rre,
+            "rre_geodesic_deg": float(rre_geodesic_deg(T_pred, T_gt)),
+            **{k: float(v) for k, v in per_axis_errors(T_pred, T_gt).items()},
+            "init_rte_m": float(rte_m(np.eye(4), T_gt)),
+            "init_rre_geodesic_deg": float(rre_geodesic_deg(np.eye(4), T_gt)),
+            **info, "failed": failed, "seconds": seconds}
+
+
+def run_pair(plan: EvalPlan, config: EvalConfig, i: int, acc: EvalProgress) -> None:
+    """Every variant on pair i; appends its rows, poses and truth to ``acc``."""
+    pair = _load_pair(plan, config, i)
+    acc.gts.append(pair["T_gt_cloud"])
+    acc.inits.append(np.eye(4))
+    for name, switches in plan.variants:
+        t0 = time.perf_counter()
+        T_pred, after, info, ends, failed = _calibrate_variant(plan, config, pair, switches)
+        if ends and not acc.stage_ends:
+            acc.stage_ends = ends
+        acc.per_variant[name]["pred"].append(T_pred)
+        acc.per_variant[name]["after"].append(after)
+        acc.rows.append(_pair_row(name, i, pair, T_pred, info, failed, time.perf_counter() - t0))
+
+
+def _summaries(plan: EvalPlan, acc: EvalProgress) -> dict[str, dict]:
+    T_gt = np.stack(acc.gts)
+    out: dict[str, dict] = {"start": {**summarize(np.stack(acc.inits), T_gt), "per_iteration": []}}
+    for name, _ in plan.variants:
+        pred = np.stack(acc.per_variant[name]["pred"])
+        after = np.stack(acc.per_variant[name]["after"])  # (B, K, 4, 4)
+        out[name] = {**summarize(pred, T_gt), "per_iteration": iteration_rows(after, T_gt, acc.stage_ends),
+                     "reverted": int(sum(r["reverted"] for r in acc.rows if r["variant"] == name)),
+                     "failed": int(sum(r["failed"] for r in acc.rows if r["variant"] == name))}
+    return out
+
+
+def _settings(plan: EvalPlan, config: EvalConfig, acc: EvalProgress, start: int, seconds: float) -> dict[str, Any]:
+    cfg = plan.protocol
+    return {"data": str(plan.root), "protocol": config.protocol, "split": config.split, "size": config.size,
+            "pairs": len(plan.dataset), "search": plan.search, "restarts": config.restarts,
+            "hypotheses": plan.hypotheses if not plan.has_init else 1,
+            "tail_restarts": plan.tail_used, "tail_from_level": plan.tail_level, "tail_views": plan.views_used,
+            "method": config.method, "methods": sorted({r["method"] for r in acc.rows if r["method"]}),
+            "stages": [{"scorer": s.scorer, "role": s.role, "schedule": s.schedule.name} for s in plan.stages],
+            "checkpoint": None if plan.checkpoint is None else str(plan.checkpoint), "iterations": config.iterations,
+            "ablation": config.ablation, "seed": config.seed, "num_points": cfg.num_points, "crop": list(cfg.crop),
+            "resize": cfg.resize, "calib_rotation_deg": cfg.calib_rotation_deg if plan.has_init else None,
+            "calib_translation_m": cfg.calib_translation_m if plan.has_init else None,
+            "resumed_pairs": start, "seconds": seconds}
+
+
+def evaluate(data: str | Path, config: EvalConfig | None = None, progress: bool = True,
+             state: str | Path | None = None, resume: bool = False, **options: Any) -> EvalReport:
+    """Evaluate ``config.method`` on the pairs of ``data`` under ``config.protocol``; see the module docstring.
+
+    config: an EvalConfig, or its fields as keyword ``options``; state: a ``.npz`` rewritten atomically after every
+    pair (the per-pair poses and rows, see ``save_state``); resume: continue from ``state`` when it exists,
+    skipping its pairs (it must come from the same settings, any ``limit``: a longer run extends it).
+    Raises InputError for bad inputs (before any pair is run)."""
+    config = EvalConfig(**options) if config is None else dataclasses.replace(config, **options)
+    plan = plan_eval(data, config)
+    n = len(plan.dataset)
+    acc = EvalProgress(per_variant={name: {"pred": [], "after": []} for name, _ in plan.variants})
+    fingerprint = run_fingerprint(config, plan)
     start, seconds_before = 0, 0.0
     if resume and state is not None and Path(state).is_file():
-        start, seconds_before, stage_ends = load_state(state, fingerprint, n, rows, per_variant, gts, inits)
+        start, seconds_before, acc.stage_ends = load_state(state, fingerprint, n, acc.rows, acc.per_variant, acc.gts,
+                                                           acc.inits)
     t_run = time.perf_counter()
     for i in tqdm(range(start, n), desc="eval", unit="pair", file=sys.stderr, disable=not progress,
                   initial=start, total=n):
-        item = dataset[i]
-        T_cloud_lidar = item["T_cloud_lidar"].numpy()
-        T_gt_cloud = item["T_cam_cloud"].numpy()
-        T_gt_lidar = item["T_cam_lidar"].numpy()
-        to_cloud = invert(T_cloud_lidar)
-        raw = _raw_frame(dataset, i) if uses_raw else None
-        net = _item_frame(item) if uses_features else None
-        feats = None
-        if ablation:
-            feats = run_backbone(PointsInStartFrame(model.model.features, T_cloud_lidar, level=has_init), net)
-        gts.append(T_gt_cloud)
-        inits.append(np.eye(4))
-        for name, switches in variants:
-            t0 = time.perf_counter()
-            failed = False
-            try:
-                res = calibrate_frame(raw if raw is not None else net, T_cloud_lidar, method, model, sched,
-                                      n_iterations=iterations, T_gt=T_gt_lidar, net_frame=net,
-                                      cost_volume=CostVolumeConfig(**switches) if switches else None,
-                                      features=feats, seed=seed, global_search=not has_init, search=search,
-                                      hypotheses=hypotheses, tail_restarts=tail_restarts,
-                                      tail_from_level=tail_from_level, tail_views=tail_views)
-                apply_restarts(res, repeat_cfg)
-                T_pred = res.T_cam_lidar @ to_cloud
-                after = res.iteration_poses() @ to_cloud
-                info = dict(method=res.method, score=res.score, start_score=res.start_score,
-                            reverted=res.reverted, iterations=res.iterations,
-                            heading=res.heading_choice["kept"] if res.heading_choice else "")
-                if not stage_ends:
-                    stage_ends = [s["iterations"][1] for s in res.stage_summary()]
-            except CalibrationFailed:
-                failed = True
-                T_pred = np.eye(4)
-                K = sum(s.schedule.n_iterations if iterations is None else min(iterations, s.schedule.n_iterations)
-                        for s in stages)
-                after = np.repeat(T_pred[None], K, axis=0)
-                info = dict(method="", score=float("nan"), start_score=float("nan"), reverted=False, iterations=K,
-                            heading="")
-            per_variant[name]["pred"].append(T_pred)
-            per_variant[name]["after"].append(after)
-            axes = per_axis_errors(T_pred, T_gt_cloud)
-            rte, rre = float(rte_m(T_pred, T_gt_cloud)), float(rre_euler_sum_deg(T_pred, T_gt_cloud))
-            rows.append({"variant": name, "index": i, "sequence": item["sequence"], "frame": item["frame"],
-                         "camera": item["camera"], "success": bool(rte < 5.0 and rre < 10.0), "rte_m": rte,
-                         "rre_deg": rre, "rre_geodesic_deg": float(rre_geodesic_deg(T_pred, T_gt_cloud)),
-                         **{k: float(v) for k, v in axes.items()},
-                         "init_rte_m": float(rte_m(np.eye(4), T_gt_cloud)),
-                         "init_rre_geodesic_deg": float(rre_geodesic_deg(np.eye(4), T_gt_cloud)),
-                         **info, "failed": failed, "seconds": time.perf_counter() - t0})
+        run_pair(plan, config, i, acc)
         if state is not None:
-            save_state(state, fingerprint, rows, per_variant, gts, stage_ends,
+            save_state(state, fingerprint, acc.rows, acc.per_variant, acc.gts, acc.stage_ends,
                        seconds_before + time.perf_counter() - t_run)
-    T_gt = np.stack(gts)
-    summaries: dict[str, dict] = {"start": {**summarize(np.stack(inits), T_gt), "per_iteration": []}}
-    for name, _ in variants:
-        pred = np.stack(per_variant[name]["pred"])
-        after = np.stack(per_variant[name]["after"])  # (B, K, 4, 4)
-        summaries[name] = {**summarize(pred, T_gt), "per_iteration": iteration_rows(after, T_gt, stage_ends),
-                           "reverted": int(sum(r["reverted"] for r in rows if r["variant"] == name)),
-                           "failed": int(sum(r["failed"] for r in rows if r["variant"] == name))}
-    settings = {"data": str(root), "protocol": protocol, "split": split, "size": size, "pairs": n, "search": search,
-                "restarts": restarts,
-                "hypotheses": hypotheses if not has_init else 1,
-                "tail_restarts": tail_used, "tail_from_level": tail_level, "tail_views": views_used,
-                "method": method, "methods": sorted({r["method"] for r in rows if r["method"]}),
-                "stages": [{"scorer": s.scorer, "role": s.role, "schedule": s.schedule.name} for s in stages],
-                "checkpoint": None if ckpt is None else str(ckpt), "iterations": iterations, "ablation": ablation,
-                "seed": seed, "num_points": cfg.num_points, "crop": list(cfg.crop), "resize": cfg.resize,
-                "calib_rotation_deg": cfg.calib_rotation_deg if has_init else None,
-                "calib_translation_m": cfg.calib_translation_m if has_init else None,
-                "resumed_pairs": start, "seconds": seconds_before + time.perf_counter() - t_run}
-    return EvalReport(settings, summaries, rows)
+    settings = _settings(plan, config, acc, start, seconds_before + time.perf_counter() - t_run)
+    return EvalReport(settings, _summaries(plan, acc), acc.rows)
 
 
 # ---------------------------------------------------------------------------------------------------- run state
@@ -302,8 +409,6 @@ STATE_FORMAT = "calib_app.eval-state/1"
 
 def file_digest(path: str | Path) -> str:
     """sha256 of a file's bytes: a checkpoint replaced under the same name makes a saved state stale."""
-    import hashlib
-
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
@@ -312,7 +417,6 @@ def save_state(path: str | Path, fingerprint: dict, rows: list[dict], per_varian
     """Write the pairs done so far atomically: ``T_gt`` (B, 4, 4), per variant ``pred/<name>`` (B, 4, 4) and
     ``after/<name>`` (B, K, 4, 4) in the protocol's cloud frame, the CSV rows and the settings as JSON strings.
     Plain arrays only, so ``np.load(allow_pickle=False)`` reads it back."""
-    from calib_app.io.atomic import atomic_write_bytes
 
     arrays = {"format": np.array(STATE_FORMAT), "fingerprint": np.array(json.dumps(fingerprint, sort_keys=True)),
               "rows": np.array(json.dumps(rows)), "T_gt": np.stack(gts), "stage_ends": np.asarray(stage_ends, int),
@@ -418,7 +522,6 @@ def rows_csv(rows: list[dict]) -> str:
 
 def write_outputs(report: EvalReport, json_path: str | Path | None, csv_path: str | Path | None) -> list[Path]:
     """Write the JSON metrics and the per-pair CSV atomically; returns the written paths."""
-    from calib_app.io.atomic import atomic_write_text
 
     written = []
     if json_path is not None:

@@ -10,9 +10,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from kitti_data import (KITTI_FRAME_IDS, KITTI_OBJECT, REAL_RIGS, REPO, SHARED_DATA, KittiFrame,  # noqa: F401
-                        kitti_frame_paths, require_shared)
+from kitti_data import (  # noqa: F401
+    KITTI_FRAME_IDS,
+    KITTI_OBJECT,
+    REAL_RIGS,
+    REPO,
+    SHARED_DATA,
+    KittiFrame,
+    kitti_frame_paths,
+    require_shared,
+)
 
 
 def _require(frame: KittiFrame) -> KittiFrame:

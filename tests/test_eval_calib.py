@@ -14,18 +14,30 @@ import pytest
 import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "retrieval"))
-from edge_toy import toy_frame  # noqa: E402
+from edge_toy import toy_frame
 
-import calib_app.eval_calib as ec  # noqa: E402
-from calib_app.cli import main  # noqa: E402
-from calib_app.errors import InputError  # noqa: E402
-from calib_app.eval_calib import (BenchConfig, BenchItem, BenchSource, bench_sources, camera_axis_errors,  # noqa: E402
-                                  every_kth_ring, firing_order, format_spread, format_tables, parse_levels, run_bench,
-                                  start_offsets, windows)
-from calib_app.geometry.se3 import T_from_xyz_rpy, invert, is_rigid  # noqa: E402
-from calib_app.io.clouds import Cloud, write_cloud  # noqa: E402
-from calib_app.io.images import write_image  # noqa: E402
-from calib_app.retrieval.sampling import offsets_to_T  # noqa: E402
+import calib_app.eval_calib as ec
+from calib_app.cli import main
+from calib_app.errors import InputError
+from calib_app.eval_calib import (
+    BenchConfig,
+    BenchItem,
+    BenchSource,
+    bench_sources,
+    camera_axis_errors,
+    every_kth_ring,
+    firing_order,
+    format_spread,
+    format_tables,
+    parse_levels,
+    run_bench,
+    start_offsets,
+    windows,
+)
+from calib_app.geometry.se3 import T_from_xyz_rpy, invert, is_rigid
+from calib_app.io.clouds import Cloud, write_cloud
+from calib_app.io.images import write_image
+from calib_app.retrieval.sampling import offsets_to_T
 
 FAST = dict(restarts=0, seeds=2, levels=((2.0, 0.10),))
 

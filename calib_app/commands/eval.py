@@ -104,10 +104,17 @@ def run(args: argparse.Namespace) -> int:
 
 def run_bench(args: argparse.Namespace) -> int:
     """The calibration benchmark on rig folders, KITTI object folders or --synth frames."""
-    import sys
 
-    from calib_app.eval_calib import (BenchConfig, bench_sources, format_spread, format_tables, parse_levels,
-                                      run_bench as bench, select_sources, write_report)
+    from calib_app.eval_calib import (
+        BenchConfig,
+        bench_sources,
+        format_spread,
+        format_tables,
+        parse_levels,
+        select_sources,
+        write_report,
+    )
+    from calib_app.eval_calib import run_bench as bench
 
     config = BenchConfig(levels=parse_levels(args.levels), seeds=args.seeds, first_seed=args.seed,
                          n_frames=args.frames, windows=args.limit, rigs=tuple(args.rigs) if args.rigs else None,

@@ -6,8 +6,9 @@ kept when the file says it: a ``ring`` field (Velodyne, Ouster, Hesai and Robose
 ``ring`` array, or the row of an organised ``.pcd`` (HEIGHT > 1: one row per beam). A per-point time field
 (``time``, ``timestamp``, ``t``, ``offset_time``: ROS drivers' names) is kept as the file stores it (float64, in the
 driver's unit: seconds for Velodyne/OpenCalib, nanoseconds for Ouster's ``t``). PCDs of every DATA kind (ascii,
-binary, binary_compressed) are read with open3d's tensor reader, which keeps these extra fields. ROS drivers store points in
-firing order, column by column, so the rings cannot be read from the scan order as they can for KITTI's ``.bin``.
+binary, binary_compressed) are read with open3d's tensor reader, which keeps these extra fields. ROS drivers store
+points in firing order, column by column, so the rings cannot be read from the scan order as they can for KITTI's
+``.bin``.
 Points that mark a missing return are dropped with a logged note: NaN/inf coordinates (ROS REP 117; organised PCL
 clouds with ``is_dense`` false) and points exactly at the sensor origin (the no-return value of Ouster, Hesai and
 Livox drivers); left in, they would break the scan rings and the range jumps the edge scorer reads. Writers are
