@@ -16,7 +16,7 @@ example (a synthetic set from `calib-app synth`, training-free scorer, calibrati
   calib-app eval --data synth_set --split all --protocol calib --method edge --json eval.json
 
 The calibration benchmark: --protocol calib on rig folders (FRAME/cloud.*, FRAME/CAMERA/{image.*,
-camera_info.yaml,T_cam_lidar.txt,meta.yaml}; docs/input-files.md), KITTI object-layout folders or --synth N demo
+camera_info.yaml,T_cam_lidar.txt,meta.yaml}; docs/benchmarks-real.md), KITTI object-layout folders or --synth N demo
 frames runs calibrate's own function (as calibrate --init) per rig and camera from seeded starts at each --levels
 DEG,CM (uniform per axis in the camera frame), on windows of --frames N consecutive frames calibrated together (the
 cloud moved by meta.yaml's motion_T_lidar first), and tabulates median / p90 / worst errors, per-axis errors, runs
@@ -32,7 +32,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--method', default='auto', help='learned, edge, distance or auto (as in calibrate; default auto)')
     p.add_argument('--protocol', default='paper', help='paper (global registration) or calib (6-DoF perturbation)')
     p.add_argument('--split', default='test', help='train (sequences 0-8), test (9-10, default) or all')
-    p.add_argument('--limit', type=int, help='evaluate at most N pairs')
+    p.add_argument('--limit', type=int, help='evaluate at most N pairs (calibration benchmark: at most N windows '
+                                                'per camera, spread evenly over its frames)')
     p.add_argument('--iterations', type=int, help='run only the first K iterations of every stage')
     p.add_argument('--schedule', help='replace the schedule (paper, fine or a YAML file; auto: its fine stage)')
     p.add_argument('--size', help='protocol size: paper or small (default: the checkpoint\'s, else paper)')
@@ -69,7 +70,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     b.add_argument('--synth', type=int, metavar='N', help='use the simulator\'s demo frames with seeds 0..N-1 '
                                                           '(instead of --data)')
     b.add_argument('--lidar', default='hdl64', help='with --synth: the simulated LiDAR (hdl64, vlp32, os128)')
-    b.add_argument('--rigs', nargs='+', metavar='RIG', help='only these rigs (rig.yaml\'s name or folder name)')
+    b.add_argument('--rigs', nargs='+', metavar='RIG',
+                   help='only these rigs (rig.yaml\'s rig: name, else the folder name)')
     b.add_argument('--cameras', nargs='+', metavar='CAMERA', help='only these cameras (folder names)')
     b.add_argument('--frames', type=int, default=1, metavar='N',
                    help='frames calibrated together per run: N consecutive frames of one camera (default 1)')
