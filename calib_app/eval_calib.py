@@ -494,19 +494,19 @@ def summarize_runs(runs: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def summary_rows(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One summary per (rig, camera, n_frames, level) and, for rigs with several cameras, per (rig, all cameras,
-    n_frames, level); in the order the runs came."""
+    """One summary per (rig, camera, n_frames, level) and, for rigs with several cameras, one over all of the rig's
+    cameras after them; rigs, cameras, frame counts and levels in the order the runs came."""
     groups: dict[tuple, list[dict]] = {}
     for r in runs:
-        groups.setdefault((r["rig"], r["camera"], r["n_frames"], r["level"]), []).append(r)
-        groups.setdefault((r["rig"], "*", r["n_frames"], r["level"]), []).append(r)
+        groups.setdefault((r["rig"], r["n_frames"], r["level"], r["camera"]), []).append(r)
     out = []
-    for (rig, camera, n, level), rows in groups.items():
-        cams = {r["camera"] for r in rows}
-        if camera == "*" and len(cams) < 2:
-            continue
-        out.append({"rig": rig, "camera": "all" if camera == "*" else camera, "n_frames": n, "level": level,
-                    **summarize_runs(rows)})
+    for rig, n, level in dict.fromkeys(k[:3] for k in groups):
+        cams = [k for k in groups if k[:3] == (rig, n, level)]
+        for key in cams:
+            out.append({"rig": rig, "camera": key[3], "n_frames": n, "level": level, **summarize_runs(groups[key])})
+        if len(cams) > 1:
+            every = [r for key in cams for r in groups[key]]
+            out.append({"rig": rig, "camera": "all", "n_frames": n, "level": level, **summarize_runs(every)})
     return out
 
 

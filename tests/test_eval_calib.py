@@ -279,3 +279,23 @@ def test_wide_search_runs_from_rough_starts():
     (r,) = report.runs
     assert report.settings["search"] == "wide" and r["start_rot_deg"] > 4.0 and "wide" in r["method"]
     assert r["rot_deg"] < 0.6 and r["trans_cm"] < 5.0
+
+
+def test_summaries_per_camera_then_the_rig_over_all_its_cameras():
+    from calib_app.eval_calib import summary_rows
+
+    def run(camera, rot, worse=False):
+        return {"rig": "r", "camera": camera, "n_frames": 1, "level": "L", "rot_deg": rot, "trans_cm": 10 * rot,
+                "start_rot_deg": 2.0, "start_trans_cm": 10.0, "rx_deg": -rot, "ry_deg": 0.0, "rz_deg": 0.0,
+                "tx_cm": 0.0, "ty_cm": 0.0, "tz_cm": 0.0, "worse": worse, "reverted": False, "failed": False,
+                "seconds": 1.0}
+
+    runs = [run("a", 0.1), run("b", 3.0, True), run("a", 0.3), run("b", 5.0, True), run("a", 0.2)]
+    rows = summary_rows(runs)
+    assert [(s["camera"], s["runs"]) for s in rows] == [("a", 3), ("b", 2), ("all", 5)]
+    a, b, every = rows
+    assert np.isclose(a["rot_deg_median"], 0.2) and np.isclose(a["rot_deg_max"], 0.3) and a["worse"] == 0
+    assert np.isclose(b["trans_cm_median"], 40.0) and b["worse"] == 2
+    assert np.isclose(every["rot_deg_median"], 0.3) and every["worse"] == 2
+    assert np.isclose(a["axes_abs_median"][0], 0.2)  # |signed error| per axis
+    assert np.isclose(every["rot_deg_p90"], np.percentile([0.1, 3.0, 0.3, 5.0, 0.2], 90))
