@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+from tqdm import tqdm
 
 from calib_app.calibrate import (
     CalibrationFailed,
@@ -44,21 +45,20 @@ from calib_app.calibrate import (
     plan_stages,
     resolve_checkpoint,
 )
+from calib_app.edges.repeatability import RepeatabilityConfig
 from calib_app.errors import InputError
 from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
 from calib_app.geometry.se3 import invert, matrix_to_axis_angle
 from calib_app.io.atomic import atomic_write_text
 from calib_app.io.clouds import read_cloud
+from calib_app.io.deskew import check_sweep_hz, parse_frame_speeds
 from calib_app.io.images import read_image
 from calib_app.io.kitti import read_kitti_calib
 from calib_app.io.rig import find_rigs, load_view, read_rig
-from calib_app.retrieval.deskew import check_sweep_hz, parse_frame_speeds
-from calib_app.retrieval.lidar_edges import rings_for
-from calib_app.retrieval.multi_frame import MultiFrame
-from calib_app.retrieval.repeatability import RepeatabilityConfig
+from calib_app.io.rings import rings_for
+from calib_app.retrieval.frames import Frame, MultiFrame
 from calib_app.retrieval.sampling import offsets_to_T
 from calib_app.retrieval.schedule import load_schedule
-from calib_app.retrieval.scorers import Frame
 
 DEFAULT_LEVELS = ((2.0, 0.10), (5.0, 0.25))  # (deg, m) per axis
 WORSE_ROT_DEG = 0.05
@@ -427,8 +427,6 @@ def plan_runs(sources: list[BenchSource], config: BenchConfig) -> list[tuple[Ben
 def run_bench(sources: list[BenchSource], config: BenchConfig, progress: bool = True,
               on_run: Callable[[BenchReport], None] | None = None) -> BenchReport:
     """Run the benchmark; ``on_run(report)`` after every run (the command saves the JSON there)."""
-    from tqdm import tqdm  # the progress bar
-
     settings = resolve_settings(config)
     plan = plan_runs(sources, config)
     if not plan:

@@ -35,15 +35,16 @@ from tqdm import tqdm
 
 from calib_app import calibrate as cal  # module-level access, so that tests can wrap its functions
 from calib_app.data.protocol import PROTOCOL_SIZES, PROTOCOLS, PairDataset, protocol_config
+from calib_app.edges.repeatability import RepeatabilityConfig
 from calib_app.errors import InputError
 from calib_app.geometry.camera import PinholeCamera
 from calib_app.geometry.metrics import per_axis_errors, registration_summary, rre_euler_sum_deg, rre_geodesic_deg, rte_m
 from calib_app.geometry.se3 import apply, invert
 from calib_app.io.atomic import atomic_write_bytes, atomic_write_text
-from calib_app.retrieval.cost_volume import CostVolumeConfig
-from calib_app.retrieval.repeatability import RepeatabilityConfig
+from calib_app.mafree.cost_volume import CostVolumeConfig
+from calib_app.mafree.scorers import run_backbone
+from calib_app.retrieval.frames import Frame
 from calib_app.retrieval.schedule import load_schedule
-from calib_app.retrieval.scorers import Frame, run_backbone
 
 TABLE3_ITERATIONS = (1, 3, 5, 7, 9)
 ABLATION = (("baseline", dict(zoif=False, use_w2d=False, use_w3d=False)),

@@ -78,7 +78,7 @@ def checkpoint(tmp_path_factory) -> Path:
     """A randomly initialised small MaFreeI2P saved the way ``calib-app train`` saves it."""
     import torch
 
-    from calib_app.model.mafree import build_model
+    from calib_app.mafree.model.mafree import build_model
     from calib_app.train import save_checkpoint, train_preset
 
     torch.manual_seed(0)

@@ -16,7 +16,7 @@ from calib_app.io.calibration import read_calibration
 from calib_app.io.clouds import Cloud, read_cloud, write_cloud
 from calib_app.io.images import write_image
 from calib_app.io.rig import load_view, read_rig
-from calib_app.retrieval.lidar_edges import rings_for
+from calib_app.io.rings import rings_for
 
 
 def _camera_info(path, camera, K=None, size=None):
@@ -117,8 +117,8 @@ def test_the_raw_distorted_opencalib_frame_calibrates(real_rigs, tmp_path, capsy
 def test_a_2m_point_cloud_is_read_and_prepared(kitti_view, tmp_path):
     """Clouds up to 2 M points: read and prepared by the edge scorer without error (a full calibration of this
     one takes about two minutes on two cores; the benchmark times it)."""
-    from calib_app.retrieval.edge_scorer import EdgeScorer
-    from calib_app.retrieval.scorers import Frame
+    from calib_app.edges.scorer import EdgeScorer
+    from calib_app.retrieval.frames import Frame
 
     c = kitti_view.cloud
     reps = 2_000_000 // len(c) + 1

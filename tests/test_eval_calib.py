@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import yaml
 
-sys.path.insert(0, str(Path(__file__).resolve().parent / "retrieval"))
+sys.path.insert(0, str(Path(__file__).resolve().parent / "edges"))
 from edge_toy import toy_frame
 
 import calib_app.eval_calib as ec
@@ -128,7 +128,7 @@ def test_restarts_record_each_runs_spread_and_a_table_of_it():
 
 
 def test_firing_order_with_its_rings_calibrates_as_the_scan_order():
-    from calib_app.retrieval.lidar_edges import rings_from_scan_order
+    from calib_app.io.rings import rings_from_scan_order
 
     frame, _ = toy_frame()
     fired, bare = firing_order(frame), firing_order(frame, keep_ring=False)
@@ -140,7 +140,7 @@ def test_firing_order_with_its_rings_calibrates_as_the_scan_order():
 
 
 def test_every_kth_ring_keeps_those_rings_and_numbers_them_on():
-    from calib_app.retrieval.lidar_edges import rings_for
+    from calib_app.io.rings import rings_for
 
     frame, _ = toy_frame()
     rings = rings_for(frame.points, frame.ring)
@@ -180,7 +180,7 @@ def test_multi_frame_windows_score_the_static_extrinsic_on_clouds_moved_to_image
     import dataclasses
 
     from calib_app.io.rig import load_view, read_rig
-    from calib_app.retrieval.scorers import Frame
+    from calib_app.retrieval.frames import Frame
 
     motions = [np.eye(4), T_from_xyz_rpy(np.array([0.4, 0.05, 0.0]), np.radians([0.0, 0.0, 0.7]))]
     root = write_toy_rig(tmp_path / "toyrig", motions)
