@@ -66,7 +66,7 @@ WORSE_TRANS_CM = 0.5
 ORDERS = ("file", "firing", "firing-no-ring")
 CSV_FIELDS = ("rig", "camera", "frames", "n_frames", "level", "seed", "start_rot_deg", "start_trans_cm", "rot_deg",
               "trans_cm", "rx_deg", "ry_deg", "rz_deg", "tx_cm", "ty_cm", "tz_cm", "worse", "reverted", "failed",
-              "error", "method", "seconds")
+              "crashed", "error", "method", "seconds")
 
 
 @dataclass(frozen=True)
@@ -386,6 +386,9 @@ def run_one(frames: list[Frame], T_true: np.ndarray, T_init: np.ndarray, config:
     except CalibrationFailed as e:  # exit 1 in calibrate: the start is what the user keeps
         T, row["reverted"], row["method"], row["failed"], row["error"] = T_init, True, "", True, str(e)
         row["restarts"] = 0
+    except Exception as e:  # a bug on this input: recorded (the command exits 1 naming it), the benchmark goes on
+        T, row["reverted"], row["method"], row["failed"] = T_init, True, "", True
+        row["error"], row["restarts"], row["crashed"] = f"{type(e).__name__}: {e}", 0, True
     row["seconds"] = time.perf_counter() - t0
     row["rot_deg"] = float(rre_geodesic_deg(T, T_true))
     row["trans_cm"] = 100.0 * float(rte_m(T, T_true))

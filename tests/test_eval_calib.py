@@ -224,6 +224,21 @@ def test_eval_command_writes_json_csv_and_tables(tmp_path, capsys):
     assert "| toyrig | cam |" in (out / "calib_bench.md").read_text()
 
 
+def test_a_run_that_raises_is_recorded_and_the_command_exits_1(tmp_path, capsys, monkeypatch):
+    def boom(frames, T_init, config, settings):
+        raise ValueError("cv2 said no")
+
+    monkeypatch.setattr(ec, "calibrate_views", boom)
+    root = write_toy_rig(tmp_path / "toyrig", [np.eye(4)])
+    argv = ["eval", "--protocol", "calib", "--data", str(root), "--levels", "2,10", "--seeds", "2", "--restarts",
+            "0", "--out", str(tmp_path / "bench"), "--no-progress"]
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert err.count("calib-app eval: error: toyrig/cam frames 000 seed") == 2 and "ValueError: cv2 said no" in err
+    runs = json.loads((tmp_path / "bench" / "calib_bench.json").read_text())["runs"]
+    assert all(r["crashed"] and r["failed"] and r["rot_deg"] == r["start_rot_deg"] for r in runs)
+
+
 def test_eval_command_bad_inputs_exit_2(tmp_path, capsys):
     root = write_toy_rig(tmp_path / "toyrig", [np.eye(4)])
     base = ["eval", "--protocol", "calib", "--no-progress"]

@@ -106,6 +106,8 @@ def run(args: argparse.Namespace) -> int:
 
 def run_bench(args: argparse.Namespace) -> int:
     """The calibration benchmark on rig folders, KITTI object folders or --synth frames."""
+    import sys
+
 
     from calib_app.eval_calib import (
         BenchConfig,
@@ -135,7 +137,11 @@ def run_bench(args: argparse.Namespace) -> int:
     if args.out is not None:
         for p in write_report(report, args.out):
             print(f'wrote {p}')
-    return 0
+    crashed = [r for r in report.runs if r.get('crashed')]
+    for r in crashed:
+        print(f"calib-app eval: error: {r['rig']}/{r['camera']} frames {r['frames']} seed {r['seed']}: {r['error']}",
+              file=sys.stderr)
+    return 1 if crashed else 0
 
 
 def run_pairs(args: argparse.Namespace) -> int:
