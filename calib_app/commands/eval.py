@@ -108,7 +108,6 @@ def run_bench(args: argparse.Namespace) -> int:
     """The calibration benchmark on rig folders, KITTI object folders or --synth frames."""
     import sys
 
-
     from calib_app.eval_calib import (
         BenchConfig,
         bench_sources,
