@@ -66,7 +66,7 @@ WORSE_TRANS_CM = 0.5
 ORDERS = ("file", "firing", "firing-no-ring")
 CSV_FIELDS = ("rig", "camera", "frames", "n_frames", "level", "seed", "start_rot_deg", "start_trans_cm", "rot_deg",
               "trans_cm", "rx_deg", "ry_deg", "rz_deg", "tx_cm", "ty_cm", "tz_cm", "worse", "reverted", "failed",
-              "crashed", "error", "method", "seconds")
+              "crashed", "error", "method", "seconds", "cpu_seconds")
 
 
 @dataclass(frozen=True)
@@ -372,7 +372,7 @@ def calibrate_views(frames: list[Frame], T_init: np.ndarray, config: BenchConfig
 def run_one(frames: list[Frame], T_true: np.ndarray, T_init: np.ndarray, config: BenchConfig,
             settings: CalibrateSettings) -> dict[str, Any]:
     """One calibration and its errors (a row without the rig/camera/level keys)."""
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     row: dict[str, Any] = {"start_rot_deg": float(rre_geodesic_deg(T_init, T_true)),
                            "start_trans_cm": 100.0 * float(rte_m(T_init, T_true)), "failed": False, "error": ""}
     try:
@@ -390,6 +390,7 @@ def run_one(frames: list[Frame], T_true: np.ndarray, T_init: np.ndarray, config:
         T, row["reverted"], row["method"], row["failed"] = T_init, True, "", True
         row["error"], row["restarts"], row["crashed"] = f"{type(e).__name__}: {e}", 0, True
     row["seconds"] = time.perf_counter() - t0
+    row["cpu_seconds"] = time.process_time() - c0  # all threads; beside the wall time on a shared machine
     row["rot_deg"] = float(rre_geodesic_deg(T, T_true))
     row["trans_cm"] = 100.0 * float(rte_m(T, T_true))
     row.update(zip(("rx_deg", "ry_deg", "rz_deg", "tx_cm", "ty_cm", "tz_cm"),
@@ -491,6 +492,7 @@ def summarize_runs(runs: list[dict[str, Any]]) -> dict[str, Any]:
             "worse": int(sum(r["worse"] for r in runs)), "reverted": int(sum(bool(r["reverted"]) for r in runs)),
             "failed": int(sum(r["failed"] for r in runs)),
             "seconds_median": float(np.median([r["seconds"] for r in runs])),
+            "cpu_seconds_median": float(np.median([r.get("cpu_seconds", np.nan) for r in runs])),
             "seconds_max": float(max(r["seconds"] for r in runs))}
 
 

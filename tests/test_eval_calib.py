@@ -98,6 +98,7 @@ def test_the_benchmark_on_a_toy_frame_reduces_the_error_and_tabulates_it():
         assert r["worse"] == (r["rot_deg"] > r["start_rot_deg"] + 0.05 or r["trans_cm"] > r["start_trans_cm"] + 0.5)
     (s,) = report.summaries
     assert s["runs"] == 2 and s["worse"] == 0 and s["rot_deg_median"] < s["start_rot_deg_median"]
+    assert all(r["cpu_seconds"] > 0 for r in report.runs) and s["cpu_seconds_median"] > 0
     assert s["rot_deg_median"] <= s["rot_deg_p90"] <= s["rot_deg_max"] < 0.5
     assert np.isclose(s["trans_cm_median"], np.median([r["trans_cm"] for r in report.runs]))
     table = format_tables(report)
