@@ -36,15 +36,16 @@ import numpy as np
 from tqdm import tqdm
 
 from calib_app.calibrate import (
+    CalibrateConfig,
     CalibrationFailed,
     apply_restarts,
     calibrate_moving,
     check_search,
-    check_several_frames,
     load_learned_model,
     plan_stages,
     resolve_checkpoint,
 )
+from calib_app.calibrate.config import check_several_frames
 from calib_app.edges.repeatability import RepeatabilityConfig
 from calib_app.errors import InputError
 from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
@@ -362,9 +363,10 @@ def resolve_settings(config: BenchConfig) -> CalibrateSettings:
 def calibrate_views(frames: list[Frame], T_init: np.ndarray, config: BenchConfig, settings: CalibrateSettings):
     """calibrate --init on these frames (one camera, one extrinsic): calibrate_moving, then apply_restarts."""
     frame = frames[0] if len(frames) == 1 else MultiFrame(tuple(frames))
-    result = calibrate_moving(frame, T_init, settings.speeds, config.sweep_hz, config.clockwise,
-                              method=config.method, model=settings.model, schedule=settings.schedule,
-                              search=settings.search, refine=config.refine)
+    calib = CalibrateConfig(method=config.method, schedule=settings.schedule, search=settings.search,
+                            refine=config.refine)
+    result = calibrate_moving(frame, T_init, settings.speeds, config.sweep_hz, config.clockwise, config=calib,
+                              model=settings.model)
     apply_restarts(result, settings.repeat)
     return result
 

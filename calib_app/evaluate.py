@@ -284,14 +284,15 @@ class EvalProgress:
 def _calibrate_variant(plan: EvalPlan, config: EvalConfig, pair: dict, switches: dict) -> tuple:
     """One variant on one pair -> (T_pred (4, 4), after (K, 4, 4), info, failed), poses in the cloud frame."""
     to_cloud = invert(pair["T_cloud_lidar"])
+    calib = cal.CalibrateConfig(method=config.method, schedule=plan.schedule, n_iterations=config.iterations,
+                                seed=config.seed, global_search=not plan.has_init, search=plan.search,
+                                hypotheses=plan.hypotheses,
+                                tail=cal.TailSettings(plan.tail_restarts, config.tail_from_level, plan.tail_views),
+                                cost_volume=CostVolumeConfig(**switches) if switches else None)
     try:
         res = cal.calibrate_frame(pair["raw"] if pair["raw"] is not None else pair["net"], pair["T_cloud_lidar"],
-                                  config.method, plan.model, plan.schedule, n_iterations=config.iterations,
-                                  T_gt=pair["T_gt_lidar"], net_frame=pair["net"],
-                                  cost_volume=CostVolumeConfig(**switches) if switches else None,
-                                  features=pair["features"], seed=config.seed, global_search=not plan.has_init,
-                                  search=plan.search, hypotheses=plan.hypotheses, tail_restarts=plan.tail_restarts,
-                                  tail_from_level=config.tail_from_level, tail_views=plan.tail_views)
+                                  calib, plan.model, T_gt=pair["T_gt_lidar"], net_frame=pair["net"],
+                                  features=pair["features"])
         cal.apply_restarts(res, plan.repeat)
     except cal.CalibrationFailed:
         K = sum(s.schedule.n_iterations if config.iterations is None
