@@ -105,9 +105,8 @@ class BenchConfig:
         if not self.levels:
             raise InputError(None, "--levels: give at least one DEG,CM level")
         for deg, m in self.levels:
-            if not (math.isfinite(deg) and math.isfinite(m) and deg >= 0 and m >= 0 and deg + m > 0):
-                raise InputError(None, f"--levels: each level needs DEG >= 0 and CM >= 0 (not both 0), got "
-                                       f"{deg:g},{100 * m:g}")
+            if not (math.isfinite(deg) and math.isfinite(m) and deg >= 0 and m >= 0):  # 0,0: start at the truth
+                raise InputError(None, f"--levels: each level needs DEG >= 0 and CM >= 0, got {deg:g},{100 * m:g}")
         for name, v, low in (("--seeds", self.seeds, 1), ("--frames", self.n_frames, 1),
                              ("--rings-every", self.rings_every, 1)):
             if int(v) < low:

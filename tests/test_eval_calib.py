@@ -67,10 +67,11 @@ def test_camera_axis_errors_are_signed_in_the_camera_frame():
 def test_levels_parse_and_bad_settings_are_input_errors():
     assert parse_levels(["2,10", "5,25"]) == ((2.0, 0.10), (5.0, 0.25))
     assert parse_levels(None) == ((2.0, 0.10), (5.0, 0.25))
+    assert BenchConfig(levels=parse_levels(["0,0"])).levels == ((0.0, 0.0),)  # start at the reference
     for bad in (["2"], ["a,b"], ["1,2,3"]):
         with pytest.raises(InputError, match="--levels"):
             parse_levels(bad)
-    for kwargs, needle in ((dict(levels=((0.0, 0.0),)), "--levels"), (dict(seeds=0), "--seeds"),
+    for kwargs, needle in ((dict(levels=((-1.0, 0.0),)), "--levels"), (dict(seeds=0), "--seeds"),
                            (dict(n_frames=0), "--frames"), (dict(restarts=1), "--restarts"),
                            (dict(order="x"), "--order"), (dict(rings_every=0), "--rings-every"),
                            (dict(windows=0), "--limit")):

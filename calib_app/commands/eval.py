@@ -16,7 +16,7 @@ example (a synthetic set from `calib-app synth`, training-free scorer, calibrati
   calib-app eval --data synth_set --split all --protocol calib --method edge --json eval.json
 
 The calibration benchmark: --protocol calib on rig folders (FRAME/cloud.*, FRAME/CAMERA/{image.*,
-camera_info.yaml,T_cam_lidar.txt,meta.yaml}; docs/benchmarks-real.md), KITTI object-layout folders or --synth N demo
+camera_info.yaml,T_cam_lidar.txt,meta.yaml}; docs/inputs.md), KITTI object-layout folders or --synth N demo
 frames runs calibrate's own function (as calibrate --init) per rig and camera from seeded starts at each --levels
 DEG,CM (uniform per axis in the camera frame), on windows of --frames N consecutive frames calibrated together (the
 cloud moved by meta.yaml's motion_T_lidar first), and tabulates median / p90 / worst errors, per-axis errors, runs

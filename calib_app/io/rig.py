@@ -1,6 +1,6 @@
 """A rig folder: frames of one rig (one LiDAR, several cameras), each image with its reference extrinsic.
 
-Layout (the shared real frames use it; docs/benchmarks-real.md)::
+Layout (docs/inputs.md; the shared real frames use it)::
 
     RIG/rig.yaml                         optional: cameras (names), frames (time order), consecutive, licence, notes
     RIG/FRAME/cloud.bin | cloud.pcd      one LiDAR scan, shared by the frame's cameras (any io.clouds format)
