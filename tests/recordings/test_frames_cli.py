@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 
 import numpy as np
 import pytest
@@ -14,6 +13,7 @@ from calib_app.io.clouds import read_cloud
 from calib_app.io.extrinsics import read_extrinsic
 from calib_app.io.images import read_image
 from calib_app.io.intrinsics import read_intrinsics
+from calib_app.io.rig import load_view, read_rig
 
 
 def test_frames_writes_the_rig_layout(tmp_path, kitti_sample, capsys):
@@ -59,10 +59,7 @@ def test_moving_rig_folder_keeps_the_motion(tmp_path, nuscenes_sample):
         np.testing.assert_allclose(np.loadtxt(cdir / "T_cam_lidar.txt"), src.T_cam_lidar, atol=1e-6)
 
 
-@pytest.mark.skipif(importlib.util.find_spec("calib_app.io.rig") is None, reason="the rig-folder reader is absent")
 def test_the_rig_reader_takes_the_folder(tmp_path, nuscenes_sample):
-    from calib_app.io.rig import read_rig
-
     bag = write_bag(tmp_path / "m", nuscenes_sample, spec(storage="sqlite3", moving=True, ring_time=True))
     out = tmp_path / "rig"
     assert main(["frames", "--bag", str(bag), "--out", str(out)]) == 0
@@ -71,3 +68,5 @@ def test_the_rig_reader_takes_the_folder(tmp_path, nuscenes_sample):
     view = rig.frames[0].views["camera"]
     np.testing.assert_allclose(view.motion_T_lidar, nuscenes_sample.frames[0].motion_T_lidar, atol=1e-6)
     np.testing.assert_allclose(view.static_T_cam_lidar, nuscenes_sample.static_T_cam_lidar, atol=1e-6)
+    lv = load_view(rig.frames[0], "camera")
+    assert lv.cloud.ring is not None and lv.cloud.time is not None  # the recording's ring and time fields
