@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from kitti_data import KITTI_FRAME_IDS, kitti_frame_paths, write_raw_calib
+from kitti_data import KITTI_FRAME_IDS, kitti_frame_paths, require_shared, write_raw_calib
 
 from calib_app.cli import main
 from calib_app.geometry.camera import PinholeCamera
@@ -143,8 +143,7 @@ def _all_scores(T_error: np.ndarray) -> np.ndarray:
 @pytest.fixture(scope="module")
 def truth_scores(kitti_object):
     for fid in KITTI_FRAME_IDS:
-        if not kitti_frame_paths(fid).label.is_file():
-            pytest.skip(f"KITTI frame {fid} not available")
+        require_shared(kitti_frame_paths(fid).label, f"KITTI frame {fid}")
     return _all_scores(np.eye(4))
 
 

@@ -3,8 +3,7 @@
 Modules: ``config`` (CalibrateConfig, checks), ``inputs`` (files, checkpoint, the network's view), ``plan`` (stages),
 ``stage`` (one stage and its scorer), ``guard``, ``once`` (``calibrate_once``: one plan), ``strategies`` (auto's
 start hypothesis and turned heading around it), ``pipeline`` (``calibrate_frame``, ``calibrate_moving``),
-``restarts``, ``evidence`` (the held-out guard), ``result``, ``job`` (``run_calibrate``: the command) and ``study``
-(the perturbation study).
+``restarts``, ``evidence`` (the held-out guard), ``result``, ``job`` (``run_calibrate``: the command).
 
 Stages (``plan.plan_stages``), each one ``calib_app.retrieval.retrieve`` run with one scorer and one schedule:
 
@@ -54,7 +53,9 @@ from calib_app.calibrate.config import (
                                         CalibrateConfig,
                                         CalibrationFailed,
                                         TailSettings,
+                                        check_hypotheses,
                                         check_search,
+                                        check_tail_restarts,
                                         default_search,
 )
 from calib_app.calibrate.evidence import apply_evidence

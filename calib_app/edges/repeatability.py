@@ -17,7 +17,8 @@ truth, so the true error is often larger (KITTI 000001+000002 together: restarts
 KITTI's calibration). It tells a user when one frame is not enough and more frames of the rig are needed.
 
 Axes are the camera's (x right, y down, z forward): rotation vector of R_end R^T in degrees and translation of
-T_end @ inv(T) (the camera centre's displacement) in metres, as the per-axis columns of ``targetless_eval``.
+T_end @ inv(T) (the camera centre's displacement) in metres, as the per-axis columns of
+``calib-app eval --protocol calib``.
 """
 
 from __future__ import annotations
