@@ -46,6 +46,8 @@ from calib_app.calibrate import (
     resolve_checkpoint,
 )
 from calib_app.calibrate.config import check_several_frames
+from calib_app.calibrate.evidence import apply_evidence
+from calib_app.edges.evidence import EvidenceConfig
 from calib_app.edges.repeatability import RepeatabilityConfig
 from calib_app.errors import InputError
 from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
@@ -67,7 +69,7 @@ WORSE_TRANS_CM = 0.5
 ORDERS = ("file", "firing", "firing-no-ring")
 CSV_FIELDS = ("rig", "camera", "frames", "n_frames", "level", "seed", "start_rot_deg", "start_trans_cm", "rot_deg",
               "trans_cm", "rx_deg", "ry_deg", "rz_deg", "tx_cm", "ty_cm", "tz_cm", "worse", "reverted", "failed",
-              "crashed", "error", "method", "seconds", "cpu_seconds")
+              "crashed", "error", "method", "guard", "seconds", "cpu_seconds")
 
 
 @dataclass(frozen=True)
@@ -78,8 +80,8 @@ class BenchConfig:
     first_seed + seeds - 1); n_frames: frames per calibration (a window of consecutive frames of one camera that share
     the truth); windows: at most this many windows per camera, spread evenly over its frames (None: all); rigs /
     cameras: names to keep (None: all). The calibrate settings (method, checkpoint, schedule, search, restarts,
-    ego_speed, sweep_hz, clockwise, refine) mean what they mean for ``calib-app calibrate``; order / rings_every
-    change the scans first (``firing_order``, ``every_kth_ring``).
+    ego_speed, sweep_hz, clockwise, refine, guard_steps) mean what they mean for ``calib-app calibrate``; order /
+    rings_every change the scans first (``firing_order``, ``every_kth_ring``).
     """
 
     levels: tuple[tuple[float, float], ...] = DEFAULT_LEVELS
@@ -100,6 +102,7 @@ class BenchConfig:
     refine: bool = True
     order: str = "file"
     rings_every: int = 1
+    guard_steps: int = 1
 
     def __post_init__(self) -> None:
         if not self.levels:
@@ -115,6 +118,8 @@ class BenchConfig:
             raise InputError(None, f"--limit must be >= 1, got {self.windows}")
         if self.order not in ORDERS:
             raise InputError(None, f"--order must be one of {', '.join(ORDERS)}, got {self.order!r}")
+        if self.guard_steps < 0:
+            raise InputError(None, f"--guard-steps must be >= 0, got {self.guard_steps}")
         if self.restarts < 0 or self.restarts == 1:
             raise InputError(None, f"--restarts must be 0 (off) or >= 2, got {self.restarts}")
         check_sweep_hz(self.sweep_hz)
@@ -360,13 +365,16 @@ def resolve_settings(config: BenchConfig) -> CalibrateSettings:
 
 
 def calibrate_views(frames: list[Frame], T_init: np.ndarray, config: BenchConfig, settings: CalibrateSettings):
-    """calibrate --init on these frames (one camera, one extrinsic): calibrate_moving, then apply_restarts."""
+    """calibrate --init on these frames (one camera, one extrinsic): calibrate_moving, apply_restarts, then the
+    held-out guard (apply_evidence) as calibrate applies them."""
     frame = frames[0] if len(frames) == 1 else MultiFrame(tuple(frames))
     calib = CalibrateConfig(method=config.method, schedule=settings.schedule, search=settings.search,
                             refine=config.refine)
     result = calibrate_moving(frame, T_init, settings.speeds, config.sweep_hz, config.clockwise, config=calib,
                               model=settings.model)
     apply_restarts(result, settings.repeat)
+    if config.guard_steps > 0:
+        apply_evidence(result, EvidenceConfig(steps=config.guard_steps))
     return result
 
 
@@ -379,6 +387,7 @@ def run_one(frames: list[Frame], T_true: np.ndarray, T_init: np.ndarray, config:
     try:
         res = calibrate_views(frames, T_init, config, settings)
         T, row["reverted"], row["method"] = res.T_cam_lidar, bool(res.reverted), res.method
+        row["guard"] = (res.evidence or {}).get("kept", "")
         rep = res.repeatability or {}
         row["restarts"] = int(rep.get("restarts", 0))
         if rep.get("rot_deg"):

@@ -2,7 +2,7 @@
 the demo in headless Chromium (when playwright and Chromium are installed).
 
     from calib_app.app.bench import benchmark_app
-    print(benchmark_app())          # or: python -m calib_app.app.bench [--small] [--json out.json]
+    print(benchmark_app())          # or: calib-app bench --app [--small] [--json out.json]
 """
 
 from __future__ import annotations
@@ -198,18 +198,3 @@ def benchmark_app(small: bool = False, n_nudges: int = 30, browser: bool = True)
         shutil.rmtree(root, ignore_errors=True)
     return out
 
-
-if __name__ == "__main__":
-    import argparse
-
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--small", action="store_true")
-    ap.add_argument("--nudges", type=int, default=30)
-    ap.add_argument("--no-browser", action="store_true")
-    ap.add_argument("--json")
-    a = ap.parse_args()
-    res = benchmark_app(small=a.small, n_nudges=a.nudges, browser=not a.no_browser)
-    text = json.dumps(res, indent=1)
-    print(text)
-    if a.json:
-        Path(a.json).write_text(text + "\n")

@@ -14,10 +14,17 @@ and candidates, and a same-run GEMM for the FLOP/s bound.
 
 The paper-size case: 40960 points of a synthetic 64-beam scan, a 512x160 image (features 128x40, f=32), the paper
 schedule (9 iterations x 729 candidates), and a random-weight 10-conv similarity net (or --model MODULE:FACTORY,
-called as FACTORY(in_channels) -> nn.Module). Takes about a minute; --quick skips the scaling runs.'''
+called as FACTORY(in_channels) -> nn.Module). Takes about a minute; --quick skips the scaling runs.
+
+--app times the app instead: nudge -> redrawn overlay (server time) on a demo session, the same while a Run is going,
+and the first render of `calib-app demo` in headless Chromium (when playwright and Chromium are installed).'''
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument('--app', action='store_true', help='time the app (nudge -> overlay, first render) instead')
+    p.add_argument('--small', action='store_true', help='with --app: the small demo scene')
+    p.add_argument('--nudges', type=int, default=30, help='with --app: nudges to time (default 30)')
+    p.add_argument('--no-browser', action='store_true', help='with --app: skip the headless-Chromium first render')
     p.add_argument('--json', metavar='OUT', help='write the results as JSON here')
     p.add_argument('--quick', action='store_true', help='skip the scaling runs')
     p.add_argument('--threads', type=int, help='torch threads (default: all cores)')
@@ -42,7 +49,27 @@ def _load_model(spec: str, in_channels: int):
     return factory(in_channels)
 
 
+def run_app(args: argparse.Namespace) -> int:
+    """calib-app bench --app: the app's timings as JSON on stdout (and in --json)."""
+    import json
+
+    from calib_app.app.bench import benchmark_app
+
+    if args.nudges < 1:
+        raise InputError('--nudges', f'must be >= 1, got {args.nudges}')
+    res = benchmark_app(small=args.small, n_nudges=args.nudges, browser=not args.no_browser)
+    print(json.dumps(res, indent=1))
+    if args.json:
+        from calib_app.bench import write_json
+
+        write_json(res, args.json)
+        print(f'wrote {args.json}', file=sys.stderr)
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.app:
+        return run_app(args)
     if args.points < 100:
         raise InputError('--points', f'must be >= 100, got {args.points}')
     if args.f < 1:

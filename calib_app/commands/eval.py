@@ -83,6 +83,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     b.add_argument('--sweep-hz', type=float, default=10.0, help='as calibrate --sweep-hz (default 10)')
     b.add_argument('--spin', choices=['cw', 'ccw'], default='cw', help='as calibrate --spin (default cw)')
     b.add_argument('--no-refine', action='store_true', help='skip the point-to-line refinement after the edge stage')
+    b.add_argument('--guard-steps', type=int, default=1, metavar='N',
+                   help='as calibrate --guard-steps: the held-out guard (default 1; 0 = off, the plan alone)')
     b.add_argument('--order', choices=['file', 'firing', 'firing-no-ring'], default='file',
                    help='store each scan as read (default), or as ROS drivers do: column by column with a ring field '
                         '(firing) or without (firing-no-ring)')
@@ -125,7 +127,7 @@ def run_bench(args: argparse.Namespace) -> int:
                          checkpoint=args.checkpoint, schedule=args.schedule, search=args.search,
                          restarts=8 if args.restarts is None else args.restarts, ego_speed=args.ego_speed,
                          sweep_hz=args.sweep_hz, clockwise=args.spin == 'cw', refine=not args.no_refine,
-                         order=args.order, rings_every=args.rings_every)
+                         order=args.order, rings_every=args.rings_every, guard_steps=args.guard_steps)
     sources = select_sources(bench_sources(args.data, args.synth, args.lidar), config.rigs, config.cameras)
     save = None if args.out is None else (lambda rep: write_report(rep, args.out))
     report = bench(sources, config, progress=not args.no_progress, on_run=save)

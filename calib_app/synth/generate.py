@@ -22,7 +22,7 @@ from calib_app.errors import InputError
 from calib_app.geometry.camera import PinholeCamera
 from calib_app.geometry.se3 import invert
 from calib_app.io.atomic import atomic_write_text
-from calib_app.synth import kitti_layout
+import calib_app.synth.kitti_layout as kitti_layout
 from calib_app.synth.camera_render import render_image
 from calib_app.synth.lidar import LidarScan, simulate_scan
 from calib_app.synth.scene import LAYOUTS, Scene, build_scene

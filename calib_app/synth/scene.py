@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from calib_app.synth import meshes as mk
+import calib_app.synth.meshes as mk
 from calib_app.synth.meshes import M, MeshBuilder, MeshData, srgb
 
 LAYOUTS = ("street", "junction", "open", "parking")
