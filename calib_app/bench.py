@@ -27,10 +27,14 @@ import numpy as np
 import torch
 from torch import nn
 
+from calib_app.calibrate import SHIPPED_CHECKPOINT
+from calib_app.errors import InputError
 from calib_app.geometry.camera import PinholeCamera
 from calib_app.geometry.se3 import make_T, rot_y
+from calib_app.io.atomic import atomic_write_text
 from calib_app.mafree import native
 from calib_app.mafree.cost_volume import CostVolumeConfig
+from calib_app.mafree.model import load_model
 from calib_app.mafree.scorers import CostVolumeScorer, FixedFeatures
 from calib_app.retrieval.frames import Frame
 from calib_app.retrieval.schedule import Level, Schedule, paper_schedule
@@ -43,10 +47,6 @@ T_CAM_LIDAR_BENCH = make_T(R_CAM_LIDAR, [0.0, -0.08, -0.27])
 
 def shipped_similarity(in_channels: int) -> nn.Module:
     """F_s of the shipped checkpoint, for ``calib-app bench --model calib_app.bench:shipped_similarity``."""
-    from calib_app.calibrate import SHIPPED_CHECKPOINT
-    from calib_app.errors import InputError
-    from calib_app.mafree.model import load_model
-
     if not SHIPPED_CHECKPOINT.is_file():
         raise InputError(SHIPPED_CHECKPOINT, "no shipped checkpoint")
     model = load_model(SHIPPED_CHECKPOINT)
@@ -452,6 +452,4 @@ def format_report(res: dict) -> str:
 
 
 def write_json(res: dict, path: str | Path) -> Path:
-    from calib_app.io.atomic import atomic_write_text
-
     return atomic_write_text(path, json.dumps(res, indent=1) + "\n")

@@ -17,6 +17,7 @@ from typing import Any, TypeVar
 import yaml
 
 from calib_app.errors import InputError
+from calib_app.io.atomic import atomic_write_text
 
 C = TypeVar("C", bound="Config")
 
@@ -63,8 +64,6 @@ class Config:
         return cls.from_yaml(path.read_text(), str(path))
 
     def save(self, path: str | Path) -> Path:
-        from calib_app.io.atomic import atomic_write_text
-
         return atomic_write_text(path, self.to_yaml())
 
     def replace(self: C, **changes: Any) -> C:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from calib_app.geometry.camera import PinholeCamera
@@ -43,8 +44,6 @@ def _normalise(values: np.ndarray, lo_pct: float = 2.0, hi_pct: float = 98.0) ->
 
 def point_colors(values01: np.ndarray) -> np.ndarray:
     """[0, 1] (M,) -> (M, 3) uint8 RGB through cv2's JET colormap (0 blue, 1 red)."""
-    import cv2
-
     lut = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], cv2.COLORMAP_JET)[:, 0, ::-1]  # (256, 3) RGB
     return lut[np.round(np.asarray(values01) * 255).astype(np.int64)]
 
@@ -57,8 +56,6 @@ def draw_overlay(image_rgb: np.ndarray, points: np.ndarray, camera: PinholeCamer
     color="depth": JET on inverse depth (near red, far blue); "intensity": JET on intensity (N,).
     Far points are drawn first so near ones end up on top. alpha blends the dots over the image.
     """
-    import cv2
-
     image_rgb = np.asarray(image_rgb)
     if image_rgb.dtype != np.uint8 or image_rgb.ndim != 3 or image_rgb.shape[2] != 3:
         raise ValueError(f"image must be (H, W, 3) uint8, got {image_rgb.shape} {image_rgb.dtype}")

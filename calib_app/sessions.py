@@ -37,6 +37,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from calib_app.errors import InputError
+from calib_app.geometry.camera import PinholeCamera
 from calib_app.io.atomic import atomic_write_text
 from calib_app.io.paths import os_error
 from calib_app.session_state import FORMAT_VERSION, INPUT_KINDS, check_state, rebuild_state
@@ -371,8 +372,6 @@ class Session:
 
     def camera(self) -> Any:
         """The stored intrinsics as a PinholeCamera (None when the session has none)."""
-        from calib_app.geometry.camera import PinholeCamera
-
         cam = self.state.get("camera")
         if cam is None:
             return None

@@ -33,9 +33,24 @@ import torch.distributed as dist
 from calib_app.config import Config
 from calib_app.data.protocol import PairDataset, ProtocolConfig, protocol_config
 from calib_app.errors import InputError
+from calib_app.geometry.camera import PinholeCamera
+from calib_app.geometry.metrics import registration_summary, rre_geodesic_deg, rte_m
 from calib_app.io.atomic import atomic_path
+from calib_app.mafree.cost_volume import PoseCostVolume
 from calib_app.mafree.model.losses import circle_loss, expected_distance, focal_losses, similarity_ce
-from calib_app.mafree.model.mafree import CHECKPOINT_FORMAT, MODEL_PRESETS, MaFreeI2P, ModelConfig, read_checkpoint
+from calib_app.mafree.model.mafree import (
+    CHECKPOINT_FORMAT,
+    MODEL_PRESETS,
+    MaFreeI2P,
+    ModelConfig,
+    load_model,
+    read_checkpoint,
+)
+from calib_app.mafree.scorers import CostVolumeScorer
+from calib_app.retrieval.frames import Frame
+from calib_app.retrieval.sampling import apply_offsets, sample_candidates
+from calib_app.retrieval.schedule import Level, load_schedule
+from calib_app.retrieval.solver import retrieve
 
 
 @dataclass(frozen=True)
@@ -204,8 +219,6 @@ def candidate_distance(T_cand: np.ndarray, T_true: np.ndarray, rot_scale_deg: fl
                        ) -> np.ndarray:
     """(M,) normalised pose distance: geodesic angle / rot_scale + translation error / trans_scale (RTE of the
     evaluation, |t of inv(T_cand) @ T_true|)."""
-    from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
-
     return rre_geodesic_deg(T_cand, T_true) / rot_scale_deg + rte_m(T_cand, T_true) / trans_scale_m
 
 
@@ -213,8 +226,6 @@ def training_level(rng: np.random.Generator, schedules: tuple[str, ...], jitter:
     """A random level of a random schedule, its ranges scaled by U(1 - jitter, 1 + jitter) (counts kept).
 
     bias: level k of n is drawn with weight exp(bias * k / (n - 1)) (0 = uniform)."""
-    from calib_app.retrieval.schedule import Level, load_schedule
-
     sched = load_schedule(str(schedules[int(rng.integers(len(schedules)))]))
     n = len(sched.levels)
     if bias == 0.0 or n == 1:
@@ -236,8 +247,6 @@ def stage2_candidates(T_true: np.ndarray, rng: np.random.Generator, cfg: TrainCo
 
     The centre is the truth moved by a uniform offset within the level's half-ranges (so the truth lies inside the
     grid as during inference); at most ``fs_max_candidates`` are kept, always including the closest."""
-    from calib_app.retrieval.sampling import apply_offsets, sample_candidates
-
     level = training_level(rng, cfg.fs_schedules, cfg.fs_range_jitter, cfg.fs_level_bias)
     ranges = np.r_[np.radians(level.rot_range_deg), level.trans_range_m]
     off = rng.uniform(-1, 1, 6) * ranges
@@ -263,9 +272,6 @@ def stage2_losses(model: MaFreeI2P, fs: torch.nn.Module, batch: dict, cfg: Train
     (``PoseCostVolume(differentiable=True)``), the loss reaches F2d, F3d, y2d and y3d, and
     ``cfg.fs_stage1_weight`` x the stage-1 losses of the same forward pass is added. BatchNorm runs on its stored
     statistics either way (eval mode)."""
-    from calib_app.geometry.camera import PinholeCamera
-    from calib_app.mafree.cost_volume import PoseCostVolume
-
     e2e = cfg.fs_train_backbone
     model.eval()
     with torch.set_grad_enabled(e2e and torch.is_grad_enabled()):
@@ -586,24 +592,17 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, resume: 
 # ------------------------------------------------------------------------------------------- retrieval with a model
 def scorer_from_model(model: MaFreeI2P, **kwargs):
     """The engine's learned scorer (``CostVolumeScorer``) over a MaFreeI2P: its ``features`` and its F_s."""
-    from calib_app.mafree.scorers import CostVolumeScorer
-
     model.eval()
     return CostVolumeScorer(model.features, model.similarity, **kwargs)
 
 
 def scorer_from_checkpoint(path: str | Path, device: str = "cpu", **kwargs):
     """``CostVolumeScorer`` from a checkpoint written by ``calib-app train`` (kwargs go to CostVolumeScorer)."""
-    from calib_app.mafree.model.mafree import load_model
-
     return scorer_from_model(load_model(path, device), **kwargs)
 
 
 def sample_frame(sample: dict):
     """A protocol item -> the engine's Frame (the cloud in its own frame, the cropped image and its camera)."""
-    from calib_app.geometry.camera import PinholeCamera
-    from calib_app.retrieval.frames import Frame
-
     img = (sample["image"].permute(1, 2, 0).numpy() * 255.0).round().astype(np.uint8)  # (h, w, 3)
     cam = PinholeCamera(img.shape[1], img.shape[0], sample["K"].numpy())
     return Frame(points=sample["points"].numpy(), image=img, camera=cam)
@@ -616,9 +615,6 @@ def evaluate_retrieval(scorer, dataset, schedule: str = "paper", limit: int | No
     Returns registration_summary (RR, RTE, RRE mean/std over successes, 5 m / 10 deg) plus per-pair arrays
     "T_pred" (n, 4, 4) and "T_gt" (n, 4, 4) and "seconds_per_pair"."""
     from tqdm import tqdm
-
-    from calib_app.geometry.metrics import registration_summary
-    from calib_app.retrieval.solver import retrieve
 
     n = len(dataset) if limit is None else min(limit, len(dataset))
     preds, gts = [], []

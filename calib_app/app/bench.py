@@ -7,14 +7,29 @@ the demo in headless Chromium (when playwright and Chromium are installed).
 
 from __future__ import annotations
 
-import json
 import os
+import re
 import shutil
+import signal
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
+
+import cv2
+import numpy as np
+
+from calib_app.app import render
+from calib_app.app.controller import SessionController
+from calib_app.app.demo import create_demo_session
+from calib_app.app.launch import limit_blas_threads
+from calib_app.app.server import CalibApp
+from calib_app.app.views import OVERLAY_MAX_WIDTH
+from calib_app.overlay import draw_overlay
 
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
@@ -47,8 +62,6 @@ def _chromium() -> str | None:
 def _browser_first_render(url: str, timeout: float = 120.0) -> dict[str, float] | str:
     """Seconds from page.goto to the GUI, to the overlay image, and to a drawn 3D view (coloured canvas pixels)."""
     try:
-        import cv2
-        import numpy as np
         from playwright.sync_api import sync_playwright
     except ImportError as e:
         return f"skipped: {e}"
@@ -91,11 +104,6 @@ def _browser_first_render(url: str, timeout: float = 120.0) -> dict[str, float] 
 
 def _demo_in_browser(root: Path, small: bool) -> dict[str, float] | str:
     """``calib-app demo`` as a user starts it (its own process), then the first render in headless Chromium."""
-    import re
-    import signal
-    import subprocess
-    import sys
-
     args = [sys.executable, "-m", "calib_app", "demo", "--port", "0", "--session", "bench_browser",
             "--sessions-root", str(root)] + (["--small"] if small else [])
     log = root / "demo.log"
@@ -128,13 +136,6 @@ def _median_ms(fn, n: int = 10) -> float:
 def _overlay_and_blas(scene: Any) -> dict[str, float]:
     """The overlay at display size drawn by calib_app.overlay.draw_overlay vs render.overlay_dots, and one
     (N, 3) @ (3, 3) product with numpy's OpenBLAS on its default threads vs one thread."""
-    import numpy as np
-
-    from calib_app.app import render
-    from calib_app.app.launch import limit_blas_threads
-    from calib_app.app.views import OVERLAY_MAX_WIDTH
-    from calib_app.overlay import draw_overlay
-
     cam, _ = render.display_camera(scene.camera, OVERLAY_MAX_WIDTH)
     img = render.resize_for_display(scene.image, scene.camera, cam)
     out = {"draw_overlay_ms": _median_ms(lambda: draw_overlay(img, scene.points, cam, scene.T_cam_lidar, alpha=0.8)),
@@ -157,11 +158,6 @@ def benchmark_app(small: bool = False, n_nudges: int = 30, browser: bool = True)
     overlay image handed to viser (drawing and JPEG encoding included, network excluded); the browser numbers are
     for ``calib-app demo`` in its own process, seconds from page.goto.
     """
-    from calib_app.app.controller import SessionController
-    from calib_app.app.demo import create_demo_session
-    from calib_app.app.launch import limit_blas_threads
-    from calib_app.app.server import CalibApp
-
     blas_limited = limit_blas_threads(1)  # as start_app does
     root = Path(tempfile.mkdtemp(prefix="calib-app-bench-"))
     try:
@@ -176,7 +172,6 @@ def benchmark_app(small: bool = False, n_nudges: int = 30, browser: bool = True)
                                              "method": ctl.method, "make_demo_s": t_make},
                                  "blas_threads_limited": blas_limited}
             app.wait_idle(30)
-            from types import SimpleNamespace
 
             out["draw"] = _overlay_and_blas(SimpleNamespace(camera=ctl.scene.camera, image=ctl.scene.image,
                                                             points=ctl.scene.points, T_cam_lidar=ctl.T_current))

@@ -22,6 +22,11 @@ from calib_app.errors import InputError
 from calib_app.geometry.camera import PinholeCamera
 from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
 from calib_app.geometry.se3 import invert, matrix_to_axis_angle
+from calib_app.io.calibration import Calibration, make_provenance, write_calibration
+from calib_app.io.clouds import read_cloud
+from calib_app.io.deskew import deskew
+from calib_app.io.images import read_image
+from calib_app.io.intrinsics import check_image_matches, read_intrinsics
 from calib_app.sessions import Session
 
 
@@ -42,10 +47,6 @@ class SceneData:
 
 def load_scene(session: Session) -> SceneData:
     """Read a session's inputs with the io readers (InputError naming the file when one is missing or bad)."""
-    from calib_app.io.clouds import read_cloud
-    from calib_app.io.images import read_image
-    from calib_app.io.intrinsics import check_image_matches, read_intrinsics
-
     inputs = session.state["inputs"]
     for kind in ("cloud", "image"):
         if kind not in inputs:
@@ -60,7 +61,6 @@ def load_scene(session: Session) -> SceneData:
     check_image_matches(camera, image, inputs["image"], inputs.get("intrinsics", "session.json"))
     points, motion = cloud.points, session_deskew(session)
     if motion is not None:  # every view of the cloud (drawing, runs, live score, checks) is the de-skewed one
-        from calib_app.io.deskew import deskew
 
         points = deskew(points, motion["ego_speed_mps"], motion["sweep_hz"], motion["clockwise"])
     return SceneData(points, cloud.intensity, image, camera, session.matrix("T_init"), session.matrix("T_gt"),
@@ -369,8 +369,6 @@ class SessionController:
 
         The file is complete on disk (atomic write, fsync) before this returns; then the save is recorded.
         """
-        from calib_app.io.calibration import Calibration, make_provenance, write_calibration
-
         self.flush()
         T = self.T_accepted if self.T_accepted is not None else self.T_current
         inputs = {k: v for k, v in self.session.state["inputs"].items() if k in ("cloud", "image", "intrinsics")}

@@ -13,8 +13,13 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from calib_app.app import engine
 from calib_app.app.state import apply_nudge
 from calib_app.errors import InputError
+from calib_app.io.atomic import atomic_write_text
+from calib_app.io.calibration import Calibration, calibration_to_dict, make_provenance, write_calibration
+from calib_app.io.clouds import Cloud, write_cloud
+from calib_app.io.images import write_image
 from calib_app.sessions import Session, sessions_root, validate_session_name
 
 # The initial guess: the true extrinsic nudged by this much in the camera frame (well inside the fine schedule's
@@ -38,11 +43,6 @@ def create_demo_session(name: str = "demo", root: str | Path | None = None, *, s
     headless browsers without a GPU. max_points: keep a random subset of at most this many points.
     method: defaults to ``engine.default_method(has_init=True)`` (``edge``: the demo always has an initial guess).
     """
-    from calib_app.app import engine
-    from calib_app.io.atomic import atomic_write_text
-    from calib_app.io.calibration import Calibration, calibration_to_dict, make_provenance, write_calibration
-    from calib_app.io.clouds import Cloud, write_cloud
-    from calib_app.io.images import write_image
     from calib_app.synth.generate import make_demo_frame
     from calib_app.synth.sensors import resolve_camera
 

@@ -14,6 +14,28 @@ from typing import Any, Callable
 import numpy as np
 
 from calib_app.app import render
+from calib_app.calibrate import (
+    METHODS,
+    T_CAM_LIDAR_AXES,
+    CalibrateConfig,
+    apply_restarts,
+    calibrate_frame,
+    default_checkpoint,
+    default_fine_schedule,
+    learned_frame,
+    load_learned_model,
+    make_scorer,
+    search_level,
+)
+from calib_app.edges.image_edges import detect_image_edges
+from calib_app.edges.lidar_edges import detect_depth_edges
+from calib_app.edges.repeatability import repeatability
+from calib_app.edges.scorer import EdgeScorer
+from calib_app.retrieval.frames import Frame
+from calib_app.retrieval.scorers import build_scorer
+from calib_app.retrieval.solver import retrieve
+from calib_app.retrieval.tail_consensus import end_spread, mean_pose
+from calib_app.retrieval.trace import Trace
 
 AXIS_NAMES = {"rx": "rx pitch (deg)", "ry": "ry yaw (deg)", "rz": "rz roll (deg)",
               "tx": "tx (m)", "ty": "ty (m)", "tz": "tz (m)"}
@@ -32,16 +54,12 @@ _model_lock = threading.Lock()
 
 def checkpoint_path() -> Path | None:
     """The shipped checkpoint, when present."""
-    from calib_app.calibrate import default_checkpoint
-
     return default_checkpoint()
 
 
 def available_methods() -> list[str]:
     """Methods the app can run here: ``edge`` (training-free), ``auto`` and, with the shipped checkpoint,
     ``learned`` and ``distance``."""
-    from calib_app.retrieval.scorers import build_scorer
-
     out = []
     try:
         build_scorer("edge")
@@ -80,8 +98,6 @@ def available_schedules() -> list[str]:
 
 def learned_model() -> Any:
     """The shipped checkpoint's LearnedModel (loaded once; reloaded when the file changes)."""
-    from calib_app.calibrate import load_learned_model
-
     path = checkpoint_path()
     if path is None:
         raise ValueError("the learned and distance methods need static/checkpoints/mafree_small_synth.pt, "
@@ -95,16 +111,12 @@ def learned_model() -> Any:
 
 
 def make_frame(scene: Any) -> Any:
-    from calib_app.retrieval.frames import Frame
-
     return Frame(points=scene.points, image=scene.image, camera=scene.camera, intensity=scene.intensity,
                  ring=getattr(scene, "ring", None))
 
 
 def start_pose(scene: Any) -> np.ndarray:
     """Where a run starts without an initial guess: the camera looking along the LiDAR's +x axis (as calibrate)."""
-    from calib_app.calibrate import T_CAM_LIDAR_AXES
-
     return np.array(scene.T_init if scene.T_init is not None else T_CAM_LIDAR_AXES, dtype=np.float64)
 
 
@@ -122,12 +134,7 @@ def run(method: str, schedule: str, scene: Any, T_init: np.ndarray,
     A method that calibrate does not plan (any scorer registered with ``register_scorer``) runs one stage. After an
     edge stage the edge plan is restarted 8 times near the result and the best-rated end kept, as calibrate does.
     """
-    from calib_app.calibrate import METHODS, CalibrateConfig, apply_restarts, calibrate_frame
-
     if method not in METHODS:  # any other registered scorer: one retrieval stage with it
-        from calib_app.retrieval.scorers import build_scorer
-        from calib_app.retrieval.solver import retrieve
-
         return retrieve(build_scorer(method), make_frame(scene), T_init, schedule, progress=progress,
                         T_gt=scene.T_gt, method=method)
     if schedule == "wide" and method not in ("edge", "auto"):
@@ -149,9 +156,6 @@ def run(method: str, schedule: str, scene: Any, T_init: np.ndarray,
 def check_repeatability(scene: Any, T_cam_lidar: np.ndarray) -> Any:
     """The edge plan restarted near T_cam_lidar (4, 4) on a SceneData, as ``calib-app calibrate`` does after its
     edge stage (``--restarts 8``): a ``repeatability.Repeatability``. Blocking (a worker thread)."""
-    from calib_app.edges.repeatability import repeatability
-    from calib_app.edges.scorer import EdgeScorer
-
     scorer = EdgeScorer()
     return repeatability(scorer, scorer.prepare(make_frame(scene)), np.asarray(T_cam_lidar, dtype=np.float64))
 
@@ -174,8 +178,6 @@ class _LiveScorer:
         self._level: Any = None
 
     def __call__(self, method: str, scene: Any, T_cam_lidar: np.ndarray, T_ref: np.ndarray | None = None) -> float:
-        from calib_app.calibrate import default_fine_schedule, learned_frame, make_scorer, search_level
-
         method = "edge" if method == "auto" else method
         T = np.asarray(T_cam_lidar, dtype=np.float64)
         T_ref = T if T_ref is None else np.asarray(T_ref, dtype=np.float64)
@@ -210,8 +212,6 @@ score_pose = _LiveScorer()
 
 # ----------------------------------------------------------------------------------------------------- traces
 def load_trace(path: str | Path) -> Any:
-    from calib_app.retrieval.trace import Trace
-
     return Trace.load(path)
 
 
@@ -252,8 +252,6 @@ def consensus_at(trace: Any, k: int) -> dict[str, Any] | None:
     (the winning path's end first, then the reruns'), ``mean`` (4, 4) their mean (the stage's result before the
     final guard), ``spread_m`` the RMS distance of the ends' camera centres from the mean's, ``restarts`` and
     ``from_level`` (retrieval.tail_consensus)."""
-    from calib_app.retrieval.tail_consensus import end_spread, mean_pose
-
     c = getattr(trace, "consensus", None) or {}
     if not c or int(c.get("after_iteration", trace.n_iterations)) != int(k):
         return None
@@ -324,7 +322,4 @@ def heatmap_images(trace: Any, i: int, pair: str = AXIS_PAIRS[0]) -> dict[str, n
 # -------------------------------------------------------------------------------------------------- edge view
 def edge_maps(scene: Any, display_image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(image edges (h, w) bool of the display-size image, LiDAR depth-edge points (E, 3)) for the edge view."""
-    from calib_app.edges.image_edges import detect_image_edges
-    from calib_app.edges.lidar_edges import detect_depth_edges
-
     return detect_image_edges(display_image), detect_depth_edges(scene.points).points

@@ -2,14 +2,27 @@
 
 from __future__ import annotations
 
+import ctypes
 import datetime as _dt
+import glob
 import os
 import signal
 import threading
 from pathlib import Path
 from typing import Any
 
+import numpy
+
+from calib_app.app import engine
+from calib_app.app.controller import SessionController
+from calib_app.app.server import CalibApp
 from calib_app.errors import InputError
+from calib_app.io.clouds import read_cloud
+from calib_app.io.deskew import check_sweep_hz, parse_speeds
+from calib_app.io.extrinsics import read_extrinsic
+from calib_app.io.images import read_image
+from calib_app.io.intrinsics import check_image_matches, read_intrinsics
+from calib_app.sessions import Session, validate_session_name
 
 _BLAS_SETTERS = ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads", "openblas_set_num_threads64_",
                  "openblas_set_num_threads")
@@ -22,12 +35,6 @@ def limit_blas_threads(n: int = 1) -> bool:
     2-core machine one such product of 113k points took 144 ms instead of 0.5 ms (measured here), which alone broke
     the 100 ms nudge budget. Equivalent to OPENBLAS_NUM_THREADS=1, but works after numpy is imported.
     """
-    import ctypes
-    import glob
-    import os
-
-    import numpy
-
     libs = glob.glob(os.path.join(os.path.dirname(numpy.__file__), os.pardir, "numpy.libs", "*openblas*.so*"))
     for path in libs:
         try:
@@ -40,7 +47,6 @@ def limit_blas_threads(n: int = 1) -> bool:
                 setter(int(n))
                 return True
     return False
-from calib_app.sessions import Session, validate_session_name
 
 
 def create_session_from_files(name: str | None, *, method: str | None = None, schedule: str | None = None,
@@ -57,12 +63,6 @@ def create_session_from_files(name: str | None, *, method: str | None = None, sc
     --ego-speed``; the app needs the one known speed (calibrate's ``auto`` tries several per run). ``inputs``:
     ``cloud``, ``image``, ``intrinsics`` and optionally ``init`` / ``gt`` files, as ``Session.create``.
     """
-    from calib_app.app import engine
-    from calib_app.io.clouds import read_cloud
-    from calib_app.io.extrinsics import read_extrinsic
-    from calib_app.io.images import read_image
-    from calib_app.io.intrinsics import check_image_matches, read_intrinsics
-
     name = name or _dt.datetime.now().strftime("session_%Y%m%d_%H%M%S")
     validate_session_name(name)
     if Session.exists(name, root):
@@ -91,8 +91,6 @@ def create_session_from_files(name: str | None, *, method: str | None = None, sc
 def check_deskew(ego_speed: str | float | None, sweep_hz: float = 10.0, spin: str = "cw") -> dict | None:
     """A session's de-skew settings (``controller.session_deskew``) or None for a static rig; InputError naming
     the option for anything but one finite speed, a positive sweep rate and cw / ccw."""
-    from calib_app.io.deskew import check_sweep_hz, parse_speeds
-
     if ego_speed is None:
         return None
     if isinstance(ego_speed, str) and ego_speed.strip().lower() == "auto":
@@ -111,9 +109,6 @@ def start_app(session: Session, *, host: str = "127.0.0.1", port: int = 8080, ro
               allow_origins: tuple[str, ...] = ()) -> Any:
     """Claim the session (refused if another server has it), load it and start serving; returns the CalibApp.
     InputError when the session folder is not writable (nothing could be saved) or the port is taken."""
-    from calib_app.app.controller import SessionController
-    from calib_app.app.server import CalibApp
-
     limit_blas_threads(1)
     if not os.access(session.path, os.W_OK | os.X_OK):
         raise InputError(session.path, "the session folder is not writable: nothing could be saved")

@@ -12,6 +12,7 @@ import numpy as np
 
 from calib_app.geometry.camera import PinholeCamera
 from calib_app.geometry.se3 import camera_centres, invert, matrix_to_quat
+from calib_app.overlay import point_colors, project_cloud
 
 CLOUD_COLOURINGS = ("intensity", "height", "depth")
 OVERLAY_COLOURINGS = ("depth", "intensity")
@@ -298,8 +299,6 @@ def overlay_dots(image_rgb: np.ndarray, points: np.ndarray, camera: PinholeCamer
     instead of one cv2.circle call per point: ~20k visible points take a few ms instead of ~100 ms, which is what
     keeps a nudge's redraw interactive. (H, W, 3) uint8 in and out.
     """
-    from calib_app.overlay import point_colors, project_cloud
-
     img = np.asarray(image_rgb)
     if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3 or img.shape[:2] != (camera.height, camera.width):
         raise ValueError(f"image must be ({camera.height}, {camera.width}, 3) uint8, got {img.shape} {img.dtype}")

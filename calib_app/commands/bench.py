@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import json
 import sys
 
 from calib_app.errors import InputError
@@ -51,8 +52,6 @@ def _load_model(spec: str, in_channels: int):
 
 def run_app(args: argparse.Namespace) -> int:
     """calib-app bench --app: the app's timings as JSON on stdout (and in --json)."""
-    import json
-
     from calib_app.app.bench import benchmark_app
 
     if args.nudges < 1:

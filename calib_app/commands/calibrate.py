@@ -3,7 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
+import sys
 
+import numpy as np
+
+from calib_app.errors import InputError
 from calib_app.recordings.options import add_recording_arguments
 
 HELP = 'Estimate T_cam_lidar from a scan and an image (or several of one rig) with MaFreeI2P pose retrieval.'
@@ -92,7 +98,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def evidence_config(steps: int):
     """The EvidenceConfig of --guard-steps (None for 0); InputError for a negative count."""
     from calib_app.edges.evidence import EvidenceConfig
-    from calib_app.errors import InputError
 
     if steps < 0:
         raise InputError(None, f"--guard-steps must be >= 0, got {steps}")
@@ -100,12 +105,6 @@ def evidence_config(steps: int):
 
 
 def run(args: argparse.Namespace) -> int:
-    import dataclasses
-    import json
-    import sys
-
-    import numpy as np
-
     from calib_app.calibrate import CalibrationFailed, run_calibrate
     from calib_app.geometry.se3 import invert, rotation_angle
     from calib_app.recordings import to_calibrate
@@ -186,7 +185,6 @@ def run(args: argparse.Namespace) -> int:
 def recording_files(args: argparse.Namespace):
     """With --bag / --kitti-raw / --nuscenes: the recording's picked frames as calibrate's input files
     (recordings.to_calibrate.CalibrateFiles); None for --cloud/--image/--intrinsics."""
-    from calib_app.errors import InputError
     from calib_app.recordings import to_calibrate
     from calib_app.recordings.options import has_recording, read_recording
 

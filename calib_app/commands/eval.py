@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
+
+from calib_app.errors import InputError
 
 HELP = 'Evaluate registration or calibration accuracy on a dataset.'
 DESCRIPTION = '''RR, RTE, RRE (mean +- std over the successes, 5 m / 10 deg), geodesic RRE, medians over all pairs,
@@ -94,7 +98,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from calib_app.errors import InputError
     from calib_app.eval_calib import is_bench_data
 
     if args.synth is not None and args.data is not None:
@@ -108,8 +111,6 @@ def run(args: argparse.Namespace) -> int:
 
 def run_bench(args: argparse.Namespace) -> int:
     """The calibration benchmark on rig folders, KITTI object folders or --synth frames."""
-    import sys
-
     from calib_app.eval_calib import (
         BenchConfig,
         bench_sources,
@@ -147,11 +148,7 @@ def run_bench(args: argparse.Namespace) -> int:
 
 def run_pairs(args: argparse.Namespace) -> int:
     """The paper / calib protocols on a KITTI Odometry-layout dataset."""
-    import sys
-    from pathlib import Path
-
     from calib_app.calibrate import check_output
-    from calib_app.errors import InputError
     from calib_app.evaluate import evaluate, format_report, write_outputs
 
     json_path = None if args.json is None else check_output(args.json, ('.json',), '--json')

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
+from calib_app.errors import InputError
 from calib_app.recordings.options import add_recording_arguments
 
 HELP = 'Pick frames from a recording (ROS bag, KITTI raw drive, nuScenes folder) and write them as a rig folder.'
@@ -28,9 +30,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from calib_app.errors import InputError
     from calib_app.recordings.options import has_recording, read_recording
     from calib_app.recordings.rig_writer import write_rig
 

@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 import sys
 
+from calib_app.errors import InputError
+from calib_app.io.paths import check_output
+
 HELP = 'Draw the projected LiDAR points on the image (visual QA of an extrinsic).'
 DESCRIPTION = '''Projects the cloud with the intrinsics (distortion included) and T_cam_lidar and draws the points
 coloured by depth (near red, far blue) or intensity. The output image is written atomically; on any bad
@@ -31,12 +34,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from calib_app.errors import InputError
     from calib_app.io.clouds import read_cloud
     from calib_app.io.extrinsics import read_extrinsic
     from calib_app.io.images import read_image, write_image
     from calib_app.io.intrinsics import check_image_matches, read_intrinsics
-    from calib_app.io.paths import check_output
     from calib_app.overlay import draw_overlay, project_cloud
 
     out = check_output(args.out, ('.png', '.jpg', '.jpeg'), '--out')

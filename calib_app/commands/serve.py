@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import tempfile
+from pathlib import Path
 
 from calib_app.errors import InputError
 from calib_app.recordings.options import add_recording_arguments
@@ -82,10 +85,6 @@ def run(args: argparse.Namespace) -> int:
 
 def _serve_recording(args: argparse.Namespace) -> int:
     """A new session on frame --frame of the frames picked from the recording (its files copied into the session)."""
-    import dataclasses
-    import tempfile
-    from pathlib import Path
-
     from calib_app.app.launch import create_session_from_files, serve_forever, start_app
     from calib_app.recordings import to_calibrate
     from calib_app.recordings.options import read_recording

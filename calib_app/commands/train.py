@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
+
+from calib_app.errors import InputError
 
 HELP = 'Train the MaFreeI2P network (backbone, then similarity network).'
 DESCRIPTION = ('Stage 1 trains the backbone with circle + focal losses, stage 2 the similarity network F_s on\n'
@@ -26,9 +29,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from calib_app.errors import InputError
     from calib_app.train import load_train_config, train
 
     try:

@@ -15,9 +15,14 @@ from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from calib_app.errors import InputError
+from calib_app.geometry.camera import PinholeCamera
+from calib_app.io.clouds import read_cloud
+from calib_app.io.images import read_image
+from calib_app.io.kitti import read_kitti_calib, write_kitti_odometry_calib
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 
@@ -91,9 +96,6 @@ class KittiOdometryIndex:
     def load(self, i: int) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
         """Pair i -> (points (N, 3) float32 LiDAR frame, intensity (N,) or None, image (H, W, 3) uint8 RGB,
         K (3, 3), T_cam_lidar (4, 4) of that camera)."""
-        from calib_app.io.clouds import read_cloud
-        from calib_app.io.images import read_image
-
         pair = self.pairs[i]
         cloud = read_cloud(pair.cloud_path)
         image = read_image(pair.image_path)
@@ -103,8 +105,6 @@ class KittiOdometryIndex:
 
 @lru_cache(maxsize=64)
 def _read_calib(path: str, camera: int):
-    from calib_app.io.kitti import read_kitti_calib
-
     return read_kitti_calib(path, camera=camera)
 
 
@@ -116,11 +116,6 @@ def write_toy_dataset(root: str | Path, sequences: int = 2, frames: int = 2, see
     1.7 m above the ground), and an image that is those points splatted through the camera 2 (and 3) extrinsic,
     coloured by height and surface, so image and cloud share structure. Not a substitute for ``calib-app synth``.
     """
-    import cv2
-
-    from calib_app.geometry.camera import PinholeCamera
-    from calib_app.io.kitti import write_kitti_odometry_calib
-
     root = Path(root)
     rng = np.random.default_rng(seed)
     fx = 0.55 * width

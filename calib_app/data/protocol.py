@@ -24,6 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 
@@ -127,8 +128,6 @@ def resize_crop(image: np.ndarray, cam: PinholeCamera, scale: float, crop_hw: tu
     """Resize by ``scale`` (cv2, INTER_AREA when shrinking) then crop (h, w) at offset (x0, y0), or centred if None.
 
     Returns the (h, w, 3) image and the PinholeCamera that projects onto it."""
-    import cv2
-
     H, W = image.shape[:2]
     w_new, h_new = int(round(W * scale)), int(round(H * scale))
     img = cv2.resize(image, (w_new, h_new), interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
@@ -196,8 +195,6 @@ class PairDataset(torch.utils.data.Dataset):
     def _load_resized(self, i: int) -> tuple:
         """The deterministic part of pair i: (resized image, its camera, voxelised LiDAR points, intensity,
         T_cam_lidar)."""
-        import cv2
-
         cfg = self.cfg
         pair = self.index.pairs[i]
         pts_lidar, inten, image, K, T_cam_lidar = self.index.load(i)

@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 
 from calib_app.config import Config
+from calib_app.edges.multi_frame import frame_parts
 from calib_app.edges.scorer import EdgePrepared, EdgeScorer, edge_alignment, fine_schedule
 from calib_app.geometry.se3 import apply, euler_to_matrix, make_T
 from calib_app.retrieval.schedule import Schedule
@@ -141,8 +142,6 @@ def refine_point_to_line(scorer: EdgeScorer, prepared: EdgePrepared, T_start: np
     ``prepared`` may also be a multi_frame.MultiFramePrepared (with its MultiFrameEdgeScorer): the residuals of all
     frames are stacked, each frame's weights scaled so that every frame has the same total weight, and the guard
     compares the mean of the per-frame scores."""
-    from calib_app.edges.multi_frame import frame_parts
-
     T_start = np.asarray(T_start, dtype=np.float64)
     if T_start.shape != (4, 4):
         raise ValueError(f"T_start must be (4, 4), got {T_start.shape}")

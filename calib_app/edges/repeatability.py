@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from calib_app.config import Config
+from calib_app.edges.pick import PICK_SIGMA_PX
 from calib_app.edges.refine import RefineConfig, retrieve_and_refine
 from calib_app.geometry.se3 import invert, matrix_to_axis_angle
 from calib_app.retrieval.sampling import offsets_to_T
@@ -128,8 +129,6 @@ def best_of_restarts(scorer, prepared, T_cam_lidar: np.ndarray, rep: Repeatabili
     ``self_scores`` (each pose anchored at itself, sigma deskew.PICK_SIGMA_PX) that ``accept(T)`` allows (e.g. the
     run's guard against its start; None = all). Returns (index, the self-scores). Index 0 when nothing beats the
     result or the ends are not accepted."""
-    from calib_app.edges.pick import PICK_SIGMA_PX
-
     cands = np.concatenate([np.asarray(T_cam_lidar, dtype=np.float64)[None], rep.ends])
     scores = [float(v) for v in scorer.self_scores(prepared, cands, PICK_SIGMA_PX)]
     for i in np.argsort(scores, kind="stable")[::-1]:

@@ -22,6 +22,7 @@ about 125 times the candidates of the edge plan (15-50 s a run, by CPU).
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -117,8 +118,6 @@ def rotation_schedule(rot_range_deg: float) -> Schedule:
 def wide_search(scorer: EdgeScorer, prepared: EdgePrepared, T_init: np.ndarray, config: WideConfig = WideConfig(),
                 progress: Callable[[int, int], None] | None = None) -> WideResult:
     """Search around T_init (4, 4) as the module docstring says; progress(done, total) per start and hypothesis."""
-    import time
-
     t0 = time.perf_counter()
     T_init = np.asarray(T_init, dtype=np.float64)
     c = config

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from calib_app.errors import InputError
+
 AUTO_SPEEDS_MPS = (0.0, 3.0, 6.0, 9.0, 12.0)  # forward speeds tried by --ego-speed auto (0..43 km/h)
 
 
@@ -63,8 +65,6 @@ def parse_speeds(value: str | float | None) -> tuple[float, ...]:
 
 def check_sweep_hz(sweep_hz: float) -> float:
     """``--sweep-hz`` as a float; InputError unless it is finite and > 0."""
-    from calib_app.errors import InputError
-
     if not (np.isfinite(sweep_hz) and sweep_hz > 0):
         raise InputError(None, f"--sweep-hz must be > 0, got {sweep_hz}")
     return float(sweep_hz)

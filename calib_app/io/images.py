@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from calib_app.errors import InputError
@@ -20,8 +21,6 @@ def read_image(path: str | Path) -> np.ndarray:
     16-bit images (machine-vision cameras often store 10-12 bit data in them) are stretched so that their brightest
     value becomes 255, with a logged note: cv2's plain 8-bit conversion would keep only the top 8 bits (a 12-bit
     image would come out nearly black)."""
-    import cv2
-
     path = Path(path)
     require_file(path)
     data = np.fromfile(path, dtype=np.uint8)
@@ -39,8 +38,6 @@ def read_image(path: str | Path) -> np.ndarray:
 
 def write_image(path: str | Path, rgb: np.ndarray) -> Path:
     """Write (H, W, 3) uint8 RGB (or (H, W) grey) atomically; the format follows the extension (.png, .jpg)."""
-    import cv2
-
     path = Path(path)
     rgb = np.asarray(rgb)
     if rgb.dtype != np.uint8 or not (rgb.ndim == 2 or (rgb.ndim == 3 and rgb.shape[2] == 3)):

@@ -18,6 +18,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import yaml
 
@@ -175,8 +176,6 @@ def _from_camera_info(path: Path, data: dict[str, Any], image_size: tuple[int, i
 
 
 def _read_opencv(path: Path, image_size: tuple[int, int] | None) -> PinholeCamera:
-    import cv2
-
     try:
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
     except (cv2.error, SystemError) as e:  # cv2 5 raises SystemError on some parse errors

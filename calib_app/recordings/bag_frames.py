@@ -24,8 +24,14 @@ from calib_app.errors import InputError
 from calib_app.geometry.camera import PinholeCamera
 from calib_app.recordings import bag as bagio
 from calib_app.recordings.frames import RecordedFrame, Recording
-from calib_app.recordings.messages import (decode_camera_info, decode_cloud, decode_compressed, decode_image,
-                                           frame_id, stamp_s)
+from calib_app.recordings.messages import (
+    decode_camera_info,
+    decode_cloud,
+    decode_compressed,
+    decode_image,
+    frame_id,
+    stamp_s,
+)
 from calib_app.recordings.pairing import Pair, PickConfig, image_quality, pick
 from calib_app.recordings.tf import TfBuffer
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 import logging
 from typing import Any
 
+import cv2
 import numpy as np
 
 from calib_app.errors import InputError
@@ -155,8 +156,6 @@ def _pixels(where: str, msg: Any, channels: int, itemsize: int) -> np.ndarray:
 
 def decode_image(where: str, msg: Any) -> np.ndarray:
     """A sensor_msgs/Image -> (H, W, 3) uint8 RGB; InputError for an encoding it does not know (listing those)."""
-    import cv2
-
     enc = str(msg.encoding).strip().lower()
     if enc in ("rgb8", "8uc3"):
         return _pixels(where, msg, 3, 1)
@@ -178,8 +177,6 @@ def decode_image(where: str, msg: Any) -> np.ndarray:
 
 def decode_compressed(where: str, msg: Any) -> tuple[np.ndarray, bytes, str]:
     """A sensor_msgs/CompressedImage -> ((H, W, 3) uint8 RGB, the bytes unchanged, ".jpg" or ".png")."""
-    import cv2
-
     data = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
     fmt = str(msg.format).lower()
     if "compresseddepth" in fmt:

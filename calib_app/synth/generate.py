@@ -16,13 +16,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
 
+import cv2
 import numpy as np
 
+import calib_app.synth.kitti_layout as kitti_layout
 from calib_app.errors import InputError
 from calib_app.geometry.camera import PinholeCamera
 from calib_app.geometry.se3 import invert
 from calib_app.io.atomic import atomic_write_text
-import calib_app.synth.kitti_layout as kitti_layout
 from calib_app.synth.camera_render import render_image
 from calib_app.synth.lidar import LidarScan, simulate_scan
 from calib_app.synth.scene import LAYOUTS, Scene, build_scene
@@ -194,8 +195,6 @@ def _frame_task(task: tuple) -> tuple[int, int, int, float]:
 
 
 def _init_worker() -> None:
-    import cv2
-
     cv2.setNumThreads(1)  # one worker = one core
 
 
