@@ -59,11 +59,14 @@ def test_eval_calib_protocol_prints_metrics_and_writes_json_and_csv(toy, tmp_pat
     assert res["settings"]["pairs"] == 3 and res["settings"]["stages"] == [
         {"scorer": "edge", "role": "fine", "schedule": default_fine_schedule("edge").name}]
     start, result = res["summaries"]["start"], res["summaries"]["result"]
-    assert start["n"] == result["n"] == 3 and 0.0 <= result["rr"] <= 1.0
+    assert start["n"] == result["n"] == 3
+    # starts within 2 deg / 0.1 m of the truth; a fine stage stays well inside the 5 m / 10 deg success test
+    assert start["rr"] == 1.0 and result["rr"] == 1.0
     assert [r["iteration"] for r in result["per_iteration"]] == [1, 2]
     assert 0 < start["rre_geodesic_deg_median"] <= np.degrees(np.sqrt(3) * np.radians(2)) + 1e-9
     rows = _csv(out.with_suffix(".csv"))
     assert len(rows) == 3 and [r["variant"] for r in rows] == ["result"] * 3
+    assert all(r["success"] == str(float(r["rte_m"]) < 5 and float(r["rre_deg"]) < 10) for r in rows)
     assert [r["camera"] for r in rows] == ["2", "3", "2"] and all(r["iterations"] == "2" for r in rows)
     assert all(r["heading"] == "" for r in rows)  # only auto after a global stage tries the camera turned round
     # the CSV's errors are the ones the summary was computed from
