@@ -10,9 +10,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from unprivileged import as_root, locked, run_cli, shared_dir, world_readable
 
 from calib_app.cli import main
-from unprivileged import as_root, locked, run_cli, shared_dir, world_readable
 
 CAMERA_INFO = """image_width: 64
 image_height: 48

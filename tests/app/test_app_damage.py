@@ -6,12 +6,11 @@ from __future__ import annotations
 import json
 
 import numpy as np
+from raw_ws import RawClient, notification
 
 from calib_app.app.controller import SessionController
 from calib_app.app.server import CalibApp
 from calib_app.sessions import LAST_GOOD_FILE, Session
-
-from raw_ws import RawClient, notification
 
 
 def _two_runs(new_session):

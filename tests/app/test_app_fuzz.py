@@ -18,12 +18,11 @@ from pathlib import Path
 import msgspec
 import pytest
 import websockets.exceptions
+from raw_ws import RawClient
 
 import calib_app
 from calib_app.session_state import check_state
 from calib_app.sessions import Session
-
-from raw_ws import RawClient
 
 HERE = Path(__file__).parent
 REPO = Path(calib_app.__file__).resolve().parent.parent

@@ -11,12 +11,11 @@ import urllib.request
 import numpy as np
 import pytest
 import websockets.exceptions
+from raw_ws import RawClient, connect, notification
 
 from calib_app.app.controller import SessionController
 from calib_app.app.controls import handle_id
 from calib_app.errors import InputError
-
-from raw_ws import RawClient, connect, notification
 
 
 def _app(session, **kw):

@@ -5,11 +5,21 @@ import dataclasses
 import numpy as np
 import pytest
 
-from calib_app.edges.evidence import (EvidenceConfig, axis_uncertainty, check_move, decide, fold_view, guarded_walk,
-                                      held_out_test, rotation_part, t_statistic, unit_scores)
-from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
+from calib_app.edges.evidence import (
+    EvidenceConfig,
+    axis_uncertainty,
+    check_move,
+    decide,
+    fold_view,
+    guarded_walk,
+    held_out_test,
+    rotation_part,
+    t_statistic,
+    unit_scores,
+)
 from calib_app.edges.multi_frame import MultiFrameEdgeScorer
 from calib_app.edges.refine import retrieve_and_refine
+from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
 from calib_app.retrieval.frames import MultiFrame
 from calib_app.retrieval.sampling import offsets_to_T
 

@@ -9,7 +9,6 @@ import os
 from pathlib import Path
 
 import pytest
-
 from bag_builder import KITTI_FRAMES, KITTI_RIG, NUSCENES_FRAMES, NUSCENES_RIG, load_sample
 from kitti_data import SHARED_DATA
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
 from bag_builder import spec, write_bag
+
 from calib_app.cli import main
 
 

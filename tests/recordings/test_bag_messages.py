@@ -10,8 +10,7 @@ import pytest
 from rosbags.typesys import Stores, get_typestore
 
 from calib_app.errors import InputError
-from calib_app.recordings.messages import (decode_camera_info, decode_cloud, decode_compressed, decode_image,
-                                           point_times)
+from calib_app.recordings.messages import decode_camera_info, decode_cloud, decode_compressed, decode_image, point_times
 
 TS = get_typestore(Stores.ROS2_HUMBLE)
 T = TS.types

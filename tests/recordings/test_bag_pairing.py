@@ -6,8 +6,15 @@ import numpy as np
 import pytest
 
 from calib_app.errors import InputError
-from calib_app.recordings.pairing import (PickConfig, candidate_slots, choose, image_quality, pair_images, pick,
-                                          pick_table)
+from calib_app.recordings.pairing import (
+    PickConfig,
+    candidate_slots,
+    choose,
+    image_quality,
+    pair_images,
+    pick,
+    pick_table,
+)
 
 
 def test_each_image_gets_the_nearest_scan_within_the_tolerance():

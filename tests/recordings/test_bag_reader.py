@@ -6,8 +6,8 @@ import copy
 
 import numpy as np
 import pytest
-
 from bag_builder import ring_and_time, spec, write_bag
+
 from calib_app.errors import InputError
 from calib_app.geometry.camera import PinholeCamera
 from calib_app.io.images import read_image

@@ -7,18 +7,18 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
+from bag_builder import spec, write_bag
 
 from calib_app.app import launch
-from bag_builder import spec, write_bag
 from calib_app.cli import main
+from calib_app.geometry.se3 import apply, euler_to_matrix, invert, make_T, rotation_angle
+from calib_app.io.calibration import read_calibration
 from calib_app.io.clouds import read_cloud
 from calib_app.recordings.bag_frames import BagOptions, read_bag
+from calib_app.recordings.exports import ros2_launch, urdf_joint
 from calib_app.recordings.pairing import PickConfig
 from calib_app.recordings.to_calibrate import prepare
 from calib_app.sessions import Session
-from calib_app.geometry.se3 import apply, euler_to_matrix, invert, make_T, rotation_angle
-from calib_app.io.calibration import read_calibration
-from calib_app.recordings.exports import ros2_launch, urdf_joint
 
 
 def _err(T, ref):

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import yaml
+from bag_builder import KITTI_FRAMES, NUSCENES_FRAMES
+from dataset_builder import make_kitti_raw, make_nuscenes
 
 from calib_app.cli import main
 from calib_app.errors import InputError
@@ -12,8 +14,6 @@ from calib_app.io.clouds import read_cloud
 from calib_app.recordings.kitti_raw import read_kitti_raw_drive
 from calib_app.recordings.nuscenes import read_nuscenes
 from calib_app.recordings.pairing import PickConfig
-from bag_builder import KITTI_FRAMES, NUSCENES_FRAMES
-from dataset_builder import make_kitti_raw, make_nuscenes
 
 
 def test_kitti_raw_drive(tmp_path, kitti_rig):

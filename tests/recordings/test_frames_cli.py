@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 import yaml
-
 from bag_builder import spec, write_bag
+
 from calib_app.cli import main
 from calib_app.io.clouds import read_cloud
 from calib_app.io.extrinsics import read_extrinsic
