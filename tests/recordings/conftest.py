@@ -5,24 +5,17 @@ Locally a missing ../shared/data/real skips these tests; with CI=true it fails t
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest
 from bag_builder import KITTI_FRAMES, KITTI_RIG, NUSCENES_FRAMES, NUSCENES_RIG, load_sample
-from kitti_data import SHARED_DATA
+from kitti_data import SHARED_DATA, require_shared
 
 REAL = SHARED_DATA / "real"
 
 
 def _rig(name: str) -> Path:
-    path = REAL / name
-    if not (path / "rig.yaml").is_file():
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"the shared real rig frames are missing: {path}/rig.yaml not found (CI=true: they must be "
-                        f"checked out beside the repository as ../shared/data/real)")
-        pytest.skip(f"shared real rig frames not available at {path}")
-    return path
+    return require_shared(REAL / name / "rig.yaml", f"the shared real rig {name}").parent
 
 
 @pytest.fixture(scope="session")
