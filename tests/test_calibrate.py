@@ -651,7 +651,7 @@ def test_eval_on_a_kitti_object_frame_runs_calibrate_with_its_restarts(kitti_fra
     (a,), (b,) = (json.loads((tmp_path / d / "calib_bench.json").read_text())["runs"] for d in ("plan", "default"))
     assert a["start_trans_cm"] == b["start_trans_cm"] > 0  # the same seeded start
     assert a["restarts"] == 0 and b["restarts"] == 8  # calibrate's default restarts ran
-    assert b["rot_deg"] < b["start_rot_deg"]
+    assert not a["worse"] and not b["worse"] and b["guard"] in ("result", "rotation", "start")  # calibrate's guard
     capsys.readouterr()
     broken = tmp_path / "broken" / "000000"
     (broken / "calib").mkdir(parents=True)

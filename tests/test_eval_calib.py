@@ -39,7 +39,7 @@ from calib_app.io.clouds import Cloud, write_cloud
 from calib_app.io.images import write_image
 from calib_app.retrieval.sampling import offsets_to_T
 
-FAST = dict(restarts=0, seeds=2, levels=((2.0, 0.10),))
+FAST = dict(restarts=0, seeds=2, levels=((2.0, 0.10),), guard_steps=0)  # the plan alone: what the tables count
 
 
 def toy_source(name: str = "toy") -> BenchSource:
@@ -112,12 +112,21 @@ def test_a_run_that_ends_worse_is_counted(monkeypatch):
     def away(frames, T_init, config, settings):
         res = type("R", (), {})()
         res.T_cam_lidar = T_from_xyz_rpy(np.array([0.0, 0.0, 0.2]), np.zeros(3)) @ T_init
-        res.reverted, res.method, res.repeatability = False, "fake", None
+        res.reverted, res.method, res.repeatability, res.evidence = False, "fake", None, None
         return res
 
     monkeypatch.setattr(ec, "calibrate_views", away)
     report = run_bench([toy_source()], BenchConfig(**FAST), progress=False)
     assert all(r["worse"] for r in report.runs) and report.summaries[0]["worse"] == 2
+
+
+def test_the_benchmark_applies_calibrates_held_out_guard_by_default():
+    """As calibrate --init: the plan, then the guard; its decision is in each row and never makes a run worse."""
+    report = run_bench([toy_source()], BenchConfig(**{**FAST, "guard_steps": 1}), progress=False)
+    for r in report.runs:
+        assert r["guard"] in ("result", "rotation", "start") and r["reverted"] == (r["guard"] == "start")
+        assert not r["worse"]
+    assert BenchConfig().guard_steps == 1
 
 
 def test_restarts_record_each_runs_spread_and_a_table_of_it():
