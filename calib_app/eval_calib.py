@@ -57,7 +57,7 @@ from calib_app.io.clouds import read_cloud
 from calib_app.io.deskew import check_sweep_hz, parse_frame_speeds
 from calib_app.io.images import read_image
 from calib_app.io.kitti import read_kitti_calib
-from calib_app.io.rig import find_rigs, load_view, read_rig
+from calib_app.io.rig import find_rigs, load_view, read_rig, same_rig_state
 from calib_app.io.rings import rings_for
 from calib_app.retrieval.frames import Frame, MultiFrame
 from calib_app.retrieval.sampling import offsets_to_T
@@ -284,8 +284,7 @@ def windows(source: BenchSource, n_frames: int, limit: int | None) -> list[tuple
 
 
 def _same_rig_state(a: BenchItem, b: BenchItem) -> bool:
-    return (np.allclose(a.T_true, b.T_true, atol=1e-9) and a.camera.size == b.camera.size
-            and np.allclose(a.camera.K, b.camera.K) and np.allclose(a.camera.dist, b.camera.dist))
+    return same_rig_state(a.T_true, a.camera, b.T_true, b.camera)
 
 
 def start_offsets(seed: int, key: str, rot_deg: float, trans_m: float) -> np.ndarray:

@@ -112,6 +112,17 @@ class LoadedView:
         return apply(self.view.motion_T_lidar, self.cloud.points.astype(np.float64)).astype(np.float32)
 
 
+def same_rig_state(T_a: np.ndarray | None, camera_a: PinholeCamera, T_b: np.ndarray | None,
+                   camera_b: PinholeCamera) -> bool:
+    """True when two images share one calibration: the same static extrinsic ((4, 4), or both unknown: None) and the
+    same camera (size, K, distortion), so that frames of both can be calibrated together."""
+    if (T_a is None) != (T_b is None) or (T_a is not None and not np.allclose(T_a, T_b, atol=1e-9)):
+        return False
+    return (camera_a.size == camera_b.size and np.allclose(camera_a.K, camera_b.K)
+            and np.asarray(camera_a.dist).shape == np.asarray(camera_b.dist).shape
+            and np.allclose(camera_a.dist, camera_b.dist))
+
+
 # ------------------------------------------------------------------------------------------------------- finding
 def is_rig_folder(path: str | Path) -> bool:
     """True when ``path`` holds a rig.yaml, or frame folders with a cloud and camera folders with an image."""

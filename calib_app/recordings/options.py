@@ -18,8 +18,14 @@ if TYPE_CHECKING:
 
 
 def add_recording_arguments(p: argparse.ArgumentParser, frames_default: int, intrinsics: bool = True,
-                            title: str = "recordings (instead of --cloud/--image)") -> None:
+                            title: str = "recordings (instead of --cloud/--image)", rig: bool = False) -> None:
+    """The recording options; ``rig``: also ``--rig DIR`` (a rig folder), and ``--camera`` takes several names."""
     g = p.add_argument_group(title)
+    if rig:
+        g.add_argument("--rig", metavar="DIR", help="a rig folder (docs/inputs.md: FRAME/cloud.*, "
+                                                    "FRAME/CAMERA/image.*, camera_info.yaml, T_cam_lidar.txt, "
+                                                    "meta.yaml): every camera, or those of --camera, calibrated on "
+                                                    "--frames of its frames, each moved to its image's time")
     g.add_argument("--bag", metavar="REC", help="a ROS 1 .bag, or a ROS 2 bag (folder with metadata.yaml, .mcap or "
                                                 ".db3): topics found automatically when there is one of each kind")
     g.add_argument("--kitti-raw", metavar="DIR", help="a KITTI raw drive folder (image_02/data, "
@@ -27,7 +33,12 @@ def add_recording_arguments(p: argparse.ArgumentParser, frames_default: int, int
     g.add_argument("--nuscenes", metavar="DIR", help="a nuScenes-style folder (samples/ and v1.0-*/ JSON tables); "
                                                      "with --scene")
     g.add_argument("--scene", help="the nuScenes scene name (e.g. scene-0061)")
-    g.add_argument("--camera", help="nuScenes camera channel (default CAM_FRONT); KITTI raw camera 0..3 (default 2)")
+    camera_help = "nuScenes camera channel (default CAM_FRONT); KITTI raw camera 0..3 (default 2)"
+    if rig:
+        g.add_argument("--camera", nargs="+", metavar="NAME",
+                       help=f"with --rig: the cameras to calibrate (default all); {camera_help}")
+    else:
+        g.add_argument("--camera", help=camera_help)
     g.add_argument("--lidar-topic", metavar="T", help="the PointCloud2 topic (needed when the bag has several)")
     g.add_argument("--image-topic", metavar="T", help="the Image or CompressedImage topic")
     g.add_argument("--camera-info-topic", metavar="T", help="the CameraInfo topic")
@@ -61,6 +72,12 @@ def read_recording(args: argparse.Namespace) -> "Recording":
     if len(sources) != 1:
         raise InputError(None, "give one of --bag, --kitti-raw, --nuscenes")
     cfg = pick_config(args)
+    channel = args.camera
+    if isinstance(channel, list):  # --camera NAME ... (calibrate): one for a recording
+        if len(channel) != 1:
+            raise InputError(None, f"--camera: a recording has one camera; give one name, got {len(channel)} "
+                                   "(several cameras: a rig folder, --rig)")
+        channel = channel[0]
     if args.bag:
         from calib_app.io.intrinsics import read_intrinsics
         from calib_app.recordings.bag_frames import BagOptions, read_bag
@@ -70,7 +87,7 @@ def read_recording(args: argparse.Namespace) -> "Recording":
     elif args.kitti_raw:
         from calib_app.recordings.kitti_raw import read_kitti_raw_drive
 
-        cam = 2 if args.camera is None else args.camera
+        cam = 2 if channel is None else channel
         if str(cam) not in ("0", "1", "2", "3"):
             raise InputError(None, f"--camera for a KITTI raw drive is 0..3, got {cam!r}")
         rec = read_kitti_raw_drive(args.kitti_raw, cfg, int(cam))
@@ -79,7 +96,7 @@ def read_recording(args: argparse.Namespace) -> "Recording":
 
         if not args.scene:
             raise InputError(args.nuscenes, "--nuscenes needs --scene NAME")
-        rec = read_nuscenes(args.nuscenes, args.scene, args.camera or "CAM_FRONT", cfg)
+        rec = read_nuscenes(args.nuscenes, args.scene, channel or "CAM_FRONT", cfg)
     print(rec.table, file=sys.stderr)
     for note in rec.notes:
         print(f"note: {note}", file=sys.stderr)

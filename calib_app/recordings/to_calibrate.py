@@ -15,6 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from calib_app.errors import InputError
 from calib_app.io.atomic import atomic_write_text
 from calib_app.io.calibration import read_calibration, write_calibration
@@ -58,9 +60,10 @@ def prepare(rec: Recording, out: str | Path, init_from_tf: bool = False, init: s
             method: str = "auto") -> CalibrateFiles:
     """Write the recording's frames as calibrate's input files in a temporary folder beside ``out``."""
     if init_from_tf and rec.T_init is None:
-        src = "/tf_static" if rec.kind in ("ros1", "ros2") else "the dataset's calibration"
-        raise InputError(rec.source, f"--init-from-tf: {src} has no transform between {rec.lidar_frame!r} and "
-                                     f"{rec.camera_frame!r}")
+        raise InputError(rec.source, f"--init-from-tf: {init_source(rec)} has no transform between "
+                                     f"{rec.lidar_frame!r} and {rec.camera_frame!r}"
+                         + (f" (camera {rec.camera_name}: no T_cam_lidar.txt or meta.yaml static_T_cam_lidar)"
+                            if rec.kind == "rig" else ""))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     folder = Path(tempfile.mkdtemp(prefix=f".{out.stem}.frames.", dir=out.parent))
@@ -91,13 +94,22 @@ def prepare(rec: Recording, out: str | Path, init_from_tf: bool = False, init: s
     return files
 
 
+def init_source(rec: Recording) -> str:
+    """Where --init-from-tf takes the start from: "/tf_static", "the dataset's calibration" or "the rig folder"."""
+    return {"ros1": "/tf_static", "ros2": "/tf_static", "rig": "the rig folder"}.get(rec.kind,
+                                                                                      "the dataset's calibration")
+
+
 def recording_inputs(rec: Recording, files: CalibrateFiles, init_from_tf: bool) -> dict[str, Any]:
-    """The provenance inputs of a calibration from a recording."""
+    """The provenance inputs of a calibration from a recording (a rig folder's also name the camera)."""
+    label = {"/tf_static": "/tf_static", "the rig folder": "rig folder static_T_cam_lidar"}.get(
+        init_source(rec), "dataset calibration")
     return {"recording": rec.source, "recording_kind": rec.kind, **{f"{k}_topic": v for k, v in rec.topics.items()},
-            "frames": [{"name": f.name, "scan_s": f.scan_s, "image_s": f.image_s} for f in rec.frames
-                       if str(Path(files.folder) / f"{f.name}.pcd") in files.clouds],
-            "init": "/tf_static" if init_from_tf and rec.kind in ("ros1", "ros2")
-            else "dataset calibration" if init_from_tf else files.init}
+            **({"camera": rec.camera_name} if rec.kind == "rig" else {}),
+            "frames": [{"name": f.name, "scan_s": f.scan_s, "image_s": f.image_s,
+                        "moved_to_image_time": not np.allclose(f.motion_T_lidar, np.eye(4), atol=1e-12)}
+                       for f in rec.frames if str(Path(files.folder) / f"{f.name}.pcd") in files.clouds],
+            "init": label if init_from_tf else files.init}
 
 
 def finish(files: CalibrateFiles, out: str | Path, paths: dict[str, Any], init_from_tf: bool) -> dict[str, Any]:
