@@ -6,12 +6,12 @@ import json
 
 import numpy as np
 import pytest
+from rig_builder import small_rig, source_rig
 
 from calib_app.cli import main
 from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
 from calib_app.geometry.se3 import euler_to_matrix, make_T
 from calib_app.io.calibration import read_calibration
-from rig_builder import small_rig, source_rig
 
 NUSCENES = "nuscenes_scene-0523"
 CAMERAS = ("CAM_FRONT", "CAM_BACK")

@@ -131,7 +131,8 @@ def recording_files(args: argparse.Namespace):
 
     if not has_recording(args):
         if args.init_from_tf:
-            raise InputError(None, "--init-from-tf needs a recording or rig folder (--bag, --kitti-raw, --nuscenes or --rig)")
+            raise InputError(None, "--init-from-tf needs a recording or a rig folder (--bag, --kitti-raw, --nuscenes "
+                                   "or --rig)")
         missing = [f"--{k}" for k in ("cloud", "image", "intrinsics") if not getattr(args, k)]
         if missing:
             raise InputError(None, f"give --cloud, --image and --intrinsics, a recording (--bag, --kitti-raw, "

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from rig_builder import small_rig, source_rig
 
 from calib_app.errors import InputError
 from calib_app.geometry.se3 import apply, euler_to_matrix, make_T
@@ -11,7 +12,6 @@ from calib_app.io.clouds import read_cloud
 from calib_app.io.rig import read_rig
 from calib_app.recordings.rig_folder import frame_ids, pick_views, read_rig_camera, select_cameras
 from calib_app.recordings.to_calibrate import prepare
-from rig_builder import small_rig, source_rig
 
 NUSCENES = "nuscenes_scene-0523"
 OFFSET = make_T(euler_to_matrix(np.radians([0.3, -0.2, 0.4])), np.array([0.02, -0.01, 0.03]))
