@@ -95,6 +95,10 @@ def test_one_camera_writes_the_yaml_named_and_a_failed_camera_does_not_stop_the_
     (["--frames", "0"], "--frames must be >= 1, got 0"),
     (["--cloud", "a.bin", "--image", "a.png"], "drop --cloud/--image/--intrinsics"),
     (["--bag", "x.bag"], "give either --rig or a recording"),
+    (["--camera", "CAM_FRONT", "--init", "missing.yaml"], "missing.yaml"),
+    (["--method", "learned"], "several frames are scored by the edge scorer only"),
+    (["--restarts", "1"], "--restarts"),
+    (["--trace", "t.json"], "--trace must end in .npz"),
 ])
 def test_bad_inputs_exit_2_with_one_line_and_write_nothing(rig, tmp_path, capsys, extra, expected):
     out = tmp_path / "out"

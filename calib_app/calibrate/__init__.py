@@ -70,7 +70,7 @@ from calib_app.calibrate.inputs import (
                                         resolve_checkpoint,
                                         undistorted_image,
 )
-from calib_app.calibrate.job import CalibrateJob, check_output, run_calibrate
+from calib_app.calibrate.job import CalibrateJob, check_job, check_output, run_calibrate
 from calib_app.calibrate.once import calibrate_once
 from calib_app.calibrate.pipeline import calibrate_frame, calibrate_moving
 from calib_app.calibrate.plan import Stage, default_fine_schedule, plan_stages, search_level
@@ -85,7 +85,7 @@ __all__ = [
     "CalibrationFailed", "CalibrationInputs", "CalibrationResult", "LearnedModel", "PointsInStartFrame", "Stage",
     "StageRun", "TailSettings", "apply_evidence", "apply_restarts", "calibrate_frame", "calibrate_moving",
     "calibrate_once",
-    "check_hypotheses", "check_output", "check_search", "check_tail_restarts", "default_checkpoint",
+    "check_hypotheses", "check_job", "check_output", "check_search", "check_tail_restarts", "default_checkpoint",
     "default_fine_schedule", "default_search",
     "keep_best_restart", "keep_better_heading", "keep_better_start", "learned_frame", "load_inputs",
     "load_learned_model", "make_scorer", "plan_stages", "resolve_checkpoint", "run_calibrate", "search_level",

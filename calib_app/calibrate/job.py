@@ -33,6 +33,7 @@ from calib_app.errors import InputError
 from calib_app.io.atomic import atomic_write_text
 from calib_app.io.calibration import Calibration, make_provenance, write_calibration
 from calib_app.io.deskew import check_sweep_hz, parse_frame_speeds
+from calib_app.io.extrinsics import read_extrinsic
 from calib_app.io.paths import check_output
 from calib_app.retrieval.frames import MultiFrame
 from calib_app.retrieval.schedule import load_schedule
@@ -70,8 +71,9 @@ def _save_trace(result: CalibrationResult, path: Path) -> Path:
     return summary_path
 
 
-def _check_job(out: str | Path, n_frames: int, job: CalibrateJob):
-    """(out, trace path, speeds, RepeatabilityConfig, config with its schedule loaded): every option checked."""
+def _check_job(out: str | Path, n_frames: int, job: CalibrateJob, has_init: bool | None = None):
+    """(out, trace path, speeds, RepeatabilityConfig, config with its schedule loaded): every option checked
+    (``has_init``: a start will be given; default: ``job.init`` is set)."""
     cfg = job.config
     out = check_output(out, (".yaml", ".yml"), "--out")
     trace_path = None if job.trace is None else check_output(job.trace, (".npz",), "--trace")
@@ -85,7 +87,7 @@ def _check_job(out: str | Path, n_frames: int, job: CalibrateJob):
     except ValueError as e:
         raise InputError(None, f"--ego-speed: {e}") from None
     check_sweep_hz(job.sweep_hz)
-    search = check_search(cfg.search, job.init is not None, cfg.method)
+    search = check_search(cfg.search, job.init is not None if has_init is None else has_init, cfg.method)
     check_hypotheses(cfg.hypotheses)
     check_tail_restarts(cfg.tail.restarts, cfg.tail.from_level, cfg.tail.views)
     try:
@@ -94,6 +96,18 @@ def _check_job(out: str | Path, n_frames: int, job: CalibrateJob):
         raise InputError(None, f"--restarts: {e}") from None
     sched = None if cfg.schedule is None else load_schedule(cfg.schedule)
     return out, trace_path, speeds, repeat_cfg, dataclasses.replace(cfg, schedule=sched, search=search)
+
+
+def check_job(out: str | Path, n_frames: int, job: CalibrateJob, has_init: bool) -> None:
+    """The checks ``run_calibrate`` makes of its options, without reading any frame: InputError for a bad option, an
+    unreadable ``job.init`` or a method that cannot score ``n_frames`` frames (``has_init``: a start will be given),
+    so that a caller with several jobs (``calibrate --rig``) refuses them all before any work."""
+    cfg = _check_job(out, n_frames, job, has_init)[-1]
+    if job.init is not None:
+        read_extrinsic(job.init)
+    if n_frames > 1:
+        check_several_frames(plan_stages(cfg.method, has_init, True, cfg.schedule), cfg.method)
+    resolve_checkpoint(cfg.method, job.checkpoint, has_init)
 
 
 def load_frames(clouds: list, images: list, intrinsics: str | Path, init: str | Path | None):

@@ -15,8 +15,8 @@ import json
 import sys
 from pathlib import Path
 
-from calib_app.calibrate import CalibrationFailed
-from calib_app.commands.calibrate_run import calibrate_inputs, print_notes, print_summary
+from calib_app.calibrate import CalibrationFailed, check_job
+from calib_app.commands.calibrate_run import calibrate_inputs, job_for, print_notes, print_summary
 from calib_app.errors import InputError
 from calib_app.io.paths import check_output
 from calib_app.io.rig import read_rig
@@ -78,6 +78,10 @@ def run_rig(args: argparse.Namespace) -> int:
                 raise InputError(pick.views[0][1].image_path.parent, f"--init-from-tf: camera {c} has no stored "
                                  "extrinsic (no T_cam_lidar.txt or meta.yaml static_T_cam_lidar)")
     several = len(cameras) > 1
+    has_init = args.init is not None or args.init_from_tf
+    for c, pick in picks.items():  # every option checked for every camera before any work
+        n = 1 if not has_init and args.method in to_calibrate.SINGLE_FRAME_METHODS else len(pick.views)
+        check_job(outs[c], n, job_for(args, args.init, trace_path(args.trace, c, several)), has_init)
     entries, failed = [], []
     for k, camera in enumerate(cameras):
         who = f"{camera}: " if several else ""

@@ -1,12 +1,14 @@
 """Running one ``calib-app calibrate`` job from its parsed arguments, and reporting it (stderr notes, stdout lines).
 
-Shared by the plain command (commands/calibrate.py) and its rig-folder loop (commands/calibrate_rig.py). Heavy
-modules are imported inside the functions: the command module imports this one and ``--help`` stays fast.
+Shared by the plain command (commands/calibrate.py, which imports this module in its ``run``) and its rig-folder loop
+(commands/calibrate_rig.py). The calibration modules (torch) are imported inside the functions.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import sys
 
 
 def evidence_config(steps: int):
@@ -23,9 +25,6 @@ def calibrate_inputs(args: argparse.Namespace, inputs: tuple, files, out: str, t
     """run_calibrate on ``inputs`` = (cloud(s), image(s), intrinsics, init, YAML to write) with the job of ``args``
     (its trace at ``trace``), a progress bar on a terminal; with a recording's ``files``, the final YAML and snippets
     at ``out`` (recordings.to_calibrate.finish) and the temporary frames removed. Returns (result, paths)."""
-    import dataclasses
-    import sys
-
     from calib_app.calibrate import run_calibrate
     from calib_app.recordings import to_calibrate
 
@@ -43,7 +42,7 @@ def calibrate_inputs(args: argparse.Namespace, inputs: tuple, files, out: str, t
             bar.refresh()
 
     try:
-        job = dataclasses.replace(job_from_args(args), init=init, trace=trace)
+        job = job_for(args, init, trace)
         result, paths = run_calibrate(cloud, image, intrinsics, calib_out, job, progress=progress)
         if files is not None:
             paths = to_calibrate.finish(files, out, paths, args.init_from_tf)
@@ -55,10 +54,14 @@ def calibrate_inputs(args: argparse.Namespace, inputs: tuple, files, out: str, t
     return result, paths
 
 
+def job_for(args: argparse.Namespace, init: str | None, trace: str | None):
+    """The CalibrateJob of ``args`` with this start file and trace path."""
+
+    return dataclasses.replace(job_from_args(args), init=init, trace=trace)
+
+
 def print_notes(result, files, who: str = '') -> None:
     """The run's notes and warnings on stderr, each line prefixed 'calib-app calibrate: ' and ``who`` ('CAM: ')."""
-    import sys
-
     def say(kind: str, text: str) -> None:
         print(f'calib-app calibrate: {who}{kind}: {text}', file=sys.stderr)
 
