@@ -9,6 +9,7 @@ import pytest
 from rig_builder import small_rig, source_rig
 
 from calib_app.cli import main
+from calib_app.commands.calibrate_rig import output_paths, trace_path
 from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
 from calib_app.geometry.se3 import euler_to_matrix, make_T
 from calib_app.io.calibration import read_calibration
@@ -135,3 +136,12 @@ def test_a_recording_takes_one_camera_name(tmp_path, capsys):
                "CAM_BACK", "--out", str(tmp_path / "c.yaml")])
     line = _one_line(capsys.readouterr().err)
     assert rc == 2 and "--camera: a recording has one camera; give one name, got 2" in line
+
+
+def test_output_paths_and_trace_names(tmp_path):
+    assert output_paths(tmp_path / "c.yaml", ("A",)) == {"A": tmp_path / "c.yaml"}
+    assert output_paths(tmp_path / "o", ("A", "B")) == {"A": tmp_path / "o" / "A.yaml", "B": tmp_path / "o" / "B.yaml"}
+    assert output_paths(tmp_path / "o", ("A",)) == {"A": tmp_path / "o" / "A.yaml"}
+    assert trace_path("run/t.npz", "A", True) == "run/t.A.npz" and trace_path("run/t.npz", "A", False) == "run/t.npz"
+    assert trace_path(None, "A", True) is None
+    assert not (tmp_path / "o").exists()  # checked, not created
