@@ -231,7 +231,8 @@ def decide(T_start: np.ndarray, T_result: np.ndarray, test: dict,
     return T_start.copy(), "start", (
         f"kept the start: held-out data do not support the move (t = {full['t']:.1f}, rotation alone "
         f"t = {rot['t']:.1f}, need > {config.t_crit:g}; halves agree: {test.get('agree_full')}, rotation "
-        f"{test.get('agree_rotation')}); more frames of the rig may")
+        f"{test.get('agree_rotation')}); more frames of the rig (several --cloud/--image, or --rig with --frames N) "
+        f"may support it")
 
 
 def axis_uncertainty(scorer, prepared, T: np.ndarray, config: EvidenceConfig = EvidenceConfig()) -> dict:

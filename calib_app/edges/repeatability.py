@@ -87,7 +87,8 @@ class Repeatability:
         r = ", ".join(f"r{a} {s:.2f}" for a, s in zip(AXES, self.rot_deg)) + " deg"
         return (f"{', '.join(loose)} not pinned down: the edge plan restarted {len(self.ends)} times near the "
                 f"result ends with a spread (std) of {t}; {r} (camera axes; not an error bound, the error can be "
-                f"larger). More frames of the rig (several --cloud/--image) pin them better")
+                f"larger). More frames of the rig (several --cloud/--image, or --rig with --frames N) pin them "
+                f"better")
 
     def to_json(self) -> dict:
         """restarts, rot_deg, trans_m, loose_axes and the restarts' start offsets; ``calibrate`` adds ``kept`` (0 =
