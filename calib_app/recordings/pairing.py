@@ -16,7 +16,6 @@ from collections import Counter
 from dataclasses import dataclass
 from typing import Callable
 
-import cv2
 import numpy as np
 
 from calib_app.errors import InputError
@@ -118,6 +117,8 @@ def candidate_slots(pairs: list[Pair], n: int, per_slot: int) -> list[list[Pair]
 
 def image_quality(rgb: np.ndarray) -> tuple[float, float]:
     """(mean grey 0..255, sharpness = variance of the Laplacian) of an (H, W, 3) uint8 image, at most 640 wide."""
+    import cv2  # deferred: recordings.options imports this module to build the argument parser
+
     grey = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY)
     if grey.shape[1] > 640:
         s = 640 / grey.shape[1]
