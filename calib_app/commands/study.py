@@ -63,8 +63,6 @@ def run(args: argparse.Namespace) -> int:
 def run_objectives(args: argparse.Namespace) -> int:
     """Check every input, then measure and append, one line per measurement."""
     from calib_app.io.paths import check_output
-    from calib_app.studies.objectives import OBJECTIVES
-    from calib_app.studies.records import append_record, completed, read_records
 
     mode = _mode(args.mode, '--mode')
     if args.out is None:
@@ -77,6 +75,9 @@ def run_objectives(args: argparse.Namespace) -> int:
         raise InputError(None, '--frames and --no-motion are for --mode multi')
     if args.frames is not None and args.frames < 1:
         raise InputError(None, f'--frames must be at least 1, got {args.frames}')
+    from calib_app.studies.objectives import OBJECTIVES
+    from calib_app.studies.records import append_record, completed, read_records
+
     names = args.objectives or (list(OBJECTIVES) if mode == 'single' else _multi_objectives())
     unknown = [n for n in names if n not in OBJECTIVES]
     if unknown:

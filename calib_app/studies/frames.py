@@ -50,14 +50,20 @@ def camera_frames(rig: Rig, camera: str) -> int:
     return len(rig.views(camera))
 
 
+def check_positions(rig: Rig, camera: str, positions: Sequence[int]) -> None:
+    """InputError unless the rig has ``camera`` and an image of it at every one of ``positions``."""
+    n = camera_frames(rig, camera)
+    beyond = [i for i in positions if not 0 <= i < n]
+    if beyond:
+        raise InputError(rig.root, f"camera {camera} has {n} frames; the study asks for frame {beyond[0]}")
+
+
 def load_views(rig: Rig, camera: str, positions: Sequence[int]) -> list[StudyView]:
     """The images of ``camera`` at ``positions`` of its frames in time order."""
-    _check_camera(rig, camera)
+    check_positions(rig, camera, positions)
     pairs = rig.views(camera)
     out = []
     for i in positions:
-        if not 0 <= i < len(pairs):
-            raise InputError(rig.root, f"camera {camera} has {len(pairs)} frames; the study asks for frame {i}")
         rig_frame, view = pairs[i]
         if view.T_cam_lidar is None:
             raise InputError(view.image_path.parent, "no T_cam_lidar.txt: the study measures against a reference")

@@ -18,7 +18,7 @@ import numpy as np
 
 from calib_app.edges.repeatability import camera_axis_offsets
 from calib_app.errors import InputError
-from calib_app.studies.frames import StudyView, camera_frames, load_views, matches_rig, open_rig
+from calib_app.studies.frames import StudyView, camera_frames, check_positions, load_views, matches_rig, open_rig
 from calib_app.studies.objectives import FrameMean
 from calib_app.studies.search import LEVELS, compass, pose_error
 
@@ -96,11 +96,14 @@ def run_multi(data: Path, config: MultiStudyConfig, objectives: dict, done: set[
               on_record: Callable[[dict], None]) -> int:
     """Measure every objective ({name: objective}) on every set of the rigs in ``data``, skipping the (item, name)
     pairs in ``done``; each record goes to ``on_record`` as it is made. Returns how many were made. A set whose
-    measurements are all done is not read."""
+    measurements are all done is not read. Every rig, camera and position is checked before the first measurement."""
+    rigs = {s.folder: open_rig(data, s.folder) for s in config.sets}
+    chosen = [set_positions(s, camera_frames(rigs[s.folder], s.camera), config.frames) for s in config.sets]
+    for frame_set, positions in zip(config.sets, chosen):
+        check_positions(rigs[frame_set.folder], frame_set.camera, positions)
     made = 0
-    for frame_set in config.sets:
-        rig = open_rig(data, frame_set.folder)
-        positions = set_positions(frame_set, camera_frames(rig, frame_set.camera), config.frames)
+    for frame_set, positions in zip(config.sets, chosen):
+        rig = rigs[frame_set.folder]
         item = f"{frame_set.label}/{frame_set.camera}/N{len(positions)}{'' if config.motion else '/no-motion'}"
         todo = {name: obj for name, obj in objectives.items() if (item, name) not in done}
         if not todo:

@@ -18,7 +18,8 @@ import numpy as np
 
 from calib_app.edges.repeatability import camera_axis_offsets
 from calib_app.errors import InputError
-from calib_app.studies.frames import StudyView, load_views, matches_rig, open_rig
+from calib_app.io.rig import Rig
+from calib_app.studies.frames import StudyView, check_positions, load_views, matches_rig, open_rig
 from calib_app.studies.search import LEVELS, compass, pose_error, seeded_starts
 
 
@@ -100,10 +101,15 @@ def run_single(data: Path, config: SingleStudyConfig, objectives: dict, done: se
                on_record: Callable[[dict], None]) -> int:
     """Measure every objective ({name: objective}) on every selected frame of the rigs in ``data``, skipping the
     (item, name) pairs in ``done``; each record goes to ``on_record`` as it is made. Returns how many were made.
-    A frame whose measurements are all done is not read."""
+    Every rig, camera and position is checked before the first measurement; a frame whose measurements are all
+    done is not read."""
+    rigs = {sel.folder: open_rig(data, sel.folder) for sel in config.selections}
+    for sel in config.selections:
+        for camera in sel.cameras:
+            check_positions(rigs[sel.folder], camera, sel.positions)
     made = 0
     for sel in config.selections:
-        rig = open_rig(data, sel.folder)
+        rig = rigs[sel.folder]
         for camera in sel.cameras:
             for position in sel.positions:
                 view = None
@@ -119,8 +125,6 @@ def run_single(data: Path, config: SingleStudyConfig, objectives: dict, done: se
     return made
 
 
-def _item(rig, camera: str, position: int) -> str:
+def _item(rig: Rig, camera: str, position: int) -> str:
     """The record's item name of a frame, without reading the frame: "RIG/FRAME/CAMERA"."""
-    pairs = rig.views(camera)
-    name = pairs[position][0].name if 0 <= position < len(pairs) else str(position)
-    return f"{rig.name}/{name}/{camera}"
+    return f"{rig.name}/{rig.views(camera)[position][0].name}/{camera}"
