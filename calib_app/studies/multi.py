@@ -19,7 +19,7 @@ import numpy as np
 from calib_app.edges.repeatability import camera_axis_offsets
 from calib_app.errors import InputError
 from calib_app.studies.frames import StudyView, camera_frames, check_positions, load_views, matches_rig, open_rig
-from calib_app.studies.objectives import FrameMean
+from calib_app.studies.objectives import FrameMean, Objective
 from calib_app.studies.search import LEVELS, compass, pose_error
 
 
@@ -77,7 +77,7 @@ def set_positions(frame_set: FrameSet, available: int, frames: int) -> tuple[int
     return tuple(int(i) for i in np.linspace(0, available - 1, n).round().astype(int))
 
 
-def measure_multi(objective, views: list[StudyView], config: MultiStudyConfig) -> dict:
+def measure_multi(objective: Objective, views: list[StudyView], config: MultiStudyConfig) -> dict:
     """The mean of ``objective`` over ``views``: the record (optimum from the first view's static extrinsic in
     deg / cm and per camera axis, its score gain)."""
     t0 = time.time()
@@ -92,7 +92,7 @@ def measure_multi(objective, views: list[StudyView], config: MultiStudyConfig) -
             "gain": float(s_opt - s_ref), "seconds": time.time() - t0, "evals": evaluations}
 
 
-def run_multi(data: Path, config: MultiStudyConfig, objectives: dict, done: set[tuple[str, str]],
+def run_multi(data: Path, config: MultiStudyConfig, objectives: dict[str, Objective], done: set[tuple[str, str]],
               on_record: Callable[[dict], None]) -> int:
     """Measure every objective ({name: objective}) on every set of the rigs in ``data``, skipping the (item, name)
     pairs in ``done``; each record goes to ``on_record`` as it is made. Returns how many were made. A set whose

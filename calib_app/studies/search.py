@@ -8,16 +8,21 @@ level. Offsets compose on the left: T' = offsets_to_T(d) @ T.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 
 from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
 from calib_app.retrieval.sampling import offsets_to_T
 
+if TYPE_CHECKING:
+    from calib_app.studies.objectives import Objective
+
 # (rotation step deg, translation step m) per level, coarse to fine
 LEVELS: tuple[tuple[float, float], ...] = ((0.5, 0.025), (0.2, 0.01), (0.08, 0.004), (0.03, 0.0015))
 
 
-def compass(objective, prepared, T_start: np.ndarray, levels: tuple[tuple[float, float], ...] = LEVELS,
+def compass(objective: Objective, prepared: Any, T_start: np.ndarray, levels: tuple[tuple[float, float], ...] = LEVELS,
             max_moves: int = 25) -> tuple[np.ndarray, int]:
     """The end (4, 4) of a compass search of ``objective`` (objectives.Objective, with its ``prepared`` frame) from
     T_start (4, 4), and the number of candidates scored. At each level at most ``max_moves`` moves."""

@@ -20,6 +20,7 @@ from calib_app.edges.repeatability import camera_axis_offsets
 from calib_app.errors import InputError
 from calib_app.io.rig import Rig
 from calib_app.studies.frames import StudyView, check_positions, load_views, matches_rig, open_rig
+from calib_app.studies.objectives import Objective
 from calib_app.studies.search import LEVELS, compass, pose_error, seeded_starts
 
 
@@ -75,7 +76,7 @@ def select_single(config: SingleStudyConfig, rigs: tuple[str, ...] | None,
     return dataclasses.replace(config, selections=tuple(kept))
 
 
-def measure_single(objective, view: StudyView, config: SingleStudyConfig) -> dict:
+def measure_single(objective: Objective, view: StudyView, config: SingleStudyConfig) -> dict:
     """One objective on one frame: the record (optimum from the reference in deg / cm and per camera axis, its
     score gain over the reference, the seeded searches' starts and ends and whether each end is rated above)."""
     t0 = time.time()
@@ -97,7 +98,7 @@ def measure_single(objective, view: StudyView, config: SingleStudyConfig) -> dic
             "evals": evaluations}
 
 
-def run_single(data: Path, config: SingleStudyConfig, objectives: dict, done: set[tuple[str, str]],
+def run_single(data: Path, config: SingleStudyConfig, objectives: dict[str, Objective], done: set[tuple[str, str]],
                on_record: Callable[[dict], None]) -> int:
     """Measure every objective ({name: objective}) on every selected frame of the rigs in ``data``, skipping the
     (item, name) pairs in ``done``; each record goes to ``on_record`` as it is made. Returns how many were made.
