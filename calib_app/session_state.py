@@ -16,6 +16,7 @@ from pathlib import PurePosixPath
 from typing import Any, Callable
 
 from calib_app.errors import InputError
+from calib_app.session_rig import BadRig, check_rig
 
 FORMAT_VERSION = 1
 INPUT_KINDS = ("cloud", "image", "intrinsics", "init", "gt")
@@ -94,7 +95,18 @@ _SECTIONS: dict[str, Callable[[Any, str], None]] = {
     "saved": lambda v, w: _check_stamped(v, w, "path"),
     "repeatability": lambda v, w: _check_stamped(v, w),
     "extra": lambda v, w: _typed(v, dict, w, "an object"),
+    "rig": lambda v, w: _check_rig(v, w),
 }
+
+
+def _check_rig(rig: Any, where: str) -> None:
+    """A session of many frames and cameras (calib_app.session_rig); None for a one-image session."""
+    if rig is None:
+        return
+    try:
+        check_rig(rig, where)
+    except BadRig as e:
+        raise _Bad(where, str(e).removeprefix(f"{where}: ")) from None
 
 
 def _check_inputs(inputs: Any, where: str) -> None:

@@ -299,6 +299,9 @@ class Session:
     def log(self, event: str, **data: Any) -> dict[str, Any]:
         """Append one event to history.jsonl (flushed and fsync'ed before returning) and return it."""
         record = {"time": now_iso(), "event": str(event), **{k: _jsonable(v) for k, v in data.items()}}
+        rig = self.state.get("rig")
+        if isinstance(rig, dict) and "camera" not in record:  # a rig session: each line names its camera
+            record["camera"] = rig.get("camera")
         line = json.dumps(record) + "\n"
         with self.lock():
             fd = os.open(self.path / HISTORY_FILE, os.O_RDWR | os.O_APPEND | os.O_CREAT, 0o644)
@@ -381,6 +384,10 @@ class Session:
 
     @property
     def calibration_path(self) -> Path:
+        """calibration.yaml; in a session of several cameras calibration_CAMERA.yaml for the shown camera."""
+        rig = self.state.get("rig")
+        if isinstance(rig, dict) and len(rig.get("cameras", ())) > 1:
+            return self.path / f"calibration_{rig['camera']}.yaml"
         return self.path / CALIBRATION_FILE
 
     def snapshot(self) -> dict[str, Any]:

@@ -9,6 +9,7 @@ exception, made to run in a worker thread and touching only its arguments and th
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,7 +22,8 @@ from calib_app.app.state import NUDGE_AXES, ROTATION_STEPS_DEG, TRANSLATION_STEP
 from calib_app.errors import InputError
 from calib_app.geometry.camera import PinholeCamera
 from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
-from calib_app.geometry.se3 import invert, matrix_to_axis_angle
+from calib_app import session_rig
+from calib_app.geometry.se3 import apply, invert, matrix_to_axis_angle
 from calib_app.sessions import Session
 
 
@@ -40,31 +42,48 @@ class SceneData:
     ring: np.ndarray | None = None
 
 
-def load_scene(session: Session) -> SceneData:
-    """Read a session's inputs with the io readers (InputError naming the file when one is missing or bad)."""
+def load_scene(session: Session, frame: int | None = None, camera: str | None = None) -> SceneData:
+    """Read a session's inputs with the io readers (InputError naming the file when one is missing or bad). In a
+    session of several frames and cameras: the shown view, or view (frame, camera) when given, its points moved to
+    the image's time (session_rig)."""
     from calib_app.io.clouds import read_cloud
     from calib_app.io.images import read_image
     from calib_app.io.intrinsics import check_image_matches, read_intrinsics
 
-    inputs = session.state["inputs"]
+    st, motion_T = session.state, None
+    inputs, cam_dict, T_gt = st["inputs"], st.get("camera"), session.matrix("T_gt")
+    if session_rig.is_rig(st):
+        f0, c0 = session_rig.shown(st)
+        frame, camera = (f0 if frame is None else frame), (c0 if camera is None else camera)
+        f = st["rig"]["frames"][frame]
+        v = f["views"][camera]
+        inputs = {"cloud": f["cloud"], "image": v["image"], "intrinsics": v["intrinsics"]}
+        cam_dict, motion_T = v["camera"], v.get("motion")
+        T_gt = None if v.get("T_gt") is None else np.asarray(v["T_gt"], dtype=np.float64)
     for kind in ("cloud", "image"):
         if kind not in inputs:
             raise InputError(session.path / "session.json", f"session has no {kind} input")
     cloud = read_cloud(inputs["cloud"])
     image = read_image(inputs["image"])
-    camera = session.camera()
-    if camera is None:
+    camera_model = None if cam_dict is None else _camera_from_dict(cam_dict)
+    if camera_model is None:
         if "intrinsics" not in inputs:
             raise InputError(session.path / "session.json", "session has no intrinsics")
-        camera = read_intrinsics(inputs["intrinsics"], image_size=(image.shape[1], image.shape[0]))
-    check_image_matches(camera, image, inputs["image"], inputs.get("intrinsics", "session.json"))
+        camera_model = read_intrinsics(inputs["intrinsics"], image_size=(image.shape[1], image.shape[0]))
+    check_image_matches(camera_model, image, inputs["image"], inputs.get("intrinsics", "session.json"))
     points, motion = cloud.points, session_deskew(session)
+    if motion_T is not None:  # the scan moved to the image's time, where the rig's static extrinsic applies
+        points = apply(np.asarray(motion_T, dtype=np.float64), points.astype(np.float64)).astype(np.float32)
     if motion is not None:  # every view of the cloud (drawing, runs, live score, checks) is the de-skewed one
         from calib_app.io.deskew import deskew
 
         points = deskew(points, motion["ego_speed_mps"], motion["sweep_hz"], motion["clockwise"])
-    return SceneData(points, cloud.intensity, image, camera, session.matrix("T_init"), session.matrix("T_gt"),
-                     cloud.ring)
+    return SceneData(points, cloud.intensity, image, camera_model, session.matrix("T_init"), T_gt, cloud.ring)
+
+
+def _camera_from_dict(cam: dict[str, Any]) -> PinholeCamera:
+    return PinholeCamera(cam["width"], cam["height"], np.asarray(cam["K"]), cam.get("distortion_model", "none"),
+                         np.asarray(cam.get("dist", [])))
 
 
 def session_deskew(session: Session) -> dict[str, Any] | None:
@@ -168,6 +187,105 @@ class SessionController:
         if self.scene.T_gt is None:
             return None
         return camera_frame_error(self.T_current if T is None else T, self.scene.T_gt)
+
+    # ------------------------------------------------------------------------------------ frames and cameras
+    @property
+    def is_rig(self) -> bool:
+        return session_rig.is_rig(self.session.state)
+
+    def frame_labels(self) -> list[str]:
+        """The Frame selector's options: "k: NAME" for the frames that have an image of the shown camera."""
+        if not self.is_rig:
+            return ["0: " + Path(self.session.state["inputs"]["cloud"]).stem]
+        st = self.session.state
+        names = session_rig.frame_names(st)
+        return [f"{i}: {names[i]}" for i in session_rig.frames_of(st, session_rig.shown(st)[1])]
+
+    def frame_label(self) -> str:
+        if not self.is_rig:
+            return self.frame_labels()[0]
+        i = session_rig.shown(self.session.state)[0]
+        return f"{i}: {session_rig.frame_names(self.session.state)[i]}"
+
+    def cameras(self) -> list[str]:
+        return list(self.session.state["rig"]["cameras"]) if self.is_rig else ["camera"]
+
+    def camera_name(self) -> str:
+        return session_rig.shown(self.session.state)[1] if self.is_rig else "camera"
+
+    def show_view(self, frame: int, camera: str) -> bool:
+        """Make (frame, camera) the shown view in the session state (saved); the caller then opens a controller on
+        it (``SessionController(session, load_scene(session))``). False when it is already shown."""
+        self.flush()
+        if not self.is_rig:
+            raise ValueError("this session holds one image")
+        if camera != self.camera_name() and frame not in session_rig.frames_of(self.session.state, camera):
+            frame = session_rig.frames_of(self.session.state, camera)[0]  # the new camera's first frame
+        changed = session_rig.show(self.session.state, frame, camera)
+        if changed:
+            self.session.save()
+            self.session.log("show", frame=session_rig.frame_names(self.session.state)[frame])
+        return changed
+
+    def run_frames(self) -> list[SceneData]:
+        """Every frame of the shown camera (the shown one first), for a run on all of them."""
+        if not self.is_rig:
+            return [self.scene]
+        st = self.session.state
+        f0, cam = session_rig.shown(st)
+        return [self.scene] + [load_scene(self.session, i, cam) for i in session_rig.frames_of(st, cam) if i != f0]
+
+    # -------------------------------------------------------------------------------------------------- picks
+    @property
+    def picks(self) -> list[dict[str, Any]]:
+        """The shown camera's picked pairs: [{"frame", "uv", "xyz"}] (uv in the shown frame's full image)."""
+        return self.session.state.setdefault("picks", [])
+
+    def add_pick(self, uv: tuple[float, float], xyz: tuple[float, float, float]) -> dict[str, Any]:
+        """Record a 2D-3D pair on the shown frame (history and session.json)."""
+        uv_, xyz_ = [float(x) for x in uv], [float(x) for x in xyz]
+        cam = self.scene.camera
+        if not (len(uv_) == 2 and len(xyz_) == 3 and all(np.isfinite(uv_ + xyz_))
+                and 0 <= uv_[0] < cam.width and 0 <= uv_[1] < cam.height):
+            raise ValueError(f"a pick must be a pixel inside the {cam.width}x{cam.height} image and a finite point")
+        pick = {"frame": self.frame_name(), "uv": uv_, "xyz": xyz_}
+        self.picks.append(pick)
+        self.session.log("pick", **pick)
+        self.session.save()
+        return pick
+
+    def remove_pick(self, index: int) -> None:
+        if not 0 <= int(index) < len(self.picks):
+            raise ValueError(f"no pair {index + 1} (there are {len(self.picks)})")
+        gone = self.picks.pop(int(index))
+        self.session.log("unpick", **gone)
+        self.session.save()
+
+    def frame_name(self) -> str:
+        return self.frame_label().split(": ", 1)[1]
+
+    def solve_picks(self) -> Any:
+        """PnP with RANSAC on the shown camera's pairs (of all its frames: they share one extrinsic and each pair's
+        point is already moved to its image's time), with the shown frame's intrinsics; the result becomes
+        the camera's initial guess and the current extrinsic (undoable). Returns the PnPResult."""
+        from calib_app.geometry.pnp import solve_pnp
+
+        picks = self.picks
+        uv = np.array([p["uv"] for p in picks], dtype=np.float64).reshape(-1, 2)
+        xyz = np.array([p["xyz"] for p in picks], dtype=np.float64).reshape(-1, 3)
+        result = solve_pnp(uv, xyz, self.scene.camera)
+        self.flush()
+        T = result.T_cam_lidar
+        self.session.state["T_init"] = T.tolist()
+        self.scene = dataclasses.replace(self.scene, T_init=T.copy())
+        self.editor.set(T)
+        self._persist("set", source="pnp", rms_px=result.rms_px,
+                      errors_px=[float(e) for e in result.errors_px])
+        self.session.state["pnp"] = {"errors_px": [float(e) for e in result.errors_px],
+                                     "inliers": [bool(b) for b in result.inliers], "n": len(picks)}
+        self.flush()
+        self.session.save()
+        return result
 
     # ------------------------------------------------------------------------------------------------- edits
     def nudge(self, axis: str, sign: int) -> np.ndarray:
@@ -313,7 +431,8 @@ class SessionController:
         self.check_method(method, schedule)
         T0 = engine.start_pose(self.scene) if T_start is None else T_start
         t0 = time.perf_counter()
-        trace = engine.run(method, schedule, self.scene, T0, progress=progress)
+        frames = self.run_frames() if self.is_rig else None  # a rig session: all frames of the shown camera
+        trace = engine.run(method, schedule, self.scene, T0, progress=progress, frames=frames)
         return trace, time.perf_counter() - t0
 
     def finish_run(self, trace: Any, method: str, schedule: str, seconds: float) -> str:

@@ -109,7 +109,7 @@ def start_pose(scene: Any) -> np.ndarray:
 
 
 def run(method: str, schedule: str, scene: Any, T_init: np.ndarray,
-        progress: Callable[[int, int], None] | None = None) -> Any:
+        progress: Callable[[int, int], None] | None = None, frames: list | None = None) -> Any:
     """One retrieval run on a SceneData from T_init (4, 4), as ``calib-app calibrate`` does it; returns the Trace.
 
     schedule ``fine`` refines around T_init with the method's own fine plan (``calibrate.default_fine_schedule``:
@@ -121,6 +121,8 @@ def run(method: str, schedule: str, scene: Any, T_init: np.ndarray,
     own stages (learned/edge global then edge fine for ``paper``; edge fine for ``fine``).
     A method that calibrate does not plan (any scorer registered with ``register_scorer``) runs one stage. After an
     edge stage the edge plan is restarted 8 times near the result and the best-rated end kept, as calibrate does.
+    ``frames``: several SceneData of one camera (a rig session's frames, ``scene`` among them): the run scores them
+    all with one extrinsic (calibrate's multi-frame path, a MultiFrame; the edge scorer only).
     """
     from calib_app.calibrate import METHODS, CalibrateConfig, apply_restarts, calibrate_frame
 
@@ -140,7 +142,12 @@ def run(method: str, schedule: str, scene: Any, T_init: np.ndarray,
     config = CalibrateConfig(method=method, schedule=custom, global_search=schedule == "paper",
                              # paper: calibrate's default (the wide search after auto's global stage)
                              search=None if schedule == "paper" else "wide" if schedule == "wide" else "fine")
-    result = calibrate_frame(make_frame(scene), np.asarray(T_init, dtype=np.float64), config, model,
+    frame = make_frame(scene)
+    if frames is not None and len(frames) > 1:
+        from calib_app.retrieval.frames import MultiFrame
+
+        frame = MultiFrame(tuple(make_frame(s) for s in frames))
+    result = calibrate_frame(frame, np.asarray(T_init, dtype=np.float64), config, model,
                              T_gt=scene.T_gt, progress=progress)
     apply_restarts(result)  # as calibrate --restarts 8: the best-rated of the result and 8 edge-plan restarts
     return result.merged_trace()

@@ -88,6 +88,105 @@ def create_session_from_files(name: str | None, *, method: str | None = None, sc
                           extra=None if motion is None else {"deskew": motion})
 
 
+def create_rig_session(name: str | None, frames: list[dict[str, Any]], cameras: list[str], *,
+                       T_inits: dict[str, Any] | None = None, method: str | None = None,
+                       schedule: str | None = None, root: str | Path | None = None,
+                       source: str | None = None) -> Session:
+    """A session of several frames and cameras (``calib_app.session_rig``): ``frames`` as its rig section holds
+    them (every file already read and checked by the caller), ``T_inits`` {camera: (4, 4)} the initial guesses."""
+    from calib_app import session_rig
+    from calib_app.app import engine
+    from calib_app.sessions import T_to_list
+
+    name = name or _dt.datetime.now().strftime("session_%Y%m%d_%H%M%S")
+    validate_session_name(name)
+    if Session.exists(name, root):
+        raise InputError(None, f"session {name!r} already exists: open it with --session {name} alone")
+    T_inits = {c: T_to_list(T) for c, T in (T_inits or {}).items()}
+    has_init = all(T_inits.get(c) is not None for c in cameras)
+    schedule = schedule or ("fine" if has_init else "paper")
+    if schedule not in engine.available_schedules():
+        raise InputError(None, f"--schedule {schedule!r}: use one of {', '.join(engine.available_schedules())}")
+    method = method or "edge"  # several frames are scored by the edge scorer only
+    if method not in ("edge", "auto"):
+        raise InputError(None, f"--method {method}: a session of several frames runs the edge scorer (edge or auto)")
+    try:
+        rig = session_rig.make_rig(frames, cameras, T_inits, method, schedule)
+    except ValueError as e:
+        raise InputError(source, str(e)) from None
+    f0 = frames[rig["frame"]]
+    v0 = f0["views"][rig["camera"]]
+    session = Session.create(name, cloud=f0["cloud"], image=v0["image"], intrinsics=v0["intrinsics"],
+                             method=method, schedule=schedule, root=root,
+                             extra={"rig_source": source} if source else None)
+    st = session.state
+    st["rig"] = rig
+    st.update({k: v for k, v in rig["per_camera"][rig["camera"]].items()})
+    session_rig.apply_view(st)
+    session.save()
+    session.log("rig", cameras=cameras, frames=[f["name"] for f in frames], source=source)
+    return session
+
+
+def rig_frames(rig_dir: str | Path, cameras: list[str] | None = None) -> tuple[list[dict[str, Any]], list[str]]:
+    """(frames, cameras) of a rig folder (``calib_app.io.rig``: the layout of the shared real frames) for
+    ``create_rig_session``; each view's reference is the rig's static extrinsic (its scan moved to the image's
+    time by motion_T_lidar). InputError naming a camera the rig does not have."""
+    import numpy as np
+
+    from calib_app.io.rig import read_rig
+
+    rig = read_rig(rig_dir)
+    cams = list(cameras or rig.cameras)
+    for c in cams:
+        if c not in rig.cameras:
+            raise InputError(rig.root, f"no camera {c!r} in this rig (cameras: {', '.join(rig.cameras)})")
+    frames = []
+    for f in rig.frames:
+        views = {}
+        for c in cams:
+            v = f.views.get(c)
+            if v is None:
+                continue
+            ref = v.static_T_cam_lidar
+            views[c] = {"image": str(Path(v.image_path).resolve()), "intrinsics": str(Path(v.intrinsics_path).resolve()),
+                        "camera": v.camera.to_dict(), "T_gt": None if ref is None else np.asarray(ref).tolist(),
+                        "motion": np.asarray(v.motion_T_lidar).tolist() if v.has_motion else None}
+        if views:
+            frames.append({"name": f.name, "cloud": str(Path(f.cloud_path).resolve()), "views": views})
+    return frames, cams
+
+
+def file_frames(clouds: list[str], images: list[str], intrinsics: list[str],
+                gt: str | None = None) -> list[dict[str, Any]]:
+    """Frames of one camera (``camera``) from files, as ``calibrate`` takes them: one image per cloud, one
+    intrinsics file for all or one per image; every file read and checked (InputError naming the bad one)."""
+    from calib_app.io.clouds import read_cloud
+    from calib_app.io.extrinsics import read_extrinsic
+    from calib_app.io.images import read_image
+    from calib_app.io.intrinsics import check_image_matches, read_intrinsics
+
+    if len(clouds) != len(images):
+        raise InputError(None, f"give one --image per --cloud (got {len(clouds)} clouds and {len(images)} images)")
+    if len(intrinsics) not in (1, len(images)):
+        raise InputError(None, f"give one --intrinsics for all images or one per image (got {len(intrinsics)})")
+    T_gt = None if gt is None else read_extrinsic(gt).tolist()
+    frames = []
+    for k, (c, i) in enumerate(zip(clouds, images)):
+        intr = intrinsics[0] if len(intrinsics) == 1 else intrinsics[k]
+        for f in (c, i, intr):
+            if not Path(f).is_file():
+                raise InputError(f, "no such file")
+        read_cloud(c)
+        img = read_image(i)
+        cam = read_intrinsics(intr, image_size=(img.shape[1], img.shape[0]))
+        check_image_matches(cam, img, i, intr)
+        frames.append({"name": f"{k:03d}_{Path(c).stem}"[:64], "cloud": str(Path(c).resolve()),
+                       "views": {"camera": {"image": str(Path(i).resolve()), "intrinsics": str(Path(intr).resolve()),
+                                            "camera": cam.to_dict(), "T_gt": T_gt, "motion": None}}})
+    return frames
+
+
 def check_deskew(ego_speed: str | float | None, sweep_hz: float = 10.0, spin: str = "cw") -> dict | None:
     """A session's de-skew settings (``controller.session_deskew``) or None for a static rig; InputError naming
     the option for anything but one finite speed, a positive sweep rate and cw / ccw."""

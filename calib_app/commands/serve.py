@@ -12,6 +12,9 @@ DESCRIPTION = '''Opens (or creates) a session under sessions/NAME and serves the
   calib-app serve --session NAME                                 reopen a session exactly as it was left
   calib-app serve [--session NAME] --cloud F --image F --intrinsics F [--init F] [--gt F]   start a new one
       [--ego-speed M_PER_S]                                      (a scan taken driving: de-skew the cloud)
+  calib-app serve --session NAME --cloud A B ... --image A B ... --intrinsics F [--init F]   many frames, one camera
+  calib-app serve --session NAME --rig DIR [--camera NAME ...] [--init F ...]   every frame and camera of a rig
+      folder (docs/inputs.md); --init gives one initial guess per camera, in --camera order
   calib-app serve [--session NAME] --bag REC [--init-from-tf] [--frame K]   a new one on a frame picked from a
       recording (also --kitti-raw DIR, --nuscenes DIR --scene NAME; docs/recordings.md)
 Sessions live under $CALIB_APP_SESSIONS (default ./sessions). The URL is printed; Ctrl-C stops the server.'''
@@ -24,10 +27,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         '(repeatable); without it only the address the server listens on is accepted')
     p.add_argument('--port', type=int, default=8080, help='port (default 8080; 0 picks a free one)')
     p.add_argument('--session', help='session name ([A-Za-z0-9_-], up to 64): reopen it, or the name of a new one')
-    p.add_argument('--cloud', help='point cloud: KITTI .bin, .pcd, .ply, .npy or .npz')
-    p.add_argument('--image', help='camera image (PNG or JPEG)')
-    p.add_argument('--intrinsics', help='camera_info YAML, OpenCV YAML or KITTI calib file')
-    p.add_argument('--init', help='initial T_cam_lidar: calibration YAML, 3x4/4x4 text matrix or KITTI calib')
+    p.add_argument('--cloud', nargs='+', help='point cloud(s): KITTI .bin, .pcd, .ply, .npy or .npz (several: one '
+                                              'per frame, with one --image each)')
+    p.add_argument('--image', nargs='+', help='camera image(s) (PNG or JPEG), one per --cloud')
+    p.add_argument('--intrinsics', nargs='+', help='camera_info YAML, OpenCV YAML or KITTI calib file (one for all '
+                                                   'images, or one per image)')
+    p.add_argument('--rig', metavar='DIR', help='a rig folder: every frame and camera in one session')
+    p.add_argument('--init', nargs='+', help='initial T_cam_lidar: calibration YAML, 3x4/4x4 text matrix or KITTI '
+                                             'calib (with --rig: one per camera)')
     p.add_argument('--gt', help='ground-truth T_cam_lidar, same formats as --init (the app then shows errors)')
     p.add_argument('--method', help='scorer for Run (default: edge with --init; without it learned when the shipped checkpoint '
                         'exists, else edge)')
@@ -43,6 +50,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--frame', type=int, default=0, metavar='K',
                    help='with a recording: which of the picked frames the session shows (default 0, the first)')
     add_recording_arguments(p, frames_default=4, intrinsics=False)
+    camera = next(a for a in p._actions if '--camera' in a.option_strings)  # the recordings' --camera, also --rig's
+    camera.nargs, camera.metavar = '+', 'NAME'
+    camera.help = 'with --rig: only these cameras (default all); ' + camera.help
 
 
 def run(args: argparse.Namespace) -> int:
@@ -55,6 +65,15 @@ def run(args: argparse.Namespace) -> int:
 
     if has_recording(args):
         return _serve_recording(args)
+    if args.rig or (args.cloud and len(args.cloud) > 1):
+        return _serve_frames(args)
+    for k in ("cloud", "image", "intrinsics", "init"):
+        value = getattr(args, k)
+        if value is not None and len(value) > 1:
+            raise InputError(None, f"--{k}: one file for a one-image session (several --cloud for several frames)")
+        setattr(args, k, value[0] if value else None)
+    if args.camera:
+        raise InputError(None, "--camera applies to --rig only")
     files = {k: getattr(args, k) for k in ("cloud", "image", "intrinsics")}
     given = [k for k, v in files.items() if v]
     if not given:
@@ -80,6 +99,38 @@ def run(args: argparse.Namespace) -> int:
     return serve_forever(app)
 
 
+def _serve_frames(args: argparse.Namespace) -> int:
+    """A new session of several frames (``--cloud A B ...``) or of a rig folder's frames and cameras (``--rig``)."""
+    from calib_app.app.launch import create_rig_session, file_frames, rig_frames, serve_forever, start_app
+    from calib_app.io.extrinsics import read_extrinsic
+
+    for k in ("gt", "ego_speed", "sweep_hz", "spin"):
+        if getattr(args, k) is not None and (args.rig or k != "gt"):
+            raise InputError(None, f"--{k.replace('_', '-')} does not apply to a session of several frames"
+                                   + (" (a rig's references come from its T_cam_lidar.txt files)" if k == "gt" else ""))
+    if args.rig:
+        if args.cloud or args.image or args.intrinsics:
+            raise InputError(None, "give --rig or --cloud/--image/--intrinsics, not both")
+        frames, cameras = rig_frames(args.rig, args.camera)
+        source = args.rig
+    else:
+        if args.camera:
+            raise InputError(None, "--camera applies to --rig only")
+        if not args.image or not args.intrinsics:
+            raise InputError(None, "several frames need --image (one per --cloud) and --intrinsics")
+        frames, cameras, source = file_frames(args.cloud, args.image, args.intrinsics, args.gt), ["camera"], None
+    inits = args.init or []
+    if inits and len(inits) != len(cameras):
+        raise InputError(None, f"--init: give one initial guess per camera ({len(cameras)}: {', '.join(cameras)}), "
+                               f"got {len(inits)}")
+    T_inits = {c: read_extrinsic(f) for c, f in zip(cameras, inits)}
+    session = create_rig_session(args.session, frames, cameras, T_inits=T_inits, method=args.method,
+                                 schedule=args.schedule, root=args.sessions_root, source=source)
+    app = start_app(session, host=args.host, port=args.port, root=args.sessions_root,
+                    allow_origins=tuple(args.allow_origin))
+    return serve_forever(app, f"{len(frames)} frames of")
+
+
 def _serve_recording(args: argparse.Namespace) -> int:
     """A new session on frame --frame of the frames picked from the recording (its files copied into the session)."""
     import dataclasses
@@ -90,10 +141,16 @@ def _serve_recording(args: argparse.Namespace) -> int:
     from calib_app.recordings import to_calibrate
     from calib_app.recordings.options import read_recording
 
-    if args.cloud or args.image:
-        raise InputError(None, "give either a recording or --cloud/--image, not both")
+    if args.cloud or args.image or args.rig:
+        raise InputError(None, "give either a recording or --cloud/--image/--rig, not both")
+    if args.init and len(args.init) > 1:
+        raise InputError(None, "--init: one file with a recording")
+    args.init = args.init[0] if args.init else None
     if args.init and args.init_from_tf:
         raise InputError(None, "give --init or --init-from-tf, not both")
+    if args.camera and len(args.camera) > 1:
+        raise InputError(None, "--camera: one camera with a recording")
+    args.camera = args.camera[0] if args.camera else None
     rec = read_recording(args)
     if not 0 <= args.frame < len(rec.frames):
         raise InputError(rec.source, f"--frame {args.frame}: the recording gave {len(rec.frames)} frames "
