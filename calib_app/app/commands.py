@@ -11,8 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from calib_app.app import engine
-from calib_app.app.controller import SessionController
+from calib_app.app import engine, render
+from calib_app.app.controller import SessionController, load_scene
 from calib_app.app.redraw import Redraw
 from calib_app.sessions import Session
 
@@ -146,8 +146,115 @@ class Commands:
             app.notify(client, "Session", note, error=False)
         return Redraw.everything()
 
+    # -------------------------------------------------------------------------------------- frames and cameras
+    def show_view(self, client: Any = None) -> Redraw:
+        """Show the frame and camera the Frame / Camera selectors name (each one of their options)."""
+        app, g = self.app, self.app.gui
+        if not self.ctl.is_rig:
+            return Redraw.NONE
+        camera = g.controls.value(g.dd_camera)
+        frame = int(str(g.controls.value(g.dd_frame)).split(":", 1)[0])
+        if app.running:
+            app.notify(client, "Frame / camera", "cannot switch while a run is going")
+            self._sync_gui_values()
+            return Redraw.NONE
+        if not self.ctl.show_view(frame, camera):
+            return Redraw.NONE
+        session = self.ctl.session
+        ctl = SessionController(session, load_scene(session))
+        ctl.deferred = True
+        app.ctl = ctl
+        app.pick_uv, app.pick_3d = None, False
+        app.views.forget_scene()
+        self._sync_gui_values()
+        return Redraw.everything() | Redraw.PICKS
+
+    def overlay_view(self) -> Redraw:
+        """The Overlay view on or off (the main area shows it instead of the 3D view)."""
+        app = self.app
+        app.pick_3d = False
+        app.views.show_main(bool(app.gui.cb_overlay_view.value))
+        return Redraw.OVERLAY
+
+    # ------------------------------------------------------------------------------------------------- picks
+    def pick_mode(self) -> Redraw:
+        app = self.app
+        if app.gui.cb_pick.value and not app.gui.cb_overlay_view.value:
+            app.gui.cb_overlay_view.value = True  # picking starts in the image
+            app.views.show_main(True)
+        if not app.gui.cb_pick.value:
+            app.pick_uv = None
+            if app.pick_3d:
+                app.pick_3d = False
+                app.views.show_main(bool(app.gui.cb_overlay_view.value))
+        return Redraw.OVERLAY | Redraw.PICKS
+
+    def scene_click(self, screen_pos: tuple, ray_origin: tuple, ray_direction: tuple, client: Any = None) -> Redraw:
+        """A click in the main area, in Pick points mode: first an image point (Overlay view), then its 3D point
+        (the 3D view, seen from the camera); the pair is stored."""
+        app, views = self.app, self.app.views
+        if not app.gui.cb_pick.value or not screen_pos:
+            return Redraw.NONE
+        x01, y01 = (float(v) for v in screen_pos[0])
+        if not app.pick_3d:
+            if views.view_map is None:
+                return Redraw.NONE
+            uv = views.view_map.to_image(x01, y01)
+            if uv is None:
+                app.notify(client, "Pick points", "that click is outside the image", error=False)
+                return Redraw.NONE
+            app.pick_uv, app.pick_3d = uv, True
+            views.show_main(False)
+            views.look_from_camera(self.ctl.T_current, client)
+            return Redraw.PICKS
+        k = render.nearest_on_ray(self.ctl.scene.points, np.asarray(ray_origin), np.asarray(ray_direction))
+        if k is None:
+            app.notify(client, "Pick points", "no LiDAR point under that click: click on a point", error=False)
+            return Redraw.NONE
+        self.ctl.add_pick(app.pick_uv, tuple(float(v) for v in self.ctl.scene.points[k]))
+        app.pick_uv, app.pick_3d = None, False
+        views.show_main(True)
+        return Redraw.OVERLAY | Redraw.PICKS
+
+    def unpick(self) -> Redraw:
+        g = self.app.gui
+        label = g.controls.value(g.dd_pick)
+        if label.startswith("pair "):
+            self.ctl.remove_pick(int(label.split()[1]) - 1)
+        return Redraw.OVERLAY | Redraw.PICKS
+
+    def solve(self, client: Any = None) -> Redraw:
+        """PnP on the pairs; the result becomes the initial guess and the shown extrinsic."""
+        try:
+            result = self.ctl.solve_picks()
+        except ValueError as e:
+            self.app.notify(client, "Solve", str(e))
+            return Redraw.PICKS
+        self.app.notify(client, "Solve", f"PnP on {len(result.errors_px)} pairs: RMS {result.rms_px:.2f} px",
+                        error=False)
+        return Redraw.POSE | Redraw.STATIC | Redraw.PICKS
+
+    # ------------------------------------------------------------------------------------------------ report
+    def report(self, client: Any = None) -> Redraw:
+        from calib_app.app.report import write_report
+
+        self.ctl.flush()
+        try:
+            path = write_report(self.ctl.session)
+        except Exception as e:
+            self.app.gui.md_report.content = f"**report failed**: {e}"
+            self.app.notify(client, "Export report", str(e))
+            return Redraw.NONE
+        self.app.gui.md_report.content = f"report written: `{path}`"
+        self.app.notify(client, "Export report", f"{path}", error=False)
+        return Redraw.NONE
+
     def _sync_gui_values(self) -> None:
         ctl, g = self.ctl, self.app.gui
+        g.dd_camera.options = ctl.cameras()
+        g.dd_camera.value = ctl.camera_name()
+        g.dd_frame.options = ctl.frame_labels()
+        g.dd_frame.value = ctl.frame_label()
         if ctl.method in g.dd_method.options:
             g.dd_method.value = ctl.method
         if ctl.schedule in g.dd_schedule.options:

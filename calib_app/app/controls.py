@@ -111,6 +111,7 @@ class Controls:
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._by_id: dict[str, tuple[str, Spec]] = {}
+        self._commands: dict[str, str] = {}
 
     def add(self, handle: Any, spec: Spec) -> Any:
         """Register ``handle`` (a viser GUI handle) with ``spec``; returns the handle."""
@@ -118,6 +119,18 @@ class Controls:
         with self._lock:
             self._by_id[handle_id(handle)] = (str(label), spec)
         return handle
+
+    def add_command(self, handle: Any) -> Any:
+        """Register a command (a hotkey; viser's CommandHandle): a browser may trigger it, nothing else."""
+        with self._lock:
+            self._commands[str(handle._impl.uuid)] = str(handle.label)
+        return handle
+
+    def check_command(self, uuid: Any) -> None:
+        """``Rejected`` unless ``uuid`` is a registered command."""
+        with self._lock:
+            if not isinstance(uuid, str) or uuid not in self._commands:
+                raise Rejected("not a command of this app")
 
     def known(self, handle_id: str) -> bool:
         with self._lock:

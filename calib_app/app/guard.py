@@ -14,8 +14,9 @@ wraps that one call's ``process_request`` and fails closed (``GuardNotInstalled`
 
 Messages (``install_message_filter``, in front of viser's server-side dispatch): a GUI update is passed on only when
 it sets ``value`` alone, on a registered control, to a value the control offers (``calib_app.app.controls``); a
-gizmo update only with finite numbers. Message kinds the app has no control for (uploads, forms, held buttons,
-commands) are dropped.
+gizmo update only with finite numbers, a click in the main view only with screen positions in the view and a
+finite ray, a command (the nudge hotkeys) only when it is one the app registered. Message kinds the app has no control
+for (uploads, forms, held buttons) are dropped.
 """
 
 from __future__ import annotations
@@ -43,7 +44,8 @@ LOOPBACK_NAMES = ("127.0.0.1", "localhost", "::1")
 TOKEN_COOKIE = "calib_app_token"
 MAX_GIZMO_POSITION_M = 1.0e4
 _DROPPED = (_messages.FileTransferStartUpload, _messages.FileTransferPart, _messages.GuiFormSubmitMessage,
-            _messages.GuiFormDirtyMessage, _messages.GuiButtonHoldMessage, _messages.CommandTriggerMessage)
+            _messages.GuiFormDirtyMessage, _messages.GuiButtonHoldMessage)
+MAX_POINTER_POSITIONS = 2
 
 
 class GuardNotInstalled(RuntimeError):
@@ -243,6 +245,25 @@ def screen_gizmo(message: Any) -> str | None:
     return None
 
 
+def screen_pointer(message: Any) -> str | None:
+    """Why a ScenePointerMessage (a click in the main view) is refused: anything but a click or a rectangle with
+    finite numbers, screen positions in 0..1 and a ray of finite numbers (or none), or None."""
+    if message.event_type not in ("click", "rect-select"):
+        return "unknown pointer event"
+    try:
+        pos = [(float(x), float(y)) for x, y in message.screen_pos]
+        ray = [float(v) for v in (*(message.ray_origin or ()), *(message.ray_direction or ()))]
+    except (TypeError, ValueError):
+        return "the pointer event is not numbers"
+    if not 1 <= len(pos) <= MAX_POINTER_POSITIONS or len(ray) not in (0, 6):
+        return "the pointer event has the wrong shape"
+    if not all(math.isfinite(v) and -1e-6 <= v <= 1 + 1e-6 for p in pos for v in p):
+        return "the pointer's screen position is outside the view"
+    if not all(math.isfinite(v) and abs(v) <= MAX_GIZMO_POSITION_M for v in ray):
+        return "the pointer's ray is not finite"
+    return None
+
+
 def install_message_filter(server: Any, controls: Controls, on_reject: Callable[[int, str, str], None]) -> None:
     """Screen every message a client sends before viser's own dispatch sees it (so handlers viser registers later
     are screened too); ``on_reject(client_id, uuid, reason)`` is told of each refused GUI or gizmo update."""
@@ -259,6 +280,13 @@ def install_message_filter(server: Any, controls: Controls, on_reject: Callable[
             why = screen_gui_update(controls, message)
         elif isinstance(message, _messages.TransformControlsUpdateMessage):
             why = screen_gizmo(message)
+        elif isinstance(message, _messages.ScenePointerMessage):
+            why = screen_pointer(message)
+        elif isinstance(message, _messages.CommandTriggerMessage):
+            try:
+                controls.check_command(message.uuid)
+            except Rejected as e:
+                why = str(e)
         if why is not None:
             on_reject(client_id, getattr(message, "uuid", getattr(message, "name", "")), why)
             return

@@ -23,6 +23,11 @@ _NUDGE_HINT = {"roll": "about the camera z axis (optical axis)", "pitch": "about
                "yaw": "about the camera y axis (down): pan", "x": "along the camera x axis (right)",
                "y": "along the camera y axis (down)", "z": "along the camera z axis (forward)"}
 NO_RUN = "(none)"
+# nudge hotkeys (viser commands: page-wide, ignored while typing in a field; enabled while the Overlay view is shown)
+NUDGE_KEYS = {"Q": ("roll", -1), "A": ("roll", +1), "W": ("pitch", -1), "S": ("pitch", +1), "E": ("yaw", -1),
+              "D": ("yaw", +1), "R": ("x", -1), "F": ("x", +1), "T": ("y", -1), "G": ("y", +1), "Y": ("z", -1),
+              "H": ("z", +1)}
+NO_PAIR = "(no pairs)"
 
 
 class Gui:
@@ -33,6 +38,7 @@ class Gui:
         self.gui = server.gui
         self.controls = Controls()
         self.nudge_buttons: dict[str, Any] = {}
+        self.key_commands: dict[str, Any] = {}    # hotkey letter -> viser CommandHandle
 
     # Each input is registered with a spec that reads its options or range from the handle itself: only the
     # server sets those (the message filter lets a browser set nothing but a value).
@@ -64,6 +70,7 @@ def build_gui(server: viser.ViserServer, ctl: Any, sessions_root: str | Path) ->
     _run_panel(g, ctl)
     _iterations_panel(g, ctl)
     _nudge_panel(g, ctl)
+    _pick_panel(g, ctl)
     _result_panel(g)
     _scene_panel(g, ctl)
     return g
@@ -74,6 +81,14 @@ def _views_panel(g: Gui) -> None:
     g.views = gui.add_panel()
     with g.views.add_tab("Views", viser.Icon.PHOTO):
         with gui.add_folder("Overlay"):
+            g.cb_overlay_view = g.checkbox("Overlay view", initial_value=False,
+                                           hint="the overlay at full size in the main area, instead of the 3D view")
+            g.sl_zoom = g.slider("Zoom", integer=True, min=1, max=32, step=1, initial_value=1,
+                                 hint="Overlay view: 1 fits the window; 32 shows single pixels large")
+            g.sl_pan_x = g.slider("Pan x", min=0.0, max=1.0, step=0.01, initial_value=0.5,
+                                  hint="Overlay view: the image column at the view's centre (0 left, 1 right)")
+            g.sl_pan_y = g.slider("Pan y", min=0.0, max=1.0, step=0.01, initial_value=0.5,
+                                  hint="Overlay view: the image row at the view's centre (0 top, 1 bottom)")
             g.img_overlay = gui.add_image(render.placeholder("loading"), label="Overlay image", format="jpeg",
                                           jpeg_quality=85)
             g.dd_ov_colour = g.dropdown("Overlay colour", render.OVERLAY_COLOURINGS, initial_value="depth")
@@ -96,6 +111,8 @@ def _views_panel(g: Gui) -> None:
 def _session_panel(g: Gui, ctl: Any, sessions_root: str | Path) -> None:
     with g.gui.add_folder("Session"):
         g.md_session = g.gui.add_markdown("")
+        g.dd_frame = g.dropdown("Frame", ctl.frame_labels(), initial_value=ctl.frame_label())
+        g.dd_camera = g.dropdown("Camera", ctl.cameras(), initial_value=ctl.camera_name())
         names = list_sessions(sessions_root) or [ctl.session.name]
         g.dd_session = g.dropdown("Session", names,
                                   initial_value=ctl.session.name if ctl.session.name in names else names[0])
@@ -150,6 +167,28 @@ def _nudge_panel(g: Gui, ctl: Any) -> None:
         g.btn_redo = g.button("Redo")
         g.btn_reset = g.button("Reset to estimate")
         g.md_score = gui.add_markdown("live score: …")
+        keys = " · ".join(f"{a}/{b} {NUDGE_LABEL[NUDGE_KEYS[a][0]].lower()} -/+" for a, b in
+                          zip(list(NUDGE_KEYS)[::2], list(NUDGE_KEYS)[1::2]))
+        g.md_keys = gui.add_markdown(f"Keys (while the Overlay view is shown): {keys}")
+    for key, (axis, sign) in NUDGE_KEYS.items():
+        name = f"Nudge {NUDGE_LABEL[axis]} {'+' if sign > 0 else '-'}"
+        g.key_commands[key] = g.controls.add_command(gui.add_command(name, hotkey=key, disabled=True))
+
+
+def _pick_panel(g: Gui, ctl: Any) -> None:
+    gui = g.gui
+    with gui.add_folder("Pick points", expand_by_default=False):
+        gui.add_markdown("In the Overlay view click an image point; the 3D view opens from the camera: click the "
+                         "same point in the cloud. Four pairs or more, then **Solve** (PnP with RANSAC).")
+        g.cb_pick = g.checkbox("Pick points", initial_value=False)
+        g.md_picks = gui.add_markdown("")
+        g.dd_pick = g.dropdown("Pair", pair_options(ctl.picks))
+        g.btn_unpick = g.button("Remove pair")
+        g.btn_solve = g.button("Solve", hint="PnP with RANSAC on the pairs: the result becomes the initial guess")
+
+
+def pair_options(picks: list) -> list[str]:
+    return [f"pair {i + 1}" for i in range(len(picks))] or [NO_PAIR]
 
 
 def _result_panel(g: Gui) -> None:
@@ -163,6 +202,9 @@ def _result_panel(g: Gui) -> None:
         g.btn_accept = g.button("Accept", color="green")
         g.btn_save = g.button("Save", icon=viser.Icon.DEVICE_FLOPPY)
         g.md_saved = gui.add_markdown("")
+        g.btn_report = g.button("Export report",
+                                hint="report.html in the session folder: every frame and camera at the start and now")
+        g.md_report = gui.add_markdown("")
 
 
 def _scene_panel(g: Gui, ctl: Any) -> None:

@@ -22,6 +22,7 @@ class Redraw(enum.Flag):
     HEATMAPS = enum.auto()       # the heatmap pictures only (the axis pair changed)
     RESULT = enum.auto()         # the Result panel's text
     SCORE = enum.auto()          # the live score (method changed)
+    PICKS = enum.auto()          # the Pick points panel (pairs, the PnP result)
 
     @classmethod
     def everything(cls) -> "Redraw":

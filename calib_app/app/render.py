@@ -7,6 +7,8 @@ inv(T_cam_lidar), which is what viser's frustum wants (wxyz, position of the cam
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import cv2
 import numpy as np
 
@@ -334,3 +336,87 @@ def overlay_dots(image_rgb: np.ndarray, points: np.ndarray, camera: PinholeCamer
     else:
         flat[pix] = np.round(alpha * colours + (1.0 - alpha) * flat[pix]).astype(np.uint8)
     return out
+
+
+# ---------------------------------------------------------------------------------------------- the overlay view
+@dataclass(frozen=True)
+class ViewMap:
+    """Where a zoomed window of an image lies in the view (canvas_w x canvas_h px): view pixel x = ox + (u - u0) *
+    sx for image column u, likewise y for rows. ``to_image`` maps a view position (0..1 each) back to the image's
+    pixel (u, v), or None outside the image."""
+
+    canvas_w: int
+    canvas_h: int
+    u0: float
+    v0: float
+    sx: float
+    sy: float
+    ox: float
+    oy: float
+    image_w: int
+    image_h: int
+
+    def to_image(self, x01: float, y01: float) -> tuple[float, float] | None:
+        # pixel centres: view pixel x covers [x, x + 1), image pixel u is centred at u (OpenCV)
+        u = self.u0 + (x01 * self.canvas_w - self.ox) / self.sx - 0.5
+        v = self.v0 + (y01 * self.canvas_h - self.oy) / self.sy - 0.5
+        if not (-0.5 <= u < self.image_w - 0.5 and -0.5 <= v < self.image_h - 0.5):
+            return None
+        return float(u), float(v)
+
+
+def zoom_window(image: np.ndarray, canvas_w: int, canvas_h: int, zoom: float = 1.0, cx: float = 0.5,
+                cy: float = 0.5) -> tuple[np.ndarray, ViewMap]:
+    """The image (H, W, 3) uint8 shown in a canvas_w x canvas_h view: at zoom 1 the whole image fitted (letterboxed
+    in black), at zoom z that magnified z times about the image point (cx * W, cy * H) (kept inside the image);
+    magnified pixels stay sharp squares (nearest neighbour), a shrunk image is averaged (INTER_AREA). Returns the
+    view (canvas_h, canvas_w, 3) and its ViewMap."""
+    h, w = image.shape[:2]
+    cw, ch = max(int(canvas_w), 16), max(int(canvas_h), 16)
+    s = min(cw / w, ch / h) * max(float(zoom), 1.0)
+    win_w, win_h = min(w, cw / s), min(h, ch / s)                       # the image window shown (image px)
+    u0 = float(np.clip(cx * w - win_w / 2, 0, w - win_w))
+    v0 = float(np.clip(cy * h - win_h / 2, 0, h - win_h))
+    a, b = int(np.floor(u0)), int(np.floor(v0))
+    c, d = min(w, int(np.ceil(u0 + win_w))), min(h, int(np.ceil(v0 + win_h)))
+    crop = image[b:d, a:c]
+    out_w, out_h = max(1, int(round((c - a) * s))), max(1, int(round((d - b) * s)))
+    interp = cv2.INTER_AREA if s < 1 else cv2.INTER_NEAREST_EXACT
+    scaled = cv2.resize(crop, (out_w, out_h), interpolation=interp)
+    ox = (cw - min(out_w, cw)) // 2 if win_w >= w else 0
+    oy = (ch - min(out_h, ch)) // 2 if win_h >= h else 0
+    shift_x, shift_y = int(round((u0 - a) * s)), int(round((v0 - b) * s))  # the window's start inside the crop
+    view = np.zeros((ch, cw, 3), np.uint8)
+    part = scaled[shift_y:shift_y + ch - oy, shift_x:shift_x + cw - ox]
+    view[oy:oy + part.shape[0], ox:ox + part.shape[1]] = part
+    sx, sy = out_w / (c - a), out_h / (d - b)
+    return view, ViewMap(cw, ch, a + shift_x / sx, b + shift_y / sy, sx, sy, ox, oy, w, h)
+
+
+def mark_points(image: np.ndarray, uv: np.ndarray, labels: list[str], color=(255, 255, 0),
+                size: int = 14) -> np.ndarray:
+    """Crosses with labels at image pixels uv (K, 2), drawn on a copy of image (H, W, 3) uint8 (picked points)."""
+    out = np.ascontiguousarray(image).copy()
+    for (u, v), text in zip(np.asarray(uv, dtype=np.float64).reshape(-1, 2), labels):
+        p = (int(round(u)), int(round(v)))
+        cv2.drawMarker(out, p, (0, 0, 0), cv2.MARKER_CROSS, size + 4, 4)
+        cv2.drawMarker(out, p, color, cv2.MARKER_CROSS, size, 2)
+        _put(out, text, (p[0] + 8, p[1] - 8), 0.6, color, 2)
+    return out
+
+
+def nearest_on_ray(points: np.ndarray, origin: np.ndarray, direction: np.ndarray,
+                   max_angle_deg: float = 0.5) -> int | None:
+    """Index of the point (N, 3) a click ray (origin (3,), direction (3,)) picks: of the points within
+    ``max_angle_deg`` of the ray, in front of its origin, the nearest to the origin; None when there is none."""
+    d = np.asarray(direction, dtype=np.float64)
+    d = d / max(np.linalg.norm(d), 1e-12)
+    rel = np.asarray(points, dtype=np.float64) - np.asarray(origin, dtype=np.float64)
+    along = rel @ d
+    dist = np.linalg.norm(rel, axis=1)
+    ok = (along > 0) & (dist > 1e-6)
+    cos = np.where(ok, along / np.maximum(dist, 1e-12), -1.0)
+    near = np.flatnonzero(cos >= np.cos(np.radians(max_angle_deg)))
+    if near.size == 0:
+        return None
+    return int(near[np.argmin(dist[near])])

@@ -30,7 +30,7 @@ from viser import _messages
 from calib_app.app import engine, guard
 from calib_app.app.commands import Commands
 from calib_app.app.controller import SessionController
-from calib_app.app.gui import Gui, build_gui
+from calib_app.app.gui import NUDGE_KEYS, Gui, build_gui
 from calib_app.app.redraw import Redraw
 from calib_app.app.views import CHECKING_TEXT, Views
 from calib_app.errors import InputError
@@ -73,6 +73,9 @@ class CalibApp:
         self.timings: dict[str, float] = {}        # last measured server times (s): "nudge_to_overlay", ...
         self.nudge_t0: float | None = None
         self.rejected: list[str] = []              # the last refused browser values (reason), newest last
+        self.canvas_size: tuple[int, int] | None = None  # the main area's size in the last tab that reported it
+        self.pick_uv: tuple[float, float] | None = None  # Pick points: the image point waiting for its 3D point
+        self.pick_3d = False                       # Pick points: the 3D view is shown for that 3D point
         self.server.scene.set_up_direction("+z")
         self.gui: Gui = build_gui(self.server, controller, self.sessions_root)
         self.views = Views(self, self.gui, self._on_gizmo, self._request_score)
@@ -177,10 +180,44 @@ class CalibApp:
         g.dd_cloud_colour.on_update(lambda e: sub(lambda: Redraw.CLOUD, client=e.client))
         g.sl_cloud_size.on_update(lambda e: sub(lambda: Redraw.CLOUD_SIZE, client=e.client))
         g.cb_grid.on_update(lambda e: sub(lambda: Redraw.ITERATION, client=e.client))
+        g.dd_frame.on_update(lambda e: e.client is not None and sub(cmd.show_view, e.client, client=e.client))
+        g.dd_camera.on_update(lambda e: e.client is not None and sub(cmd.show_view, e.client, client=e.client))
+        g.cb_overlay_view.on_update(lambda e: sub(cmd.overlay_view, client=e.client))
+        for h in (g.sl_zoom, g.sl_pan_x, g.sl_pan_y):
+            h.on_update(lambda e: sub(lambda: Redraw.OVERLAY, client=e.client))
+        g.cb_pick.on_update(lambda e: sub(cmd.pick_mode, client=e.client))
+        g.btn_unpick.on_click(lambda e: sub(cmd.unpick, client=e.client))
+        g.btn_solve.on_click(lambda e: sub(cmd.solve, e.client, client=e.client))
+        g.btn_report.on_click(lambda e: sub(cmd.report, e.client, client=e.client))
+        for key, (axis, sign) in NUDGE_KEYS.items():
+            g.key_commands[key].on_trigger(lambda e, axis=axis, sign=sign: self._on_key(axis, sign, e.client))
+        self.server.scene.on_click()(self._on_scene_click)
         g.cb_gt.on_update(lambda e: sub(lambda: Redraw.STATIC, client=e.client))
+
+    def _on_key(self, axis: str, sign: int, client: Any = None) -> None:
+        """A nudge hotkey: only while the Overlay view is shown (the commands are disabled otherwise)."""
+        if self.gui.cb_overlay_view.value:
+            self.nudge_t0 = time.perf_counter()
+            self.submit(self.cmd.nudge, axis, sign, client=client)
+
+    def _on_scene_click(self, event: Any) -> None:
+        self.submit(self.cmd.scene_click, tuple(event.screen_pos), tuple(event.ray_origin), tuple(event.ray_direction),
+                    event.client, client=event.client)
+
+    def _on_camera(self, client: Any) -> None:
+        """A tab's main area changed size: the Overlay view is drawn at the new size."""
+        try:
+            size = (int(client.camera.image_width), int(client.camera.image_height))
+        except Exception:
+            return
+        if size[0] > 0 and size[1] > 0 and size != self.canvas_size:
+            self.canvas_size = size
+            if self.gui.cb_overlay_view.value:
+                self.submit(lambda: Redraw.OVERLAY)
 
     def _on_connect(self, client: Any) -> None:
         """A new tab is told what opening the session had to repair or leave out."""
+        client.camera.on_update(lambda cam: self._on_camera(client))
         for note in self.ctl.notes:
             self.notify(client, "Session", note, error=False)
 

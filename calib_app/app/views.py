@@ -18,7 +18,9 @@ from calib_app.app.redraw import Redraw
 from calib_app.app.state import delta_between
 from calib_app.sessions import list_sessions
 
-OVERLAY_MAX_WIDTH = 960            # px sent to the browser for the overlay / edge views
+OVERLAY_MAX_WIDTH = 960            # px sent to the browser for the panel's overlay / edge views
+VIEW_SIZE = (1600, 1000)           # the Overlay view's size until a browser tells its canvas size
+VIEW_MAX = (3840, 2400)
 FRUSTUM_IMAGE_MAX_WIDTH = 480
 CHECKING_TEXT = "checking: the edge method restarted 8 times near the shown extrinsic …"
 
@@ -53,12 +55,100 @@ class Views:
         self._nodes: dict[str, Any] = {}
         self._edge_cache: tuple[Any, np.ndarray, np.ndarray] | None = None
         self._display_cache: tuple[Any, Any, np.ndarray] | None = None
+        self._full_edge_cache: tuple[Any, np.ndarray, np.ndarray] | None = None
+        self.view_map: render.ViewMap | None = None   # where the Overlay view's image lies (clicks)
+        self.last_view: np.ndarray | None = None
         self.cloud_handle: Any = None
         self.gizmo: Any = None
 
     def forget_scene(self) -> None:
         """Drop what was cached for the previous session's scene (another session was opened)."""
-        self._edge_cache = self._display_cache = None
+        self._edge_cache = self._display_cache = self._full_edge_cache = None
+
+    # ------------------------------------------------------------------------------------------ overlay view
+    def _full_overlay(self, T: np.ndarray) -> np.ndarray:
+        """The overlay (or edge view) at the image's own resolution, with the picked points marked."""
+        sc = self.app.ctl.scene
+        if self.g.cb_edges.value:
+            if self._full_edge_cache is None or self._full_edge_cache[0] is not sc:
+                self._full_edge_cache = (sc, *engine.edge_maps(sc, sc.image))
+            _, img_edges, lidar_edge_pts = self._full_edge_cache
+            out = render.edge_view(img_edges, sc.image, lidar_edge_pts, sc.camera, T,
+                                   radius=max(int(self.g.sl_psize.value) - 1, 0))
+        else:
+            colour = self.g.dd_ov_colour.value
+            if colour == "intensity" and sc.intensity is None:
+                colour = "depth"
+            out = render.overlay_dots(sc.image, sc.points, sc.camera, T, color=colour, intensity=sc.intensity,
+                                      radius=int(self.g.sl_psize.value), alpha=float(self.g.sl_blend.value))
+        ctl = self.app.ctl
+        marks = [(p["uv"], f"{i + 1}") for i, p in enumerate(ctl.picks) if p["frame"] == ctl.frame_name()]
+        if self.app.pick_uv is not None:
+            marks.append((self.app.pick_uv, "?"))
+        if marks:
+            out = render.mark_points(out, np.array([m[0] for m in marks]), [m[1] for m in marks])
+        return out
+
+    def view_size(self) -> tuple[int, int]:
+        """The Overlay view's pixel size: the canvas of the last browser tab that reported one."""
+        w, h = self.app.canvas_size or VIEW_SIZE
+        return int(np.clip(w, 16, VIEW_MAX[0])), int(np.clip(h, 16, VIEW_MAX[1]))
+
+    def draw_overlay_view(self, T: np.ndarray) -> None:
+        """The full-size overlay as the main area's picture (the 3D scene hidden), zoomed and panned."""
+        full = self._full_overlay(T)
+        w, h = self.view_size()
+        view, self.view_map = render.zoom_window(full, w, h, float(self.g.sl_zoom.value),
+                                                 float(self.g.sl_pan_x.value), float(self.g.sl_pan_y.value))
+        self.server.scene.set_background_image(view, format="jpeg", jpeg_quality=90)
+        self.last_view = view
+
+    def show_main(self, overlay: bool) -> None:
+        """The main area: the Overlay view (3D scene hidden, hotkeys on) or the 3D view."""
+        self.server.scene.set_global_visibility(not overlay)
+        if not overlay:
+            self.server.scene.set_background_image(None)
+            self.view_map = None
+        for cmd in self.g.key_commands.values():
+            cmd.disabled = not overlay
+
+    def look_from_camera(self, T_cam_lidar: np.ndarray, client: Any = None) -> None:
+        """Put the tab's 3D view where the camera is (its field of view, looking along its optical axis), so the
+        point to pick lies near where it was clicked in the image."""
+        T_lidar_cam = np.linalg.inv(np.asarray(T_cam_lidar, dtype=np.float64))
+        centre, fwd, down = T_lidar_cam[:3, 3], T_lidar_cam[:3, 2], T_lidar_cam[:3, 1]
+        fov, _ = render.frustum_fov_aspect(self.app.ctl.scene.camera)
+        clients = [client] if client is not None else list(self.server.get_clients().values())
+        for c in clients:
+            with c.atomic():
+                c.camera.fov = fov
+                c.camera.position = tuple(centre)
+                c.camera.look_at = tuple(centre + 10.0 * fwd)
+                c.camera.up_direction = tuple(-down)
+
+    def _draw_picks(self) -> None:
+        ctl, g = self.app.ctl, self.g
+        from calib_app.app.gui import pair_options
+
+        options = pair_options(ctl.picks)
+        g.dd_pick.options = options
+        if g.dd_pick.value not in options:
+            g.dd_pick.value = options[0]
+        pnp = ctl.session.state.get("pnp") or {}
+        errors = pnp.get("errors_px") if pnp.get("n") == len(ctl.picks) else None
+        lines = []
+        for i, p in enumerate(ctl.picks):
+            err = "" if errors is None else (f" — reprojection **{errors[i]:.2f} px**"
+                                             + ("" if pnp["inliers"][i] else " (outlier)"))
+            lines.append(f"{i + 1}. frame {p['frame']}: ({p['uv'][0]:.1f}, {p['uv'][1]:.1f}) px ↔ "
+                         f"({p['xyz'][0]:.2f}, {p['xyz'][1]:.2f}, {p['xyz'][2]:.2f}) m{err}")
+        if self.app.pick_uv is not None:
+            lines.append(f"next: click the 3D point for ({self.app.pick_uv[0]:.1f}, {self.app.pick_uv[1]:.1f}) px")
+        if errors is not None:
+            rms = float(np.sqrt(np.mean(np.square([e for e, k in zip(errors, pnp["inliers"]) if k]))))
+            lines.append(f"Solved: RMS reprojection error **{rms:.2f} px** over {sum(pnp['inliers'])} inliers; "
+                         "the result is the initial guess")
+        g.md_picks.content = "\n".join(lines) if lines else "no pairs yet"
 
     def redraw(self, dirty: Redraw) -> None:
         skip_gizmo = bool(dirty & Redraw.POSE_NO_GIZMO)
@@ -92,6 +182,8 @@ class Views:
             self._draw_result()
         if dirty & (Redraw.POSE | Redraw.SCORE):
             self.request_score()
+        if dirty & (Redraw.PICKS | Redraw.GUI):
+            self._draw_picks()
 
     def _draw_heatmaps(self) -> None:
         ctl = self.app.ctl
@@ -206,6 +298,8 @@ class Views:
             out = render.overlay_dots(img, sc.points, cam, T, color=colour, intensity=sc.intensity,
                                       radius=int(self.g.sl_psize.value), alpha=float(self.g.sl_blend.value))
         self.g.img_overlay.image = out
+        if self.g.cb_overlay_view.value and not self.app.pick_3d:
+            self.draw_overlay_view(T)
         now = time.perf_counter()
         self.app.timings["overlay_draw"] = now - t0
         if self.app.nudge_t0 is not None:
