@@ -7,6 +7,7 @@ inv(T_cam_lidar), which is what viser's frustum wants (wxyz, position of the cam
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import cv2
@@ -292,6 +293,22 @@ def _disc_offsets(radius: int) -> np.ndarray:
     return np.stack([dx[keep], dy[keep]], axis=1)
 
 
+_FAR = np.iinfo(np.int32).max
+_zbuffers = threading.local()
+
+
+def _zbuffer(n: int) -> np.ndarray:
+    """A (n,) int32 buffer filled with _FAR, kept per thread and size (overlay_dots leaves it filled again), so
+    a full-size overlay does not allocate and fill 2.3 M entries on every nudge."""
+    bufs = getattr(_zbuffers, "bufs", None)
+    if bufs is None:
+        bufs = _zbuffers.bufs = {}
+    if n not in bufs:
+        bufs.clear()
+        bufs[n] = np.full(n, _FAR, np.int32)
+    return bufs[n]
+
+
 def overlay_dots(image_rgb: np.ndarray, points: np.ndarray, camera: PinholeCamera, T_cam_lidar: np.ndarray,
                  color: str = "depth", intensity: np.ndarray | None = None, radius: int = 2,
                  alpha: float = 1.0) -> np.ndarray:
@@ -324,12 +341,14 @@ def overlay_dots(image_rgb: np.ndarray, points: np.ndarray, camera: PinholeCamer
     u = centres[:, :1] + offs[None, :, 0]                                    # (M, D)
     v = centres[:, 1:] + offs[None, :, 1]                                    # (M, D)
     inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)                         # (M, D)
-    lin = (v * w + u)[inside]                                                # (K,) pixel of each disc sample
-    rank = np.nonzero(inside)[0]                                             # (K,) its point, 0 = nearest
-    zbuf = np.full(h * w, len(order), np.int64)                              # (H*W,) nearest point per pixel
+    lin = (v * w + u)[inside].astype(np.int32)                               # (K,) pixel of each disc sample
+    rank = np.nonzero(inside)[0].astype(np.int32)                            # (K,) its point, 0 = nearest
+    zbuf = _zbuffer(h * w)                                                   # (H*W,) nearest point per pixel
     np.minimum.at(zbuf, lin, rank)
-    pix = np.flatnonzero(zbuf < len(order))                                  # (P,) covered pixels
-    colours = rgb[order][zbuf[pix]]                                          # (P, 3)
+    win = zbuf[lin] == rank                                                  # (K,) the nearest sample per pixel
+    pix = lin[win]                                                           # (P,) covered pixels, each once
+    colours = rgb[order][rank[win]]                                          # (P, 3)
+    zbuf[lin] = _FAR                                                         # reset only what was written
     flat = out.reshape(-1, 3)                                                # (H*W, 3) view of out
     if alpha >= 1.0:
         flat[pix] = colours

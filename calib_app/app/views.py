@@ -282,29 +282,32 @@ class Views:
 
     def _draw_overlay(self) -> None:
         t0 = time.perf_counter()
-        sc = self.app.ctl.scene
-        cam, img = self._display()
         T = self._overlay_T()
-        if self.g.cb_edges.value:
-            if self._edge_cache is None or self._edge_cache[0] is not sc:
-                self._edge_cache = (sc, *engine.edge_maps(sc, img))
-            _, img_edges, lidar_edge_pts = self._edge_cache
-            radius = max(int(self.g.sl_psize.value) - 1, 0)
-            out = render.edge_view(img_edges, img, lidar_edge_pts, cam, T, radius=radius)
-        else:
-            colour = self.g.dd_ov_colour.value
-            if colour == "intensity" and sc.intensity is None:
-                colour = "depth"
-            out = render.overlay_dots(img, sc.points, cam, T, color=colour, intensity=sc.intensity,
-                                      radius=int(self.g.sl_psize.value), alpha=float(self.g.sl_blend.value))
-        self.g.img_overlay.image = out
         if self.g.cb_overlay_view.value and not self.app.pick_3d:
-            self.draw_overlay_view(T)
+            self.draw_overlay_view(T)  # the full-size view; the panel's small copy waits until it is closed
+        else:
+            self.g.img_overlay.image = self._panel_overlay(T)
         now = time.perf_counter()
         self.app.timings["overlay_draw"] = now - t0
         if self.app.nudge_t0 is not None:
             self.app.timings["nudge_to_overlay"] = now - self.app.nudge_t0
             self.app.nudge_t0 = None
+
+    def _panel_overlay(self, T: np.ndarray) -> np.ndarray:
+        """The overlay (or edge view) at the panel's size."""
+        sc = self.app.ctl.scene
+        cam, img = self._display()
+        if self.g.cb_edges.value:
+            if self._edge_cache is None or self._edge_cache[0] is not sc:
+                self._edge_cache = (sc, *engine.edge_maps(sc, img))
+            _, img_edges, lidar_edge_pts = self._edge_cache
+            radius = max(int(self.g.sl_psize.value) - 1, 0)
+            return render.edge_view(img_edges, img, lidar_edge_pts, cam, T, radius=radius)
+        colour = self.g.dd_ov_colour.value
+        if colour == "intensity" and sc.intensity is None:
+            colour = "depth"
+        return render.overlay_dots(img, sc.points, cam, T, color=colour, intensity=sc.intensity,
+                                   radius=int(self.g.sl_psize.value), alpha=float(self.g.sl_blend.value))
 
     def _draw_iteration(self) -> None:
         ctl = self.app.ctl
