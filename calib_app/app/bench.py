@@ -37,6 +37,61 @@ def _nudges(app: Any, n: int) -> list[float]:
     return out
 
 
+VIEW_BENCH_SIZE = (1920, 1200)
+
+
+def _overlay_view_nudges(app: Any, n: int) -> dict[str, Any]:
+    """Nudge -> the redrawn full-size Overlay view (a VIEW_BENCH_SIZE main area), server time: the overlay at the
+    image's resolution, zoomed into the view and JPEG-encoded for viser. One second between nudges, as a person
+    presses keys (the live score of the last nudge is not in the way)."""
+    app.canvas_size = VIEW_BENCH_SIZE
+    app.gui.cb_overlay_view.value = True
+    app.submit(app.cmd.overlay_view)
+    app.wait_idle(30)
+    times = []
+    for i in range(n):
+        time.sleep(1.0)
+        times += _nudges(app, 1)
+    view = app.views.last_view
+    app.gui.cb_overlay_view.value = False
+    app.submit(app.cmd.overlay_view)
+    app.wait_idle(30)
+    return {"view": [int(view.shape[1]), int(view.shape[0])], "image": list(app.ctl.scene.camera.size),
+            "points": int(len(app.ctl.scene.points)), **_stats(times)}
+
+
+def _real_overlay_view(n: int) -> dict[str, Any] | str:
+    """The Overlay view benchmark on the real 1920x1200 rig (../shared/data/real/opencalib_64beam, first frame,
+    its reference as the start) when it is there."""
+    from calib_app.app.controller import SessionController
+    from calib_app.app.launch import create_rig_session, rig_frames
+    from calib_app.app.server import CalibApp
+
+    here = Path(__file__).resolve()
+    found = [p / "shared" / "data" for p in here.parents if (p / "shared" / "data").is_dir()]
+    data = Path(os.environ["CALIB_APP_SHARED_DATA"]) if os.environ.get("CALIB_APP_SHARED_DATA") else (
+        found[0] if found else here.parents[3] / "shared" / "data")
+    rig = data / "real" / "opencalib_64beam"
+    if not rig.is_dir():
+        return f"skipped: {rig.name} not found beside the checkout (../shared/data/real)"
+    root = Path(tempfile.mkdtemp(prefix="calib-app-bench-view-"))
+    try:
+        frames, cams = rig_frames(rig)
+        import numpy as np
+
+        T0 = {cams[0]: np.asarray(frames[0]["views"][cams[0]]["T_gt"])}
+        session = create_rig_session("bench_view", frames[:1], cams, T_inits=T0, root=root)
+        session.claim()
+        app = CalibApp(SessionController.open(session), host="127.0.0.1", port=0)
+        try:
+            app.wait_idle(30)
+            return {"rig": rig.name, **_overlay_view_nudges(app, n)}
+        finally:
+            app.stop()
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+
 def _chromium() -> str | None:
     for p in ("/usr/lib/chromium/chromium", "/usr/bin/chromium", shutil.which("chromium") or ""):
         if p and os.path.exists(p):
@@ -183,6 +238,7 @@ def benchmark_app(small: bool = False, n_nudges: int = 30, browser: bool = True)
             _nudges(app, 3)  # warm up (first JPEG encode, caches)
             out["nudge_to_overlay"] = _stats(_nudges(app, n_nudges))
             out["overlay_draw"] = {"last_ms": 1000 * app.timings["overlay_draw"]}
+            out["overlay_view_nudge"] = _overlay_view_nudges(app, max(5, n_nudges // 3))
             t0 = time.perf_counter()
             app._on_run()
             during = []
@@ -193,6 +249,7 @@ def benchmark_app(small: bool = False, n_nudges: int = 30, browser: bool = True)
             out["nudge_to_overlay_during_run"] = _stats(during) if during else "run ended before a nudge"
         finally:
             app.stop()
+        out["overlay_view_nudge_real"] = _real_overlay_view(max(5, n_nudges // 3))
         out["browser_first_render"] = _demo_in_browser(root, small) if browser else "skipped"
     finally:
         shutil.rmtree(root, ignore_errors=True)
