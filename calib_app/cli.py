@@ -16,7 +16,7 @@ from calib_app import __version__
 from calib_app.errors import InputError
 from calib_app.io.paths import os_error
 
-COMMANDS = ("demo", "serve", "calibrate", "frames", "overlay", "synth", "train", "eval", "bench")
+COMMANDS = ("demo", "serve", "report", "calibrate", "frames", "overlay", "synth", "train", "eval", "bench")
 
 
 def build_parser() -> argparse.ArgumentParser:
