@@ -2,19 +2,34 @@
 the demo in headless Chromium (when playwright and Chromium are installed).
 
     from calib_app.app.bench import benchmark_app
-    print(benchmark_app())          # or: python -m calib_app.app.bench [--small] [--json out.json]
+    print(benchmark_app())          # or: calib-app bench --app [--small] [--json out.json]
 """
 
 from __future__ import annotations
 
-import json
 import os
+import re
 import shutil
+import signal
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
+
+import cv2
+import numpy as np
+
+from calib_app.app import render
+from calib_app.app.controller import SessionController
+from calib_app.app.demo import create_demo_session
+from calib_app.app.launch import create_rig_session, limit_blas_threads, rig_frames
+from calib_app.app.server import CalibApp
+from calib_app.app.views import OVERLAY_MAX_WIDTH
+from calib_app.overlay import draw_overlay
 
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
@@ -63,10 +78,6 @@ def _overlay_view_nudges(app: Any, n: int) -> dict[str, Any]:
 def _real_overlay_view(n: int) -> dict[str, Any] | str:
     """The Overlay view benchmark on the real 1920x1200 rig (../shared/data/real/opencalib_64beam, first frame,
     its reference as the start) when it is there."""
-    from calib_app.app.controller import SessionController
-    from calib_app.app.launch import create_rig_session, rig_frames
-    from calib_app.app.server import CalibApp
-
     here = Path(__file__).resolve()
     found = [p / "shared" / "data" for p in here.parents if (p / "shared" / "data").is_dir()]
     data = Path(os.environ["CALIB_APP_SHARED_DATA"]) if os.environ.get("CALIB_APP_SHARED_DATA") else (
@@ -77,8 +88,6 @@ def _real_overlay_view(n: int) -> dict[str, Any] | str:
     root = Path(tempfile.mkdtemp(prefix="calib-app-bench-view-"))
     try:
         frames, cams = rig_frames(rig)
-        import numpy as np
-
         T0 = {cams[0]: np.asarray(frames[0]["views"][cams[0]]["T_gt"])}
         session = create_rig_session("bench_view", frames[:1], cams, T_inits=T0, root=root)
         session.claim()
@@ -102,8 +111,6 @@ def _chromium() -> str | None:
 def _browser_first_render(url: str, timeout: float = 120.0) -> dict[str, float] | str:
     """Seconds from page.goto to the GUI, to the overlay image, and to a drawn 3D view (coloured canvas pixels)."""
     try:
-        import cv2
-        import numpy as np
         from playwright.sync_api import sync_playwright
     except ImportError as e:
         return f"skipped: {e}"
@@ -146,11 +153,6 @@ def _browser_first_render(url: str, timeout: float = 120.0) -> dict[str, float] 
 
 def _demo_in_browser(root: Path, small: bool) -> dict[str, float] | str:
     """``calib-app demo`` as a user starts it (its own process), then the first render in headless Chromium."""
-    import re
-    import signal
-    import subprocess
-    import sys
-
     args = [sys.executable, "-m", "calib_app", "demo", "--port", "0", "--session", "bench_browser",
             "--sessions-root", str(root)] + (["--small"] if small else [])
     log = root / "demo.log"
@@ -183,13 +185,6 @@ def _median_ms(fn, n: int = 10) -> float:
 def _overlay_and_blas(scene: Any) -> dict[str, float]:
     """The overlay at display size drawn by calib_app.overlay.draw_overlay vs render.overlay_dots, and one
     (N, 3) @ (3, 3) product with numpy's OpenBLAS on its default threads vs one thread."""
-    import numpy as np
-
-    from calib_app.app import render
-    from calib_app.app.launch import limit_blas_threads
-    from calib_app.app.views import OVERLAY_MAX_WIDTH
-    from calib_app.overlay import draw_overlay
-
     cam, _ = render.display_camera(scene.camera, OVERLAY_MAX_WIDTH)
     img = render.resize_for_display(scene.image, scene.camera, cam)
     out = {"draw_overlay_ms": _median_ms(lambda: draw_overlay(img, scene.points, cam, scene.T_cam_lidar, alpha=0.8)),
@@ -212,11 +207,6 @@ def benchmark_app(small: bool = False, n_nudges: int = 30, browser: bool = True)
     overlay image handed to viser (drawing and JPEG encoding included, network excluded); the browser numbers are
     for ``calib-app demo`` in its own process, seconds from page.goto.
     """
-    from calib_app.app.controller import SessionController
-    from calib_app.app.demo import create_demo_session
-    from calib_app.app.launch import limit_blas_threads
-    from calib_app.app.server import CalibApp
-
     blas_limited = limit_blas_threads(1)  # as start_app does
     root = Path(tempfile.mkdtemp(prefix="calib-app-bench-"))
     try:
@@ -231,7 +221,6 @@ def benchmark_app(small: bool = False, n_nudges: int = 30, browser: bool = True)
                                              "method": ctl.method, "make_demo_s": t_make},
                                  "blas_threads_limited": blas_limited}
             app.wait_idle(30)
-            from types import SimpleNamespace
 
             out["draw"] = _overlay_and_blas(SimpleNamespace(camera=ctl.scene.camera, image=ctl.scene.image,
                                                             points=ctl.scene.points, T_cam_lidar=ctl.T_current))
@@ -255,18 +244,3 @@ def benchmark_app(small: bool = False, n_nudges: int = 30, browser: bool = True)
         shutil.rmtree(root, ignore_errors=True)
     return out
 
-
-if __name__ == "__main__":
-    import argparse
-
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--small", action="store_true")
-    ap.add_argument("--nudges", type=int, default=30)
-    ap.add_argument("--no-browser", action="store_true")
-    ap.add_argument("--json")
-    a = ap.parse_args()
-    res = benchmark_app(small=a.small, n_nudges=a.nudges, browser=not a.no_browser)
-    text = json.dumps(res, indent=1)
-    print(text)
-    if a.json:
-        Path(a.json).write_text(text + "\n")

@@ -14,6 +14,7 @@ import numpy as np
 from calib_app.app import engine, render
 from calib_app.app.controller import SessionController, load_scene
 from calib_app.app.redraw import Redraw
+from calib_app.app.report import write_report
 from calib_app.sessions import Session
 
 
@@ -236,8 +237,6 @@ class Commands:
 
     # ------------------------------------------------------------------------------------------------ report
     def report(self, client: Any = None) -> Redraw:
-        from calib_app.app.report import write_report
-
         self.ctl.flush()
         try:
             path = write_report(self.ctl.session)

@@ -17,13 +17,19 @@ from typing import Any, Callable
 
 import numpy as np
 
+from calib_app import session_rig
 from calib_app.app import engine
 from calib_app.app.state import NUDGE_AXES, ROTATION_STEPS_DEG, TRANSLATION_STEPS_M, PoseEditor, delta_between
 from calib_app.errors import InputError
 from calib_app.geometry.camera import PinholeCamera
 from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
-from calib_app import session_rig
+from calib_app.geometry.pnp import solve_pnp
 from calib_app.geometry.se3 import apply, invert, matrix_to_axis_angle
+from calib_app.io.calibration import Calibration, make_provenance, write_calibration
+from calib_app.io.clouds import read_cloud
+from calib_app.io.deskew import deskew
+from calib_app.io.images import read_image
+from calib_app.io.intrinsics import check_image_matches, read_intrinsics
 from calib_app.sessions import Session
 
 
@@ -46,10 +52,6 @@ def load_scene(session: Session, frame: int | None = None, camera: str | None = 
     """Read a session's inputs with the io readers (InputError naming the file when one is missing or bad). In a
     session of several frames and cameras: the shown view, or view (frame, camera) when given, its points moved to
     the image's time (session_rig)."""
-    from calib_app.io.clouds import read_cloud
-    from calib_app.io.images import read_image
-    from calib_app.io.intrinsics import check_image_matches, read_intrinsics
-
     st, motion_T = session.state, None
     inputs, cam_dict, T_gt = st["inputs"], st.get("camera"), session.matrix("T_gt")
     if session_rig.is_rig(st):
@@ -75,7 +77,6 @@ def load_scene(session: Session, frame: int | None = None, camera: str | None = 
     if motion_T is not None:  # the scan moved to the image's time, where the rig's static extrinsic applies
         points = apply(np.asarray(motion_T, dtype=np.float64), points.astype(np.float64)).astype(np.float32)
     if motion is not None:  # every view of the cloud (drawing, runs, live score, checks) is the de-skewed one
-        from calib_app.io.deskew import deskew
 
         points = deskew(points, motion["ego_speed_mps"], motion["sweep_hz"], motion["clockwise"])
     return SceneData(points, cloud.intensity, image, camera_model, session.matrix("T_init"), T_gt, cloud.ring)
@@ -268,8 +269,6 @@ class SessionController:
         """PnP with RANSAC on the shown camera's pairs (of all its frames: they share one extrinsic and each pair's
         point is already moved to its image's time), with the shown frame's intrinsics; the result becomes
         the camera's initial guess and the current extrinsic (undoable). Returns the PnPResult."""
-        from calib_app.geometry.pnp import solve_pnp
-
         picks = self.picks
         uv = np.array([p["uv"] for p in picks], dtype=np.float64).reshape(-1, 2)
         xyz = np.array([p["xyz"] for p in picks], dtype=np.float64).reshape(-1, 3)
@@ -488,8 +487,6 @@ class SessionController:
 
         The file is complete on disk (atomic write, fsync) before this returns; then the save is recorded.
         """
-        from calib_app.io.calibration import Calibration, make_provenance, write_calibration
-
         self.flush()
         T = self.T_accepted if self.T_accepted is not None else self.T_current
         inputs = {k: v for k, v in self.session.state["inputs"].items() if k in ("cloud", "image", "intrinsics")}

@@ -2,14 +2,30 @@
 
 from __future__ import annotations
 
+import ctypes
 import datetime as _dt
+import glob
 import os
 import signal
 import threading
 from pathlib import Path
 from typing import Any
 
+import numpy
+import numpy as np
+
+from calib_app import session_rig
+from calib_app.app import engine
+from calib_app.app.controller import SessionController
+from calib_app.app.server import CalibApp
 from calib_app.errors import InputError
+from calib_app.io.clouds import read_cloud
+from calib_app.io.deskew import check_sweep_hz, parse_speeds
+from calib_app.io.extrinsics import read_extrinsic
+from calib_app.io.images import read_image
+from calib_app.io.intrinsics import check_image_matches, read_intrinsics
+from calib_app.io.rig import read_rig
+from calib_app.sessions import Session, T_to_list, validate_session_name
 
 _BLAS_SETTERS = ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads", "openblas_set_num_threads64_",
                  "openblas_set_num_threads")
@@ -22,12 +38,6 @@ def limit_blas_threads(n: int = 1) -> bool:
     2-core machine one such product of 113k points took 144 ms instead of 0.5 ms (measured here), which alone broke
     the 100 ms nudge budget. Equivalent to OPENBLAS_NUM_THREADS=1, but works after numpy is imported.
     """
-    import ctypes
-    import glob
-    import os
-
-    import numpy
-
     libs = glob.glob(os.path.join(os.path.dirname(numpy.__file__), os.pardir, "numpy.libs", "*openblas*.so*"))
     for path in libs:
         try:
@@ -40,7 +50,6 @@ def limit_blas_threads(n: int = 1) -> bool:
                 setter(int(n))
                 return True
     return False
-from calib_app.sessions import Session, validate_session_name
 
 
 def create_session_from_files(name: str | None, *, method: str | None = None, schedule: str | None = None,
@@ -57,12 +66,6 @@ def create_session_from_files(name: str | None, *, method: str | None = None, sc
     --ego-speed``; the app needs the one known speed (calibrate's ``auto`` tries several per run). ``inputs``:
     ``cloud``, ``image``, ``intrinsics`` and optionally ``init`` / ``gt`` files, as ``Session.create``.
     """
-    from calib_app.app import engine
-    from calib_app.io.clouds import read_cloud
-    from calib_app.io.extrinsics import read_extrinsic
-    from calib_app.io.images import read_image
-    from calib_app.io.intrinsics import check_image_matches, read_intrinsics
-
     name = name or _dt.datetime.now().strftime("session_%Y%m%d_%H%M%S")
     validate_session_name(name)
     if Session.exists(name, root):
@@ -94,10 +97,6 @@ def create_rig_session(name: str | None, frames: list[dict[str, Any]], cameras: 
                        source: str | None = None) -> Session:
     """A session of several frames and cameras (``calib_app.session_rig``): ``frames`` as its rig section holds
     them (every file already read and checked by the caller), ``T_inits`` {camera: (4, 4)} the initial guesses."""
-    from calib_app import session_rig
-    from calib_app.app import engine
-    from calib_app.sessions import T_to_list
-
     name = name or _dt.datetime.now().strftime("session_%Y%m%d_%H%M%S")
     validate_session_name(name)
     if Session.exists(name, root):
@@ -132,10 +131,6 @@ def rig_frames(rig_dir: str | Path, cameras: list[str] | None = None) -> tuple[l
     """(frames, cameras) of a rig folder (``calib_app.io.rig``: the layout of the shared real frames) for
     ``create_rig_session``; each view's reference is the rig's static extrinsic (its scan moved to the image's
     time by motion_T_lidar). InputError naming a camera the rig does not have."""
-    import numpy as np
-
-    from calib_app.io.rig import read_rig
-
     rig = read_rig(rig_dir)
     cams = list(cameras or rig.cameras)
     for c in cams:
@@ -161,11 +156,6 @@ def file_frames(clouds: list[str], images: list[str], intrinsics: list[str],
                 gt: str | None = None) -> list[dict[str, Any]]:
     """Frames of one camera (``camera``) from files, as ``calibrate`` takes them: one image per cloud, one
     intrinsics file for all or one per image; every file read and checked (InputError naming the bad one)."""
-    from calib_app.io.clouds import read_cloud
-    from calib_app.io.extrinsics import read_extrinsic
-    from calib_app.io.images import read_image
-    from calib_app.io.intrinsics import check_image_matches, read_intrinsics
-
     if len(clouds) != len(images):
         raise InputError(None, f"give one --image per --cloud (got {len(clouds)} clouds and {len(images)} images)")
     if len(intrinsics) not in (1, len(images)):
@@ -190,8 +180,6 @@ def file_frames(clouds: list[str], images: list[str], intrinsics: list[str],
 def check_deskew(ego_speed: str | float | None, sweep_hz: float = 10.0, spin: str = "cw") -> dict | None:
     """A session's de-skew settings (``controller.session_deskew``) or None for a static rig; InputError naming
     the option for anything but one finite speed, a positive sweep rate and cw / ccw."""
-    from calib_app.io.deskew import check_sweep_hz, parse_speeds
-
     if ego_speed is None:
         return None
     if isinstance(ego_speed, str) and ego_speed.strip().lower() == "auto":
@@ -210,9 +198,6 @@ def start_app(session: Session, *, host: str = "127.0.0.1", port: int = 8080, ro
               allow_origins: tuple[str, ...] = ()) -> Any:
     """Claim the session (refused if another server has it), load it and start serving; returns the CalibApp.
     InputError when the session folder is not writable (nothing could be saved) or the port is taken."""
-    from calib_app.app.controller import SessionController
-    from calib_app.app.server import CalibApp
-
     limit_blas_threads(1)
     if not os.access(session.path, os.W_OK | os.X_OK):
         raise InputError(session.path, "the session folder is not writable: nothing could be saved")

@@ -19,6 +19,7 @@ import numpy as np
 from calib_app import session_rig
 from calib_app.app import engine, render
 from calib_app.app.controller import camera_frame_error, load_scene
+from calib_app.calibrate import T_CAM_LIDAR_AXES
 from calib_app.io.atomic import atomic_write_text
 from calib_app.sessions import Session
 
@@ -112,8 +113,6 @@ def report_html(session: Session) -> str:
         T0, T1, fields = _camera_T(session, camera)
         start_note = "initial guess" if T0 is not None else "no initial guess: the LiDAR-axes start"
         if T0 is None:
-            from calib_app.calibrate import T_CAM_LIDAR_AXES
-
             T0 = np.asarray(T_CAM_LIDAR_AXES, dtype=np.float64)
         T1 = T0 if T1 is None else T1
         runs = fields.get("runs") or []

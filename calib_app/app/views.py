@@ -13,7 +13,7 @@ import numpy as np
 
 from calib_app.app import engine, render
 from calib_app.app.controller import session_deskew
-from calib_app.app.gui import NO_RUN, Gui
+from calib_app.app.gui import NO_RUN, Gui, pair_options
 from calib_app.app.redraw import Redraw
 from calib_app.app.state import delta_between
 from calib_app.sessions import list_sessions
@@ -128,8 +128,6 @@ class Views:
 
     def _draw_picks(self) -> None:
         ctl, g = self.app.ctl, self.g
-        from calib_app.app.gui import pair_options
-
         options = pair_options(ctl.picks)
         g.dd_pick.options = options
         if g.dd_pick.value not in options:

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
+
+from calib_app.errors import InputError
 
 HELP = 'Evaluate registration or calibration accuracy on a dataset.'
 DESCRIPTION = '''RR, RTE, RRE (mean +- std over the successes, 5 m / 10 deg), geodesic RRE, medians over all pairs,
@@ -83,6 +87,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     b.add_argument('--sweep-hz', type=float, default=10.0, help='as calibrate --sweep-hz (default 10)')
     b.add_argument('--spin', choices=['cw', 'ccw'], default='cw', help='as calibrate --spin (default cw)')
     b.add_argument('--no-refine', action='store_true', help='skip the point-to-line refinement after the edge stage')
+    b.add_argument('--guard-steps', type=int, default=1, metavar='N',
+                   help='as calibrate --guard-steps: the held-out guard (default 1; 0 = off, the plan alone)')
     b.add_argument('--order', choices=['file', 'firing', 'firing-no-ring'], default='file',
                    help='store each scan as read (default), or as ROS drivers do: column by column with a ring field '
                         '(firing) or without (firing-no-ring)')
@@ -92,7 +98,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from calib_app.errors import InputError
     from calib_app.eval_calib import is_bench_data
 
     if args.synth is not None and args.data is not None:
@@ -106,8 +111,6 @@ def run(args: argparse.Namespace) -> int:
 
 def run_bench(args: argparse.Namespace) -> int:
     """The calibration benchmark on rig folders, KITTI object folders or --synth frames."""
-    import sys
-
     from calib_app.eval_calib import (
         BenchConfig,
         bench_sources,
@@ -125,7 +128,7 @@ def run_bench(args: argparse.Namespace) -> int:
                          checkpoint=args.checkpoint, schedule=args.schedule, search=args.search,
                          restarts=8 if args.restarts is None else args.restarts, ego_speed=args.ego_speed,
                          sweep_hz=args.sweep_hz, clockwise=args.spin == 'cw', refine=not args.no_refine,
-                         order=args.order, rings_every=args.rings_every)
+                         order=args.order, rings_every=args.rings_every, guard_steps=args.guard_steps)
     sources = select_sources(bench_sources(args.data, args.synth, args.lidar), config.rigs, config.cameras)
     save = None if args.out is None else (lambda rep: write_report(rep, args.out))
     report = bench(sources, config, progress=not args.no_progress, on_run=save)
@@ -145,11 +148,7 @@ def run_bench(args: argparse.Namespace) -> int:
 
 def run_pairs(args: argparse.Namespace) -> int:
     """The paper / calib protocols on a KITTI Odometry-layout dataset."""
-    import sys
-    from pathlib import Path
-
     from calib_app.calibrate import check_output
-    from calib_app.errors import InputError
     from calib_app.evaluate import evaluate, format_report, write_outputs
 
     json_path = None if args.json is None else check_output(args.json, ('.json',), '--json')

@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 import pytest
+from raw_ws import RawClient
 
 from calib_app.app import render
 from calib_app.app.controller import SessionController, load_scene
@@ -17,8 +18,6 @@ from calib_app.errors import InputError
 from calib_app.geometry.se3 import make_T, rot_y
 from calib_app.session_state import check_state
 from calib_app.sessions import Session
-
-from raw_ws import RawClient
 
 TRI = "tri_dgp_scene_01"
 
@@ -154,8 +153,9 @@ def test_picks_solve_report_and_reopen_in_the_app(tri, sessions_root) -> None:
 
 
 def test_the_guard_lets_through_only_the_apps_commands_and_clicks_in_the_view(new_session, oracle) -> None:
-    from calib_app.app.guard import screen_pointer
     from types import SimpleNamespace as NS
+
+    from calib_app.app.guard import screen_pointer
 
     assert screen_pointer(NS(event_type="click", screen_pos=[(0.5, 0.5)], ray_origin=(0, 0, 0),
                              ray_direction=(1, 0, 0))) is None
