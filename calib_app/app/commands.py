@@ -191,12 +191,13 @@ class Commands:
         return Redraw.OVERLAY | Redraw.PICKS
 
     def scene_click(self, screen_pos: tuple, ray_origin: tuple, ray_direction: tuple, client: Any = None) -> Redraw:
-        """A click in the main area, in Pick points mode: first an image point (Overlay view), then its 3D point
-        (the 3D view, seen from the camera); the pair is stored."""
+        """A click in the main area at screen_pos (x, y), each 0..1 of the view, its ray (origin (3,), direction
+        (3,)) in the LiDAR frame; in Pick points mode: first an image point (Overlay view), then its 3D point (the
+        3D view, seen from the camera); the pair is stored."""
         app, views = self.app, self.app.views
-        if not app.gui.cb_pick.value or not screen_pos:
+        if not app.gui.cb_pick.value:
             return Redraw.NONE
-        x01, y01 = (float(v) for v in screen_pos[0])
+        x01, y01 = (float(v) for v in screen_pos)
         if not app.pick_3d:
             if views.view_map is None:
                 return Redraw.NONE
@@ -204,7 +205,8 @@ class Commands:
             if uv is None:
                 app.notify(client, "Pick points", "that click is outside the image", error=False)
                 return Redraw.NONE
-            app.pick_uv, app.pick_3d = uv, True
+            w, h = self.ctl.scene.camera.size  # a click on an edge pixel's outer half: that pixel
+            app.pick_uv, app.pick_3d = (min(max(uv[0], 0.0), w - 1.0), min(max(uv[1], 0.0), h - 1.0)), True
             views.show_main(False)
             views.look_from_camera(self.ctl.T_current, client)
             return Redraw.PICKS

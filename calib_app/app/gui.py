@@ -65,6 +65,7 @@ def build_gui(server: viser.ViserServer, ctl: Any, sessions_root: str | Path) ->
     """Every panel of the app for the session of ``ctl`` (a SessionController)."""
     g = Gui(server)
     server.gui.configure_theme(control_width="medium", dark_mode=False, show_share_button=False)
+    server.gui.main_panel.dock_right()  # beside the main area, not over it: the Overlay view is seen whole
     _views_panel(g)
     _session_panel(g, ctl, sessions_root)
     _run_panel(g, ctl)

@@ -205,15 +205,22 @@ class CalibApp:
                     event.client, client=event.client)
 
     def _on_camera(self, client: Any) -> None:
-        """A tab's main area changed size: the Overlay view is drawn at the new size."""
+        """A tab's main area changed size: the Overlay view is drawn at the new size. A smaller size of the same
+        shape is not taken: viser renders a slow 3D scene at a lower resolution and reports that (0.75 and 0.875
+        of the canvas seen in headless Chromium), which is not the size the Overlay view is seen at."""
         try:
             size = (int(client.camera.image_width), int(client.camera.image_height))
         except Exception:
             return
-        if size[0] > 0 and size[1] > 0 and size != self.canvas_size:
-            self.canvas_size = size
-            if self.gui.cb_overlay_view.value:
-                self.submit(lambda: Redraw.OVERLAY)
+        if size[0] <= 0 or size[1] <= 0 or size == self.canvas_size:
+            return
+        old = self.canvas_size
+        if (old is not None and size[0] < old[0]
+                and abs(size[0] / size[1] - old[0] / old[1]) < 0.01 * old[0] / old[1]):
+            return
+        self.canvas_size = size
+        if self.gui.cb_overlay_view.value:
+            self.submit(lambda: Redraw.OVERLAY)
 
     def _on_connect(self, client: Any) -> None:
         """A new tab is told what opening the session had to repair or leave out."""

@@ -111,6 +111,12 @@ class Views:
             self.view_map = None
         for cmd in self.g.key_commands.values():
             cmd.disabled = not overlay
+        picking = not overlay and self.app.pick_3d  # the cloud seen from the camera: nothing in front of it
+        if self.gizmo is not None:
+            self.gizmo.visible = not picking         # with its frustum and image
+        for name, shown in (("/initial_guess", True), ("/ground_truth", bool(self.g.cb_gt.value))):
+            if name in self._nodes:
+                self._nodes[name].visible = shown and not picking
 
     def look_from_camera(self, T_cam_lidar: np.ndarray, client: Any = None) -> None:
         """Put the tab's 3D view where the camera is (its field of view, looking along its optical axis), so the
@@ -140,13 +146,14 @@ class Views:
                                              + ("" if pnp["inliers"][i] else " (outlier)"))
             lines.append(f"{i + 1}. frame {p['frame']}: ({p['uv'][0]:.1f}, {p['uv'][1]:.1f}) px ↔ "
                          f"({p['xyz'][0]:.2f}, {p['xyz'][1]:.2f}, {p['xyz'][2]:.2f}) m{err}")
+        notes = []  # paragraphs after the list
         if self.app.pick_uv is not None:
-            lines.append(f"next: click the 3D point for ({self.app.pick_uv[0]:.1f}, {self.app.pick_uv[1]:.1f}) px")
+            notes.append(f"next: click the 3D point for ({self.app.pick_uv[0]:.1f}, {self.app.pick_uv[1]:.1f}) px")
         if errors is not None:
             rms = float(np.sqrt(np.mean(np.square([e for e, k in zip(errors, pnp["inliers"]) if k]))))
-            lines.append(f"Solved: RMS reprojection error **{rms:.2f} px** over {sum(pnp['inliers'])} inliers; "
+            notes.append(f"Solved: RMS reprojection error **{rms:.2f} px** over {sum(pnp['inliers'])} inliers; "
                          "the result is the initial guess")
-        g.md_picks.content = "\n".join(lines) if lines else "no pairs yet"
+        g.md_picks.content = "\n\n".join(["\n".join(lines)] * bool(lines) + notes) or "no pairs yet"
 
     def redraw(self, dirty: Redraw) -> None:
         skip_gizmo = bool(dirty & Redraw.POSE_NO_GIZMO)
