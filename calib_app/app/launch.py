@@ -144,7 +144,8 @@ def rig_frames(rig_dir: str | Path, cameras: list[str] | None = None) -> tuple[l
             if v is None:
                 continue
             ref = v.static_T_cam_lidar
-            views[c] = {"image": str(Path(v.image_path).resolve()), "intrinsics": str(Path(v.intrinsics_path).resolve()),
+            views[c] = {"image": str(Path(v.image_path).resolve()),
+                        "intrinsics": str(Path(v.intrinsics_path).resolve()),
                         "camera": v.camera.to_dict(), "T_gt": None if ref is None else np.asarray(ref).tolist(),
                         "motion": np.asarray(v.motion_T_lidar).tolist() if v.has_motion else None}
         if views:

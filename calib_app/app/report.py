@@ -45,14 +45,17 @@ def _views(session: Session) -> list[tuple[int, str]]:
     return [(i, c) for c in st["rig"]["cameras"] for i in session_rig.frames_of(st, c)]
 
 
+def _as_T(m: Any) -> np.ndarray | None:
+    return None if m is None else np.asarray(m, dtype=np.float64)
+
+
 def _camera_T(session: Session, camera: str) -> tuple[np.ndarray | None, np.ndarray | None, dict[str, Any]]:
     """(start, result, the camera's fields) of one camera: the initial guess and the accepted (else current)."""
     st = session.state
     fields = session_rig.camera_state(st, camera) if session_rig.is_rig(st) else st
-    as_T = (lambda m: None if m is None else np.asarray(m, dtype=np.float64))
     acc = fields.get("accepted")
-    result = as_T(acc["T_cam_lidar"]) if acc else as_T(fields.get("T_current"))
-    return as_T(fields.get("T_init")), result, fields
+    result = _as_T(acc["T_cam_lidar"]) if acc else _as_T(fields.get("T_current"))
+    return _as_T(fields.get("T_init")), result, fields
 
 
 def _fmt_T(T: np.ndarray) -> str:

@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import re
 import time
-from pathlib import Path
 
 import app_browser as ab
 import cv2
@@ -257,7 +256,7 @@ def test_a_key_press_nudges_and_redraws_the_overlay_view(rig) -> None:
 
 
 def test_export_report_writes_one_overlay_per_frame_and_camera(rig) -> None:
-    app, page = rig["app"], rig["page"]
+    page = rig["page"]
     ab.button(page, "Export report").click()
     ab.wait_text(page, r"^report written", 120)
     html = (rig["root"] / "tri" / "report.html").read_text()
