@@ -3,6 +3,7 @@ the demo in headless Chromium (when playwright and Chromium are installed).
 
     from calib_app.app.bench import benchmark_app
     print(benchmark_app())          # or: calib-app bench --app [--small] [--json out.json]
+    calib-app bench --app --overlay-view [--rig DIR]     # only the Overlay view's nudge (the demo and a real rig)
 """
 
 from __future__ import annotations
@@ -75,26 +76,34 @@ def _overlay_view_nudges(app: Any, n: int) -> dict[str, Any]:
             "points": int(len(app.ctl.scene.points)), **_stats(times)}
 
 
-def _real_overlay_view(n: int) -> dict[str, Any] | str:
-    """The Overlay view benchmark on the real 1920x1200 rig (../shared/data/real/opencalib_64beam, first frame,
-    its reference as the start) when it is there."""
+def default_view_rig() -> Path:
+    """The real 1920x1200 rig the Overlay view is timed on: opencalib_64beam in the shared real data
+    ($CALIB_APP_SHARED_DATA, else shared/data beside the checkout or a folder above it)."""
     here = Path(__file__).resolve()
     found = [p / "shared" / "data" for p in here.parents if (p / "shared" / "data").is_dir()]
     data = Path(os.environ["CALIB_APP_SHARED_DATA"]) if os.environ.get("CALIB_APP_SHARED_DATA") else (
         found[0] if found else here.parents[3] / "shared" / "data")
-    rig = data / "real" / "opencalib_64beam"
+    return data / "real" / "opencalib_64beam"
+
+
+def _real_overlay_view(n: int, rig: Path | None = None) -> dict[str, Any] | str:
+    """The Overlay view benchmark on a real rig's first frame and first camera (default ``default_view_rig()``),
+    its reference as the start; a "skipped" string when the default rig is not there."""
+    rig = default_view_rig() if rig is None else Path(rig)
     if not rig.is_dir():
         return f"skipped: {rig.name} not found beside the checkout (../shared/data/real)"
     root = Path(tempfile.mkdtemp(prefix="calib-app-bench-view-"))
     try:
         frames, cams = rig_frames(rig)
-        T0 = {cams[0]: np.asarray(frames[0]["views"][cams[0]]["T_gt"])}
-        session = create_rig_session("bench_view", frames[:1], cams, T_inits=T0, root=root)
+        cam = next(c for c in cams if c in frames[0]["views"])
+        ref = frames[0]["views"][cam]["T_gt"]
+        T0 = {} if ref is None else {cam: np.asarray(ref)}
+        session = create_rig_session("bench_view", frames[:1], [cam], T_inits=T0, root=root)
         session.claim()
         app = CalibApp(SessionController.open(session), host="127.0.0.1", port=0)
         try:
             app.wait_idle(30)
-            return {"rig": rig.name, **_overlay_view_nudges(app, n)}
+            return {"rig": rig.name, "camera": cam, **_overlay_view_nudges(app, n)}
         finally:
             app.stop()
     finally:
@@ -199,10 +208,33 @@ def _overlay_and_blas(scene: Any) -> dict[str, float]:
     return out
 
 
+def benchmark_overlay_view(small: bool = False, n_nudges: int = 15, rig: str | Path | None = None) -> dict[str, Any]:
+    """Only the Overlay view: nudge -> the redrawn full-size view at VIEW_BENCH_SIZE, on the demo frame
+    (``overlay_view_nudge``) and on a real rig's first frame (``overlay_view_nudge_real``, ``default_view_rig()``
+    unless ``rig``), server time."""
+    blas_limited = limit_blas_threads(1)
+    root = Path(tempfile.mkdtemp(prefix="calib-app-bench-"))
+    try:
+        session = create_demo_session("bench", root, small=small)
+        session.claim()
+        app = CalibApp(SessionController.open(session), host="127.0.0.1", port=0)
+        try:
+            app.wait_idle(30)
+            out: dict[str, Any] = {"blas_threads_limited": blas_limited,
+                                   "overlay_view_nudge": _overlay_view_nudges(app, n_nudges)}
+        finally:
+            app.stop()
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+    out["overlay_view_nudge_real"] = _real_overlay_view(n_nudges, rig)
+    return out
+
+
 def benchmark_app(small: bool = False, n_nudges: int = 30, browser: bool = True) -> dict[str, Any]:
     """Measure the app on a fresh demo session (full-size demo unless ``small``) in a temporary folder.
 
     Returns {"scene": ..., "nudge_to_overlay": stats, "nudge_to_overlay_during_run": stats, "run_s": ...,
+    "overlay_view_nudge" / "overlay_view_nudge_real": the Overlay view (``benchmark_overlay_view``),
     "browser_first_render": {...} or a "skipped" string}. Server times run from the button callback to the new
     overlay image handed to viser (drawing and JPEG encoding included, network excluded); the browser numbers are
     for ``calib-app demo`` in its own process, seconds from page.goto.

@@ -6,6 +6,7 @@ import argparse
 import importlib
 import json
 import sys
+from pathlib import Path
 
 from calib_app.errors import InputError
 
@@ -18,7 +19,9 @@ schedule (9 iterations x 729 candidates), and a random-weight 10-conv similarity
 called as FACTORY(in_channels) -> nn.Module). Takes about a minute; --quick skips the scaling runs.
 
 --app times the app instead: nudge -> redrawn overlay (server time) on a demo session, the same while a Run is going,
-and the first render of `calib-app demo` in headless Chromium (when playwright and Chromium are installed).'''
+nudge -> the redrawn full-size Overlay view at 1920x1200 (the demo frame and a real rig: --rig, default
+../shared/data/real/opencalib_64beam), and the first render of `calib-app demo` in headless Chromium (when playwright
+and Chromium are installed). --app --overlay-view times only the Overlay view.'''
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -26,6 +29,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--small', action='store_true', help='with --app: the small demo scene')
     p.add_argument('--nudges', type=int, default=30, help='with --app: nudges to time (default 30)')
     p.add_argument('--no-browser', action='store_true', help='with --app: skip the headless-Chromium first render')
+    p.add_argument('--overlay-view', action='store_true',
+                   help='with --app: only nudge -> redrawn full-size Overlay view (the demo frame and a real rig)')
+    p.add_argument('--rig', metavar='DIR', help='with --app: the real rig whose first frame the Overlay view is timed '
+                                                'on (default ../shared/data/real/opencalib_64beam when there)')
     p.add_argument('--json', metavar='OUT', help='write the results as JSON here')
     p.add_argument('--quick', action='store_true', help='skip the scaling runs')
     p.add_argument('--threads', type=int, help='torch threads (default: all cores)')
@@ -52,11 +59,18 @@ def _load_model(spec: str, in_channels: int):
 
 def run_app(args: argparse.Namespace) -> int:
     """calib-app bench --app: the app's timings as JSON on stdout (and in --json)."""
-    from calib_app.app.bench import benchmark_app
+    from calib_app.app.bench import benchmark_app, benchmark_overlay_view
 
     if args.nudges < 1:
         raise InputError('--nudges', f'must be >= 1, got {args.nudges}')
-    res = benchmark_app(small=args.small, n_nudges=args.nudges, browser=not args.no_browser)
+    if args.rig is not None and not Path(args.rig).is_dir():
+        raise InputError(args.rig, 'no such rig folder')
+    if args.rig is not None and not args.overlay_view:
+        raise InputError('--rig', 'applies to --app --overlay-view')
+    if args.overlay_view:
+        res = benchmark_overlay_view(small=args.small, n_nudges=args.nudges, rig=args.rig)
+    else:
+        res = benchmark_app(small=args.small, n_nudges=args.nudges, browser=not args.no_browser)
     print(json.dumps(res, indent=1))
     if args.json:
         from calib_app.bench import write_json
@@ -69,6 +83,9 @@ def run_app(args: argparse.Namespace) -> int:
 def run(args: argparse.Namespace) -> int:
     if args.app:
         return run_app(args)
+    for name in ('overlay_view', 'rig'):
+        if getattr(args, name):
+            raise InputError(f'--{name.replace("_", "-")}', 'applies to --app')
     if args.points < 100:
         raise InputError('--points', f'must be >= 100, got {args.points}')
     if args.f < 1:

@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 
 HELP = "Write a session's QA report: sessions/NAME/report.html, self-contained."
-DESCRIPTION = '''For every frame and camera of the session: the overlay at the start and at the result, the edge view, the
-edge score before / after, the per-axis uncertainty of the last repeatability check, the method and provenance, and the
-errors when a reference is known. Images are embedded: the file opens in a browser without a server.
+DESCRIPTION = '''For every frame and camera of the session: the overlay at the start and at the result, the edge view,
+the edge score before / after, the per-axis uncertainty of the last repeatability check, the method and provenance,
+and the errors when a reference is known. Images are embedded: the file opens in a browser without a server.
   calib-app report --session NAME'''
 
 
