@@ -59,21 +59,24 @@ VIEW_BENCH_SIZE = (1920, 1200)
 def _overlay_view_nudges(app: Any, n: int) -> dict[str, Any]:
     """Nudge -> the redrawn full-size Overlay view (a VIEW_BENCH_SIZE main area), server time: the overlay at the
     image's resolution, zoomed into the view and JPEG-encoded for viser. One second between nudges, as a person
-    presses keys (the live score of the last nudge is not in the way)."""
+    presses keys; ``held_key``: 0.1 s apart, as a held key repeats (the live score waits for the pause)."""
     app.canvas_size = VIEW_BENCH_SIZE
     app.gui.cb_overlay_view.value = True
     app.submit(app.cmd.overlay_view)
     app.wait_idle(30)
-    times = []
+    times, held = [], []
     for i in range(n):
         time.sleep(1.0)
         times += _nudges(app, 1)
+    for i in range(n):
+        time.sleep(0.1)
+        held += _nudges(app, 1)
     view = app.views.last_view
     app.gui.cb_overlay_view.value = False
     app.submit(app.cmd.overlay_view)
     app.wait_idle(30)
     return {"view": [int(view.shape[1]), int(view.shape[0])], "image": list(app.ctl.scene.camera.size),
-            "points": int(len(app.ctl.scene.points)), **_stats(times)}
+            "points": int(len(app.ctl.scene.points)), **_stats(times), "held_key": _stats(held)}
 
 
 def default_view_rig() -> Path:

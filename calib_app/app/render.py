@@ -312,11 +312,13 @@ def _zbuffer(n: int) -> np.ndarray:
 
 def overlay_dots(image_rgb: np.ndarray, points: np.ndarray, camera: PinholeCamera, T_cam_lidar: np.ndarray,
                  color: str = "depth", intensity: np.ndarray | None = None, radius: int = 2,
-                 alpha: float = 1.0) -> np.ndarray:
+                 alpha: float = 1.0, window: tuple[int, int, int, int] | None = None) -> np.ndarray:
     """The overlay of calib_app.overlay.draw_overlay (same projection, the same JET colours on inverse depth or
     intensity, near points on top, ``alpha`` blend), with the dots splatted as filled discs in one vectorised pass
     instead of one cv2.circle call per point: ~20k visible points take a few ms instead of ~100 ms, which is what
-    keeps a nudge's redraw interactive. (H, W, 3) uint8 in and out.
+    keeps a nudge's redraw interactive. (H, W, 3) uint8 in and out; with ``window`` = (u0, v0, u1, v1) only that
+    part of the image, columns u0..u1-1 and rows v0..v1-1, is drawn and returned ((v1 - v0, u1 - u0, 3); the
+    colours are still those of the whole image), which is all a zoomed view needs.
     """
     img = np.asarray(image_rgb)
     if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3 or img.shape[:2] != (camera.height, camera.width):
@@ -325,35 +327,53 @@ def overlay_dots(image_rgb: np.ndarray, points: np.ndarray, camera: PinholeCamer
         raise ValueError(f"color must be one of {OVERLAY_COLOURINGS}, got {color!r}")
     if color == "intensity" and intensity is None:
         raise ValueError("color='intensity' needs the intensity array")
+    a, b, c, d = (0, 0, camera.width, camera.height) if window is None else (int(x) for x in window)
+    if not (0 <= a < c <= camera.width and 0 <= b < d <= camera.height):
+        raise ValueError(f"window {window} is not inside the {camera.width}x{camera.height} image")
+    out = img[b:d, a:c].copy()
     uv, depth, index = project_cloud(points, camera, T_cam_lidar)
-    out = img.copy()
     if depth.size == 0:
         return out
     values = 1.0 / depth if color == "depth" else np.asarray(intensity, dtype=np.float64)[index]
     lo, hi = np.percentile(values, [2.0, 98.0])
     v01 = np.full(values.shape, 0.5) if hi - lo < 1e-12 else np.clip((values - lo) / (hi - lo), 0.0, 1.0)
-    rgb = point_colors(v01)                                                  # (M, 3) uint8
-    order = np.argsort(depth, kind="stable")                                # near first
-    centres = np.round(uv[order]).astype(np.int64)                          # (M, 2)
-    offs = _disc_offsets(radius)                                             # (D, 2)
-    h, w = img.shape[:2]
-    u = centres[:, :1] + offs[None, :, 0]                                    # (M, D)
-    v = centres[:, 1:] + offs[None, :, 1]                                    # (M, D)
-    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)                         # (M, D)
-    lin = (v * w + u)[inside].astype(np.int32)                               # (K,) pixel of each disc sample
-    rank = np.nonzero(inside)[0].astype(np.int32)                            # (K,) its point, 0 = nearest
+    r = max(int(radius), 0)
+    cu = np.rint(uv[:, 0]).astype(np.int32) - a                              # (M,) centres in the window
+    cv = np.rint(uv[:, 1]).astype(np.int32) - b
+    h, w = d - b, c - a
+    near = (cu >= -r) & (cu < w + r) & (cv >= -r) & (cv < h + r)             # (M,) a disc reaches the window
+    order = np.flatnonzero(near)[np.argsort(depth[near], kind="stable")]    # near first
+    rgb = point_colors(v01[order])                                           # (M', 3) uint8, rank order
+    _splat(out, cu[order], cv[order], rgb, r, alpha)
+    return out
+
+
+def _splat(out: np.ndarray, cu: np.ndarray, cv: np.ndarray, rgb: np.ndarray, radius: int, alpha: float) -> None:
+    """Filled discs at int32 centres (cu, cv) (M,), nearest first, colours rgb (M, 3) uint8, into out (H, W, 3)
+    uint8 in place: each pixel takes the nearest disc over it, blended by alpha (integer arithmetic)."""
+    h, w = out.shape[:2]
+    offs = _disc_offsets(radius).astype(np.int32)                           # (D, 2)
+    u = cu[:, None] + offs[None, :, 0]                                       # (M, D)
+    v = cv[:, None] + offs[None, :, 1]                                       # (M, D)
+    inside = (u.view(np.uint32) < w) & (v.view(np.uint32) < h)               # negatives wrap to large
+    flat_inside = inside.ravel()
+    lin = (v * w + u).ravel()[flat_inside]                                   # (K,) pixel of each disc sample
+    rank = (np.flatnonzero(flat_inside) // len(offs)).astype(np.int32)       # (K,) its point, 0 = nearest
     zbuf = _zbuffer(h * w)                                                   # (H*W,) nearest point per pixel
     np.minimum.at(zbuf, lin, rank)
     win = zbuf[lin] == rank                                                  # (K,) the nearest sample per pixel
     pix = lin[win]                                                           # (P,) covered pixels, each once
-    colours = rgb[order][rank[win]]                                          # (P, 3)
+    owner = rank[win]                                                        # (P,) the point drawn there
     zbuf[lin] = _FAR                                                         # reset only what was written
-    flat = out.reshape(-1, 3)                                                # (H*W, 3) view of out
-    if alpha >= 1.0:
-        flat[pix] = colours
-    else:
-        flat[pix] = np.round(alpha * colours + (1.0 - alpha) * flat[pix]).astype(np.uint8)
-    return out
+    k = int(round(min(max(alpha, 0.0), 1.0) * 256))
+    flat = out.reshape(-1)                                                   # (H*W*3,) view of out
+    for ch in range(3):  # one colour plane at a time: 1-D gathers, several times faster than (P, 3) rows
+        plane, colour = flat[ch::3], rgb[:, ch][owner]                       # (H*W,) strided view, (P,)
+        if k >= 256:
+            plane[pix] = colour
+        else:
+            mix = colour.astype(np.uint16) * k + plane[pix].astype(np.uint16) * (256 - k) + 128
+            plane[pix] = (mix >> 8).astype(np.uint8)
 
 
 # ---------------------------------------------------------------------------------------------- the overlay view
@@ -383,13 +403,23 @@ class ViewMap:
         return float(u), float(v)
 
 
-def zoom_window(image: np.ndarray, canvas_w: int, canvas_h: int, zoom: float = 1.0, cx: float = 0.5,
-                cy: float = 0.5) -> tuple[np.ndarray, ViewMap]:
-    """The image (H, W, 3) uint8 shown in a canvas_w x canvas_h view: at zoom 1 the whole image fitted (letterboxed
-    in black), at zoom z that magnified z times about the image point (cx * W, cy * H) (kept inside the image);
-    magnified pixels stay sharp squares (nearest neighbour), a shrunk image is averaged (INTER_AREA). Returns the
-    view (canvas_h, canvas_w, 3) and its ViewMap."""
-    h, w = image.shape[:2]
+@dataclass(frozen=True)
+class ZoomWindow:
+    """The part of an image a zoomed view shows: columns u0..u1-1 and rows v0..v1-1 (``box``), scaled by s and cut
+    to the view at (shift_x, shift_y) inside the scaled part, placed at (ox, oy) in the view; ``view_map`` maps view
+    positions back to image pixels."""
+
+    box: tuple[int, int, int, int]
+    out_size: tuple[int, int]
+    shift: tuple[int, int]
+    view_map: ViewMap
+
+
+def zoom_geometry(image_w: int, image_h: int, canvas_w: int, canvas_h: int, zoom: float = 1.0, cx: float = 0.5,
+                  cy: float = 0.5) -> ZoomWindow:
+    """Where an image_w x image_h image lies in a canvas_w x canvas_h view (``zoom_window``), without the pixels:
+    what a view needs drawn (``box``) before it is drawn."""
+    w, h = int(image_w), int(image_h)
     cw, ch = max(int(canvas_w), 16), max(int(canvas_h), 16)
     s = min(cw / w, ch / h) * max(float(zoom), 1.0)
     win_w, win_h = min(w, cw / s), min(h, ch / s)                       # the image window shown (image px)
@@ -397,18 +427,42 @@ def zoom_window(image: np.ndarray, canvas_w: int, canvas_h: int, zoom: float = 1
     v0 = float(np.clip(cy * h - win_h / 2, 0, h - win_h))
     a, b = int(np.floor(u0)), int(np.floor(v0))
     c, d = min(w, int(np.ceil(u0 + win_w))), min(h, int(np.ceil(v0 + win_h)))
-    crop = image[b:d, a:c]
     out_w, out_h = max(1, int(round((c - a) * s))), max(1, int(round((d - b) * s)))
-    interp = cv2.INTER_AREA if s < 1 else cv2.INTER_NEAREST_EXACT
-    scaled = cv2.resize(crop, (out_w, out_h), interpolation=interp)
     ox = (cw - min(out_w, cw)) // 2 if win_w >= w else 0
     oy = (ch - min(out_h, ch)) // 2 if win_h >= h else 0
     shift_x, shift_y = int(round((u0 - a) * s)), int(round((v0 - b) * s))  # the window's start inside the crop
-    view = np.zeros((ch, cw, 3), np.uint8)
-    part = scaled[shift_y:shift_y + ch - oy, shift_x:shift_x + cw - ox]
-    view[oy:oy + part.shape[0], ox:ox + part.shape[1]] = part
     sx, sy = out_w / (c - a), out_h / (d - b)
-    return view, ViewMap(cw, ch, a + shift_x / sx, b + shift_y / sy, sx, sy, ox, oy, w, h)
+    vmap = ViewMap(cw, ch, a + shift_x / sx, b + shift_y / sy, sx, sy, ox, oy, w, h)
+    return ZoomWindow((a, b, c, d), (out_w, out_h), (shift_x, shift_y), vmap)
+
+
+def zoom_compose(crop: np.ndarray, zw: ZoomWindow) -> np.ndarray:
+    """The view (canvas_h, canvas_w, 3) uint8 from the image's part ``crop`` (zw.box of it): scaled (nearest
+    neighbour when magnified, INTER_AREA when shrunk, none at scale 1) and letterboxed in black."""
+    vm, (out_w, out_h), (shift_x, shift_y) = zw.view_map, zw.out_size, zw.shift
+    cw, ch = vm.canvas_w, vm.canvas_h
+    if (out_w, out_h) == (crop.shape[1], crop.shape[0]):
+        scaled = crop
+    else:
+        interp = cv2.INTER_AREA if out_w < crop.shape[1] else cv2.INTER_NEAREST_EXACT
+        scaled = cv2.resize(crop, (out_w, out_h), interpolation=interp)
+    part = scaled[shift_y:shift_y + ch - vm.oy, shift_x:shift_x + cw - vm.ox]
+    if part.shape[:2] == (ch, cw):
+        return np.ascontiguousarray(part)
+    view = np.zeros((ch, cw, 3), np.uint8)
+    view[vm.oy:vm.oy + part.shape[0], vm.ox:vm.ox + part.shape[1]] = part
+    return view
+
+
+def zoom_window(image: np.ndarray, canvas_w: int, canvas_h: int, zoom: float = 1.0, cx: float = 0.5,
+                cy: float = 0.5) -> tuple[np.ndarray, ViewMap]:
+    """The image (H, W, 3) uint8 shown in a canvas_w x canvas_h view: at zoom 1 the whole image fitted (letterboxed
+    in black), at zoom z that magnified z times about the image point (cx * W, cy * H) (kept inside the image);
+    magnified pixels stay sharp squares (nearest neighbour), a shrunk image is averaged (INTER_AREA). Returns the
+    view (canvas_h, canvas_w, 3) and its ViewMap."""
+    zw = zoom_geometry(image.shape[1], image.shape[0], canvas_w, canvas_h, zoom, cx, cy)
+    a, b, c, d = zw.box
+    return zoom_compose(image[b:d, a:c], zw), zw.view_map
 
 
 def mark_points(image: np.ndarray, uv: np.ndarray, labels: list[str], color=(255, 255, 0),

@@ -36,6 +36,7 @@ from calib_app.app.views import CHECKING_TEXT, Views
 from calib_app.errors import InputError
 from calib_app.geometry.se3 import invert, make_T, quat_to_matrix
 
+SCORE_QUIET_S = 0.3             # s: the live score starts this long after the last nudge
 PLAY_PERIOD_S = 0.8
 NOTIFY_SECONDS = 8.0
 
@@ -384,6 +385,12 @@ class CalibApp:
                     return
                 seq, T = self._score_req
                 self._score_req = None
+                # wait until the nudging pauses: a live score (~2 s for the edge method on a real frame) started
+                # while keys are pressed would take the CPU from the redraws; only the last pose is scored
+                while self._score_cv.wait_for(lambda: self._score_req is not None or self._stop.is_set(),
+                                              SCORE_QUIET_S) and not self._stop.is_set():
+                    seq, T = self._score_req
+                    self._score_req = None
             try:
                 t0 = time.perf_counter()
                 method = self.ctl.method

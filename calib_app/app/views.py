@@ -66,27 +66,30 @@ class Views:
         self._edge_cache = self._display_cache = self._full_edge_cache = None
 
     # ------------------------------------------------------------------------------------------ overlay view
-    def _full_overlay(self, T: np.ndarray) -> np.ndarray:
-        """The overlay (or edge view) at the image's own resolution, with the picked points marked."""
+    def _full_overlay(self, T: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
+        """The overlay (or edge view) at the image's own resolution, with the picked points marked: only its part
+        ``box`` = (u0, v0, u1, v1) (what the view shows; the whole image at zoom 1)."""
         sc = self.app.ctl.scene
+        a, b, c, d = box
         if self.g.cb_edges.value:
             if self._full_edge_cache is None or self._full_edge_cache[0] is not sc:
                 self._full_edge_cache = (sc, *engine.edge_maps(sc, sc.image))
             _, img_edges, lidar_edge_pts = self._full_edge_cache
             out = render.edge_view(img_edges, sc.image, lidar_edge_pts, sc.camera, T,
-                                   radius=max(int(self.g.sl_psize.value) - 1, 0))
+                                   radius=max(int(self.g.sl_psize.value) - 1, 0))[b:d, a:c]
         else:
             colour = self.g.dd_ov_colour.value
             if colour == "intensity" and sc.intensity is None:
                 colour = "depth"
             out = render.overlay_dots(sc.image, sc.points, sc.camera, T, color=colour, intensity=sc.intensity,
-                                      radius=int(self.g.sl_psize.value), alpha=float(self.g.sl_blend.value))
+                                      radius=int(self.g.sl_psize.value), alpha=float(self.g.sl_blend.value),
+                                      window=box)
         ctl = self.app.ctl
         marks = [(p["uv"], f"{i + 1}") for i, p in enumerate(ctl.picks) if p["frame"] == ctl.frame_name()]
         if self.app.pick_uv is not None:
             marks.append((self.app.pick_uv, "?"))
         if marks:
-            out = render.mark_points(out, np.array([m[0] for m in marks]), [m[1] for m in marks])
+            out = render.mark_points(out, np.array([m[0] for m in marks]) - np.array([a, b]), [m[1] for m in marks])
         return out
 
     def view_size(self) -> tuple[int, int]:
@@ -96,10 +99,11 @@ class Views:
 
     def draw_overlay_view(self, T: np.ndarray) -> None:
         """The full-size overlay as the main area's picture (the 3D scene hidden), zoomed and panned."""
-        full = self._full_overlay(T)
-        w, h = self.view_size()
-        view, self.view_map = render.zoom_window(full, w, h, float(self.g.sl_zoom.value),
-                                                 float(self.g.sl_pan_x.value), float(self.g.sl_pan_y.value))
+        cam = self.app.ctl.scene.camera
+        zw = render.zoom_geometry(cam.width, cam.height, *self.view_size(), float(self.g.sl_zoom.value),
+                                  float(self.g.sl_pan_x.value), float(self.g.sl_pan_y.value))
+        view = render.zoom_compose(self._full_overlay(T, zw.box), zw)  # only the part shown is drawn
+        self.view_map = zw.view_map
         self.server.scene.set_background_image(view, format="jpeg", jpeg_quality=90)
         self.last_view = view
 

@@ -114,3 +114,24 @@ def test_overlay_dots_matches_the_foundation_overlay(rng) -> None:
     drawn = np.any(full != img, axis=2)
     np.testing.assert_allclose(half[drawn].astype(float), (full[drawn].astype(float) + 100) / 2, atol=1)
     assert np.array_equal(half[~drawn], img[~drawn])
+
+
+def test_overlay_dots_in_a_window_is_that_part_of_the_whole_overlay(rng) -> None:
+    """What the zoomed Overlay view draws (only the part it shows) is exactly that part of the full-size overlay,
+    dots cut by the window's edge included."""
+    cam = PinholeCamera(400, 240, np.array([[300.0, 0, 199.5], [0, 300.0, 119.5], [0, 0, 1]]))
+    p = np.c_[rng.uniform(-8, 8, 3000), rng.uniform(-5, 5, 3000), rng.uniform(3, 40, 3000)]
+    img = rng.integers(0, 255, (240, 400, 3)).astype(np.uint8)
+    full = render.overlay_dots(img, p, cam, np.eye(4), radius=3, alpha=0.7)
+    for box in ((0, 0, 400, 240), (37, 11, 190, 120), (399, 239, 400, 240)):
+        a, b, c, d = box
+        np.testing.assert_array_equal(render.overlay_dots(img, p, cam, np.eye(4), radius=3, alpha=0.7, window=box),
+                                      full[b:d, a:c])
+    for zoom, cx, cy in ((1, 0.5, 0.5), (3, 0.2, 0.9), (16, 0.7, 0.3)):
+        zw = render.zoom_geometry(400, 240, 900, 500, zoom, cx, cy)
+        a, b, c, d = zw.box
+        view, vmap = render.zoom_window(full, 900, 500, zoom, cx, cy)
+        np.testing.assert_array_equal(render.zoom_compose(full[b:d, a:c], zw), view)
+        assert vmap == zw.view_map and (zoom == 1 or (c - a) * (d - b) < 400 * 240 / 4)
+    with pytest.raises(ValueError, match="window"):
+        render.overlay_dots(img, p, cam, np.eye(4), window=(0, 0, 401, 240))
