@@ -159,7 +159,9 @@ def check_state(state: Any, file: Any) -> dict[str, Any]:
 
 def rebuild_state(name: str, history: list[dict[str, Any]], default: dict[str, Any]) -> dict[str, Any]:
     """A state for session ``name`` from its history events (oldest first), on top of ``default`` (a fresh state);
-    ValueError when the history has no ``create`` event to start from."""
+    ValueError when the history has no ``create`` event to start from. A session of several frames and cameras
+    comes back as its first view (the ``create`` event's files) with its first camera's events only: the history
+    does not hold each view's files, intrinsics and motion, which the rig section needs."""
     creates = [e for e in history if e.get("event") == "create" and isinstance(e.get("inputs"), dict)]
     if not creates:
         raise ValueError("its history has no create event")
@@ -170,8 +172,11 @@ def rebuild_state(name: str, history: list[dict[str, Any]], default: dict[str, A
         if isinstance(first.get(key), str):
             state[key] = first[key]
     state["created"] = str(first.get("time", state["created"]))
+    rig = next((e for e in history if e.get("event") == "rig" and isinstance(e.get("cameras"), list)), None)
+    camera = rig["cameras"][0] if rig and rig["cameras"] else None  # a rig session comes back as its first view
     for e in history:
-        _replay(state, e)
+        if camera is None or e.get("camera") in (None, camera):
+            _replay(state, e)
     state["extra"]["rebuilt_from_history"] = True
     return state
 

@@ -131,14 +131,17 @@ def test_random_messages_leave_the_server_up_and_the_session_sound(demo_inputs, 
                              camera=src.camera(), T_init=src.matrix("T_init"), method="edge", schedule="fine")
     info_path, log_path = tmp_path / "info.json", tmp_path / "access.log"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
+    err_path = tmp_path / "server_stderr.txt"  # a file, not a pipe: a full pipe would stall the server's writes
+    err_file = open(err_path, "wb")
     proc = subprocess.Popen([sys.executable, str(HERE / "fuzz_server.py"), str(sessions_root), "fuzz",
                              str(info_path), str(log_path)], env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE)
+                            stderr=err_file)
     try:
         end = time.monotonic() + 120
         while not info_path.exists() and proc.poll() is None and time.monotonic() < end:
             time.sleep(0.2)
-        assert info_path.exists(), proc.stderr.read().decode()[-3000:] if proc.poll() is not None else "no start"
+        assert info_path.exists(), err_path.read_text(errors="replace")[-3000:] if proc.poll() is not None else \
+            "no start"
         info = json.loads(info_path.read_text())
         port, controls = info["port"], info["controls"]
         rng = random.Random(int(os.environ.get("CALIB_APP_FUZZ_SEED", "0")))
@@ -159,10 +162,12 @@ def test_random_messages_leave_the_server_up_and_the_session_sound(demo_inputs, 
     finally:
         proc.terminate()
         try:
-            err = proc.communicate(timeout=60)[1].decode(errors="replace")
+            proc.wait(timeout=60)
         except subprocess.TimeoutExpired:
             proc.kill()
-            err = ""
+            proc.wait(10)
+        err_file.close()
+        err = err_path.read_text(errors="replace")
     assert proc.returncode == 0, err[-3000:]
     if os.environ.get("CALIB_APP_FUZZ_SHOW"):
         print(err[-20000:])

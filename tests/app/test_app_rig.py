@@ -191,3 +191,19 @@ def test_the_guard_lets_through_only_the_apps_commands_and_clicks_in_the_view(ne
         c.close()
     finally:
         app.stop()
+
+
+def test_a_rig_session_rebuilt_from_history_is_its_first_view_with_that_cameras_edits(tri, sessions_root) -> None:
+    ctl = SessionController.open(tri)
+    ctl.nudge("yaw", +1)
+    ctl.flush()
+    T01 = ctl.T_current.copy()
+    ctl.show_view(0, "CAMERA_05")
+    ctl5 = SessionController(tri, load_scene(tri))
+    ctl5.nudge("x", +1)
+    ctl5.flush()
+    (tri.path / "session.json").write_text("{ torn")
+    (tri.path / "session.json.bak").unlink(missing_ok=True)
+    again = Session.open("tri", sessions_root)
+    assert again.state["extra"].get("rebuilt_from_history") and "rig" not in again.state
+    np.testing.assert_allclose(np.asarray(again.state["T_current"]), T01)  # CAMERA_01's, not CAMERA_05's nudge
