@@ -16,6 +16,7 @@ from pathlib import PurePosixPath
 from typing import Any, Callable
 
 from calib_app.errors import InputError
+from calib_app.session_rig import BadRig, check_rig
 
 FORMAT_VERSION = 1
 INPUT_KINDS = ("cloud", "image", "intrinsics", "init", "gt")
@@ -94,7 +95,18 @@ _SECTIONS: dict[str, Callable[[Any, str], None]] = {
     "saved": lambda v, w: _check_stamped(v, w, "path"),
     "repeatability": lambda v, w: _check_stamped(v, w),
     "extra": lambda v, w: _typed(v, dict, w, "an object"),
+    "rig": lambda v, w: _check_rig(v, w),
 }
+
+
+def _check_rig(rig: Any, where: str) -> None:
+    """A session of many frames and cameras (calib_app.session_rig); None for a one-image session."""
+    if rig is None:
+        return
+    try:
+        check_rig(rig, where)
+    except BadRig as e:
+        raise _Bad(where, str(e).removeprefix(f"{where}: ")) from None
 
 
 def _check_inputs(inputs: Any, where: str) -> None:
@@ -147,7 +159,9 @@ def check_state(state: Any, file: Any) -> dict[str, Any]:
 
 def rebuild_state(name: str, history: list[dict[str, Any]], default: dict[str, Any]) -> dict[str, Any]:
     """A state for session ``name`` from its history events (oldest first), on top of ``default`` (a fresh state);
-    ValueError when the history has no ``create`` event to start from."""
+    ValueError when the history has no ``create`` event to start from. A session of several frames and cameras
+    comes back as its first view (the ``create`` event's files) with its first camera's events only: the history
+    does not hold each view's files, intrinsics and motion, which the rig section needs."""
     creates = [e for e in history if e.get("event") == "create" and isinstance(e.get("inputs"), dict)]
     if not creates:
         raise ValueError("its history has no create event")
@@ -158,8 +172,11 @@ def rebuild_state(name: str, history: list[dict[str, Any]], default: dict[str, A
         if isinstance(first.get(key), str):
             state[key] = first[key]
     state["created"] = str(first.get("time", state["created"]))
+    rig = next((e for e in history if e.get("event") == "rig" and isinstance(e.get("cameras"), list)), None)
+    camera = rig["cameras"][0] if rig and rig["cameras"] else None  # a rig session comes back as its first view
     for e in history:
-        _replay(state, e)
+        if camera is None or e.get("camera") in (None, camera):
+            _replay(state, e)
     state["extra"]["rebuilt_from_history"] = True
     return state
 

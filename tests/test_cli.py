@@ -103,7 +103,7 @@ def _reserved() -> list[str]:
 
 
 def test_every_subcommand_is_built():
-    """All eight reserved subcommands have landed: none still answers "not built yet"."""
+    """Every reserved subcommand has landed: none still answers "not built yet"."""
     assert _reserved() == []
 
 

@@ -227,7 +227,7 @@ def test_each_schedule_runs_calibrates_search(new_session, monkeypatch) -> None:
                      if config.search is None else config.search))
         raise Stop
 
-    monkeypatch.setattr(calibrate, "calibrate_frame", spy)
+    monkeypatch.setattr(engine, "calibrate_frame", spy)  # the app calls it by the name engine imported
     ctl = SessionController.open(new_session(method=None))
     for schedule in ("paper", "fine", "wide"):
         with pytest.raises(Stop):
