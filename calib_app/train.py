@@ -31,6 +31,7 @@ import torch
 import torch.distributed as dist
 
 from calib_app.config import Config
+from calib_app.data.mix import MixedPairs
 from calib_app.data.protocol import PairDataset, ProtocolConfig, protocol_config
 from calib_app.errors import InputError
 from calib_app.io.atomic import atomic_path
@@ -78,6 +79,9 @@ class TrainConfig(Config):
     fs_train_backbone: bool = False
     fs_backbone_lr_scale: float = 0.1
     fs_stage1_weight: float = 0.0
+    # share of the training pairs drawn from the real rig folders given to ``train(real_root=...)`` (``calib-app train
+    # --real DIR``: their ``data.rig_train_frames`` split), the rest from ``--data``; 0 = no real pairs
+    real_fraction: float = 0.0
     num_workers: int = 0
     cache_frames: bool = True  # keep voxelised clouds and resized images in memory (worth it for small sets)
     seed: int = 0
@@ -85,6 +89,8 @@ class TrainConfig(Config):
     device: str = "auto"  # auto | cpu | cuda
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.real_fraction < 1.0:
+            raise ValueError(f"real_fraction must be in [0, 1), got {self.real_fraction}")
         if not self.fs_backbone_lr_scale > 0:
             raise ValueError(f"fs_backbone_lr_scale must be > 0, got {self.fs_backbone_lr_scale}")
         if self.fs_stage1_weight < 0:
@@ -484,13 +490,30 @@ def _begin(model: MaFreeI2P, cfg: TrainConfig, rt, out_dir: Path, resume: bool, 
     return stage, epoch, step_in_epoch, global_step, history, opt_state, rng_state
 
 
+def training_pairs(cfg: TrainConfig, data_root: str | Path, real_root: str | Path | None = None):
+    """The training split of ``data_root`` (KITTI Odometry layout or rig folders), mixed with the training frames of
+    the rig folders ``real_root`` at ``cfg.real_fraction`` (``data.mix.MixedPairs``) when given. InputError when
+    either side has no training pairs, or when ``real_root`` comes without a real_fraction."""
+    cache = cfg.cache_frames and cfg.num_workers == 0
+    base = PairDataset(data_root, cfg.data, "train", cache=cache)
+    if real_root is None:
+        return base
+    if cfg.real_fraction <= 0:
+        raise InputError(real_root, "real pairs given but real_fraction is 0 (set it in the config or with "
+                                    "--real-fraction)")
+    real = PairDataset(real_root, cfg.data, "train", cache=cache)
+    return MixedPairs(base, real, cfg.real_fraction)
+
+
 def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, resume: bool = False,
           progress: bool = True, log: Callable[[str], None] | None = None,
-          max_steps: int | None = None, init: str | Path | None = None) -> dict:
+          max_steps: int | None = None, init: str | Path | None = None,
+          real_root: str | Path | None = None) -> dict:
     """Run (or continue) both stages; returns {"final": path, "history": [...]}.
 
     ``max_steps`` stops after that many optimiser steps in this call (tests; a later ``resume`` continues).
-    ``init``: start a new run from that checkpoint's weights (fine-tuning; same model config, fresh optimiser)."""
+    ``init``: start a new run from that checkpoint's weights (fine-tuning; same model config, fresh optimiser).
+    ``real_root``: rig folders whose training frames make ``cfg.real_fraction`` of the pairs (``training_pairs``)."""
     from tqdm import tqdm
 
     out_dir = Path(out_dir)
@@ -503,7 +526,7 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, resume: 
                                                                                      resume, init, say)
     model.to(rt.device)
 
-    dataset = PairDataset(data_root, cfg.data, "train", cache=cfg.cache_frames and cfg.num_workers == 0)
+    dataset = training_pairs(cfg, data_root, real_root)
     dataset[0]  # fail here, with a clean InputError, on a dataset the protocol cannot use
     n_steps_1 = cfg.steps_per_epoch or max(1, len(dataset) // (cfg.batch_size * rt.world))
     steps_done_this_call = 0

@@ -20,6 +20,7 @@ from calib_app.train import (
     stage2_candidates,
     stage2_losses,
     train,
+    training_pairs,
 )
 
 TINY = ModelConfig(feat_dim=8, image_channels=(8, 8, 16, 16), point_channels=(8, 16, 16), knn=8, attn_dim=16,
@@ -216,6 +217,47 @@ def test_cli_train_bad_inputs_exit_2(toy, tmp_path, capsys):
     assert "unknown key" in capsys.readouterr().err
     assert main(["train", "--print-config"]) == 0
     assert "stage1_epochs" in capsys.readouterr().out
+
+
+def real_cfg(**kw):
+    """tiny_cfg on the real rigs' default time split, images scaled to a 180 px focal length."""
+    data = protocol_config("paper", "small", num_points=1024, focal_px=180.0, train_sequences=(0, 1),
+                           test_sequences=(1,))
+    return tiny_cfg(data=data, real_fraction=0.5, **kw)
+
+
+def test_a_stage1_step_on_real_training_pairs_lowers_the_loss(toy, real_rigs):
+    cfg = real_cfg()
+    mixed = training_pairs(cfg, toy, real_rigs)
+    real = [j for j in range(len(mixed)) if mixed.locate(j)[0] == 1][:2]
+    items = [mixed[j] for j in real]
+    assert {it["source"] for it in items} == {"real"}
+    assert {it["sequence"] for it in items} <= {"kitti_raw_2011_09_26", "nuscenes_scene-0523"}  # training rigs
+    batch = collate(items)
+    torch.manual_seed(0)
+    model = MaFreeI2P(TINY).train()
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    before = stage1_losses(model, batch, cfg, torch.Generator().manual_seed(0))
+    for _ in range(2):
+        opt.zero_grad()
+        stage1_losses(model, batch, cfg, torch.Generator().manual_seed(0))["loss"].backward()
+        opt.step()
+    after = stage1_losses(model, batch, cfg, torch.Generator().manual_seed(0))
+    assert float(after["loss"].detach()) < float(before["loss"].detach())
+
+
+def test_train_with_real_pairs_runs_resumes_and_refuses_a_zero_fraction(toy, real_rigs, tmp_path, capsys):
+    cfg = real_cfg(steps_per_epoch=1, stage2_epochs=0)
+    out = train(cfg, toy, tmp_path / "r", progress=False, log=lambda s: None, real_root=real_rigs)
+    assert out["final"] and torch.load(out["final"], weights_only=True)["train_config"]["real_fraction"] == 0.5
+    with pytest.raises(InputError, match="real_fraction is 0"):
+        training_pairs(cfg.replace(real_fraction=0.0), toy, real_rigs)
+    assert main(["train", "--data", str(toy), "--real", str(tmp_path / "none"), "--out", str(tmp_path / "o")]) == 2
+    assert "--real" in capsys.readouterr().err
+    assert main(["train", "--data", str(toy), "--real", str(real_rigs), "--real-fraction", "1.5",
+                 "--out", str(tmp_path / "o")]) == 2
+    assert "real_fraction" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
 
 
 def _ddp_worker(rank, world, port, cfg_dict, data, out):

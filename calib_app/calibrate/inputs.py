@@ -7,16 +7,22 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from calib_app.calibrate.config import FEATURE_SCORERS, SHIPPED_CHECKPOINT
-from calib_app.data.protocol import ProtocolConfig, protocol_config, resize_crop, sample_fixed, voxel_downsample
+from calib_app.data.protocol import (
+    ProtocolConfig,
+    network_scale,
+    protocol_config,
+    resize_crop,
+    sample_fixed,
+    voxel_downsample,
+)
 from calib_app.errors import InputError
 from calib_app.geometry.camera import PinholeCamera
 from calib_app.io.clouds import read_cloud
 from calib_app.io.extrinsics import read_extrinsic
-from calib_app.io.images import read_image
+from calib_app.io.images import read_image, undistorted_image
 from calib_app.io.intrinsics import check_image_matches, read_intrinsics
 from calib_app.mafree.model.mafree import load_model, read_checkpoint
 from calib_app.retrieval.frames import Frame
@@ -94,28 +100,14 @@ def resolve_checkpoint(method: str, checkpoint: str | Path | None, has_init: boo
     return None
 
 
-def undistorted_image(image: np.ndarray, camera: PinholeCamera) -> tuple[np.ndarray, PinholeCamera]:
-    """The image undistorted with cv2 keeping K (plumb_bob: cv2.undistort; equidistant: cv2.fisheye), and its
-    pinhole camera; an undistorted camera is returned as is."""
-    if not camera.is_distorted:
-        return image, camera
-    if camera.distortion_model == "equidistant":
-        out = cv2.fisheye.undistortImage(image, camera.K, camera.dist.reshape(4, 1), Knew=camera.K)
-    else:
-        out = cv2.undistort(image, camera.K, camera.opencv_dist())
-    return np.ascontiguousarray(out), camera.undistorted()
-
-
 def learned_frame(frame, data, seed: int = 0):
-    """The network's view of a raw Frame (LiDAR frame, full image): undistorted, resized by ``data.resize`` (or by
-    the smallest factor that still covers the crop, when that is larger) and centre-cropped to ``data.crop``; the
+    """The network's view of a raw Frame (LiDAR frame, full image): undistorted, resized by
+    ``protocol.network_scale`` (``data.resize``, or the factor that gives ``data.focal_px``; at least the smallest
+    factor that still covers the crop) and centre-cropped to ``data.crop``; the
     scan voxelised (``data.voxel_size``) and sampled to ``data.num_points`` with a generator seeded by ``seed``.
     Points stay in the LiDAR frame."""
     img, cam = undistorted_image(frame.image, frame.camera)
-    ch, cw = data.crop
-    # the trained scale, or the smallest one whose image still covers the crop (images smaller than KITTI's)
-    scale = max(float(data.resize), cw / cam.width, ch / cam.height)
-    img, cam = resize_crop(img, cam, scale, (ch, cw), None)
+    img, cam = resize_crop(img, cam, network_scale(cam, data), data.crop, None)
     pts, inten = voxel_downsample(frame.points, frame.intensity, data.voxel_size)
     keep = sample_fixed(len(pts), data.num_points, np.random.default_rng(seed))
     return Frame(points=pts[keep], image=img, camera=cam, intensity=inten[keep])

@@ -13,7 +13,11 @@ DESCRIPTION = ('Stage 1 trains the backbone with circle + focal losses, stage 2 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--config', default='small', help='small, paper or a training config YAML (default small)')
-    p.add_argument('--data', help='dataset folder in the KITTI Odometry layout (required unless --print-config)')
+    p.add_argument('--data', help='dataset folder: KITTI Odometry layout or rig folders (required unless '
+                                  '--print-config)')
+    p.add_argument('--real', help='rig folders (e.g. ../shared/data/real) whose training frames (the config\'s '
+                                  'data.rig_train_frames) are mixed into --data\'s pairs at real_fraction')
+    p.add_argument('--real-fraction', type=float, help='override real_fraction: the share of real pairs (0 to <1)')
     p.add_argument('--out', help='run folder for checkpoints and logs (required unless --print-config)')
     p.add_argument('--resume', action='store_true', help='continue from the last checkpoint in --out')
     p.add_argument('--init', help='start from this checkpoint\'s weights (fine-tuning; fresh optimiser)')
@@ -37,9 +41,13 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(args.config, str(e)) from None
     changes = {k: getattr(args, a) for k, a in (("device", "device"), ("stage1_epochs", "stage1_epochs"),
                                                  ("stage2_epochs", "stage2_epochs"),
-                                                 ("steps_per_epoch", "steps_per_epoch"))
+                                                 ("steps_per_epoch", "steps_per_epoch"),
+                                                 ("real_fraction", "real_fraction"))
                if getattr(args, a) is not None}
-    cfg = cfg.replace(**changes)
+    try:
+        cfg = cfg.replace(**changes)
+    except ValueError as e:
+        raise InputError(args.config, str(e)) from None
     if args.print_config:
         print(cfg.to_yaml(), end='')
         return 0
@@ -48,8 +56,11 @@ def run(args: argparse.Namespace) -> int:
     data = Path(args.data)
     if not data.is_dir():
         raise InputError(data, 'no such dataset folder')
+    if args.real is not None and not Path(args.real).is_dir():
+        raise InputError(args.real, 'no such folder (--real)')
     if args.init and args.resume:
         raise InputError(args.init, '--init starts a new run; it cannot be combined with --resume')
-    result = train(cfg, data, args.out, resume=args.resume, progress=not args.no_progress, init=args.init)
+    result = train(cfg, data, args.out, resume=args.resume, progress=not args.no_progress, init=args.init,
+                   real_root=args.real)
     print(result['final'])
     return 0

@@ -1,9 +1,14 @@
-"""The evaluation and training protocols as torch Datasets over a KITTI-Odometry-layout folder.
+"""The evaluation and training protocols as torch Datasets over a KITTI-Odometry-layout folder or rig folders.
+
+Data: a KITTI Odometry-layout folder (``data.kitti``: sequences split by ``train_sequences`` / ``test_sequences``)
+or the real rig layout (``data.rigs``: a rig folder or a folder of them, split by time with ``rig_train_frames``).
 
 ``paper`` — the seed's protocol (as in the CorrI2P / CFI2P code):
     cloud: LiDAR -> camera frame (true extrinsic), 0.1 m voxel grid (open3d), ``num_points`` sampled at random
            (repeated when fewer);
-    image: resize ×``resize`` then crop to ``crop`` (random in training, centre in test), K adjusted with
+    image: resize ×``resize`` (or, with ``focal_px`` > 0, by the factor that makes fx equal to it, so that cameras
+           of any focal length look alike to the network; at least the factor that covers the crop:
+           ``network_scale``) then crop to ``crop`` (random in training, centre in test), K adjusted with
            PinholeCamera.resized / cropped;
     problem: a random rotation about the camera's vertical axis y over the full circle and a translation with
            tx, tz uniform in ±``max_translation_m``, ty = 0, applied to the cloud in camera coordinates:
@@ -29,6 +34,7 @@ import torch
 
 from calib_app.config import Config
 from calib_app.data.kitti import KittiOdometryIndex
+from calib_app.data.rigs import RigPairIndex, is_rig_data, train_positions
 from calib_app.errors import InputError
 from calib_app.geometry.camera import PinholeCamera
 from calib_app.geometry.se3 import T_from_xyz_rpy, invert, make_T, rot_y
@@ -56,6 +62,10 @@ class ProtocolConfig(Config):
     test_sequences: tuple[int, ...] = (9, 10)
     cameras: tuple[int, ...] = (2, 3)
     seed: int = 0
+    # 0 = scale images by ``resize``; > 0 = scale each image so that its fx becomes focal_px (network_scale)
+    focal_px: float = 0.0
+    # rig folders: the training frames, "RIG:FIRST-LAST" (positions in rig.yaml's time order); the rest is test
+    rig_train_frames: tuple[str, ...] = ("kitti_raw_2011_09_26:0-19", "nuscenes_scene-0523:0-29")
 
     def __post_init__(self) -> None:
         if self.protocol not in PROTOCOLS:
@@ -67,6 +77,9 @@ class ProtocolConfig(Config):
             raise ValueError(f"feature_stride must be 2 or 4, got {self.feature_stride}")
         if self.num_points <= 0 or self.voxel_size < 0 or self.resize <= 0:
             raise ValueError("num_points and resize must be > 0 and voxel_size >= 0")
+        if self.focal_px < 0:
+            raise ValueError(f"focal_px must be >= 0 (0 = use resize), got {self.focal_px}")
+        train_positions(self.rig_train_frames)  # ValueError on a malformed "RIG:FIRST-LAST"
 
 
 PROTOCOL_SIZES = {
@@ -84,6 +97,14 @@ def protocol_config(protocol: str = "paper", size: str = "paper", **changes) -> 
 
 
 # ------------------------------------------------------------------------------------------------- pure functions
+def network_scale(cam: PinholeCamera, cfg: ProtocolConfig) -> float:
+    """The factor an image of ``cam`` is resized by before the crop: ``cfg.resize``, or ``cfg.focal_px / fx`` when
+    focal_px > 0; never less than the smallest factor whose image still covers ``cfg.crop``."""
+    ch, cw = cfg.crop
+    scale = cfg.focal_px / float(cam.K[0, 0]) if cfg.focal_px > 0 else float(cfg.resize)
+    return max(scale, cw / cam.width, ch / cam.height)
+
+
 def voxel_downsample(points: np.ndarray, intensity: np.ndarray | None, voxel: float) -> tuple[np.ndarray, np.ndarray]:
     """open3d voxel grid (mean per voxel) -> points (M, 3) float32, intensity (M,) float32 (zeros if None)."""
     import open3d as o3d
@@ -173,11 +194,19 @@ class PairDataset(torch.utils.data.Dataset):
                  limit: int | None = None, cache: bool = False):
         if split not in ("train", "test", "all"):
             raise ValueError(f"split must be train, test or all, got {split!r}")
-        seqs = {"train": cfg.train_sequences, "test": cfg.test_sequences, "all": None}[split]
-        self.index = KittiOdometryIndex(root, seqs, cfg.cameras)
-        if len(self.index) == 0:
-            what = "any sequence" if seqs is None else f"sequences {list(seqs)}"
-            raise InputError(root, f"no (velodyne, image_2/3, calib.txt) frames found in {what} for split {split!r}")
+        self.index: KittiOdometryIndex | RigPairIndex
+        if is_rig_data(root):
+            self.index = RigPairIndex(root, split, cfg.rig_train_frames)
+            if len(self.index) == 0:
+                raise InputError(root, f"no images with a T_cam_lidar.txt reference in split {split!r} (training "
+                                       f"frames: {', '.join(cfg.rig_train_frames) or 'none'})")
+        else:
+            seqs = {"train": cfg.train_sequences, "test": cfg.test_sequences, "all": None}[split]
+            self.index = KittiOdometryIndex(root, seqs, cfg.cameras)
+            if len(self.index) == 0:
+                what = "any sequence" if seqs is None else f"sequences {list(seqs)}"
+                raise InputError(root, f"no (velodyne, image_2/3, calib.txt) frames found in {what} for split "
+                                       f"{split!r}")
         self.cfg, self.split = cfg, split
         self.train = split == "train"
         self.n = len(self.index) if limit is None else min(limit, len(self.index))
@@ -202,13 +231,15 @@ class PairDataset(torch.utils.data.Dataset):
         pair = self.index.pairs[i]
         pts_lidar, inten, image, K, T_cam_lidar = self.index.load(i)
         H, W = image.shape[:2]
-        w_new, h_new = int(round(W * cfg.resize)), int(round(H * cfg.resize))
+        cam = PinholeCamera(W, H, K)
+        scale = network_scale(cam, cfg) if cfg.focal_px > 0 else cfg.resize
+        w_new, h_new = int(round(W * scale)), int(round(H * scale))
         ch, cw = cfg.crop
         if h_new < ch or w_new < cw:
-            raise InputError(pair.image_path, f"image {W}x{H} resized by {cfg.resize} is {w_new}x{h_new}, "
+            raise InputError(pair.image_path, f"image {W}x{H} resized by {scale:.4g} is {w_new}x{h_new}, "
                                               f"smaller than the {cw}x{ch} crop")
-        img = cv2.resize(image, (w_new, h_new), interpolation=cv2.INTER_AREA if cfg.resize < 1 else cv2.INTER_LINEAR)
-        cam = PinholeCamera(W, H, K).resized(w_new, h_new)
+        img = cv2.resize(image, (w_new, h_new), interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
+        cam = cam.resized(w_new, h_new)
         # the voxel grid lives in the LiDAR frame: it is a property of the scan, not of the random transform
         pts, inten = voxel_downsample(pts_lidar, inten, cfg.voxel_size)
         if len(pts) == 0:

@@ -54,3 +54,17 @@ def write_image(path: str | Path, rgb: np.ndarray) -> Path:
     if not ok:
         raise ValueError(f"cv2 cannot encode images as {ext!r}; use .png or .jpg")
     return atomic_write_bytes(path, buf.tobytes())
+
+
+def undistorted_image(image: np.ndarray, camera):
+    """(image (H, W, 3), PinholeCamera) -> the image undistorted with cv2 keeping K (plumb_bob: cv2.undistort;
+    equidistant: cv2.fisheye) and its pinhole camera; an undistorted camera is returned as is."""
+    import cv2
+
+    if not camera.is_distorted:
+        return image, camera
+    if camera.distortion_model == "equidistant":
+        out = cv2.fisheye.undistortImage(image, camera.K, camera.dist.reshape(4, 1), Knew=camera.K)
+    else:
+        out = cv2.undistort(image, camera.K, camera.opencv_dist())
+    return np.ascontiguousarray(out), camera.undistorted()
