@@ -35,6 +35,7 @@ from tqdm import tqdm
 
 from calib_app import calibrate as cal  # module-level access, so that tests can wrap its functions
 from calib_app.data.protocol import PROTOCOL_SIZES, PROTOCOLS, PairDataset, protocol_config
+from calib_app.data.rigs import is_rig_data
 from calib_app.edges.repeatability import RepeatabilityConfig
 from calib_app.errors import InputError
 from calib_app.geometry.camera import PinholeCamera
@@ -92,15 +93,32 @@ def iteration_rows(T_after: np.ndarray, T_gt: np.ndarray, stage_ends: list[int])
 
 # ------------------------------------------------------------------------------------------------------- the job
 def check_data(data: str | Path) -> Path:
+    """``data`` when it is a KITTI Odometry-layout folder or rig folders (calib_app.io.rig), else InputError."""
     data = Path(data)
     if not data.exists():
         raise InputError(data, "no such folder")
     if not data.is_dir():
-        raise InputError(data, "not a folder (expected a dataset in the KITTI Odometry layout)")
+        raise InputError(data, "not a folder (expected a dataset in the KITTI Odometry layout or rig folders)")
+    if is_rig_data(data):
+        return data
     seq = data / "sequences"
     if not seq.is_dir() or not any(p.is_dir() and p.name.isdigit() for p in seq.iterdir()):
-        raise InputError(data, "no sequences found (expected sequences/NN/{velodyne,image_2,calib.txt})")
+        raise InputError(data, "no sequences found (expected sequences/NN/{velodyne,image_2,calib.txt}, or rig "
+                               "folders RIG/FRAME/CAMERA/{image.*,camera_info.yaml,T_cam_lidar.txt})")
     return data
+
+
+def group_summaries(rows: list[dict], T_pred: np.ndarray, T_gt: np.ndarray) -> dict[str, dict]:
+    """``summarize`` per sequence (a rig's name) and per sequence/camera, for one variant's rows in pair order;
+    {} when all pairs share one sequence and camera. Keys: "RIG" and "RIG/CAMERA", sorted."""
+    keys = [(str(r["sequence"]), str(r["camera"])) for r in rows]
+    if len(set(keys)) < 2:
+        return {}
+    groups: dict[str, list[int]] = {}
+    for i, (seq, cam) in enumerate(keys):
+        groups.setdefault(seq, []).append(i)
+        groups.setdefault(f"{seq}/{cam}", []).append(i)
+    return {k: summarize(T_pred[idx], T_gt[idx]) for k, idx in sorted(groups.items())}
 
 
 def _item_frame(item: dict):
@@ -356,7 +374,9 @@ def _summaries(plan: EvalPlan, acc: EvalProgress) -> dict[str, dict]:
     for name, _ in plan.variants:
         pred = np.stack(acc.per_variant[name]["pred"])
         after = np.stack(acc.per_variant[name]["after"])  # (B, K, 4, 4)
+        rows = [r for r in acc.rows if r["variant"] == name]
         out[name] = {**summarize(pred, T_gt), "per_iteration": iteration_rows(after, T_gt, acc.stage_ends),
+                     "groups": group_summaries(rows, pred, T_gt),
                      "reverted": int(sum(r["reverted"] for r in acc.rows if r["variant"] == name)),
                      "failed": int(sum(r["failed"] for r in acc.rows if r["variant"] == name))}
     return out
@@ -492,6 +512,15 @@ def format_report(report: EvalReport) -> str:
                 continue
             lines.append(f"{name}: median {sm['rre_geodesic_deg_median']:.3f}° / {sm['rte_cm_median']:.2f} cm, "
                          f"max {sm['rre_geodesic_deg_max']:.3f}° / {sm['rte_cm_max']:.2f} cm over all pairs")
+    for name, sm in report.summaries.items():
+        if sm.get("groups"):
+            lines += ["", f"per rig and camera ({name})", f"{'':<40} {'n':>3} {'RR':>7}  {'RTE (m)':>15}  "
+                      f"{'RRE (°)':>15}  {'median rot (°)':>14}  {'median trans (cm)':>17}"]
+            for key, g in sm["groups"].items():
+                lines.append(f"{key:<40} {g['n']:>3} {100 * g['rr']:6.2f}%  "
+                             f"{_pm(g['rte_m_mean'], g['rte_m_std'], 3):>15}  "
+                             f"{_pm(g['rre_deg_mean'], g['rre_deg_std'], 3):>15}  "
+                             f"{g['rre_geodesic_deg_median']:>14.3f}  {g['rte_cm_median']:>17.2f}")
     for name, sm in report.summaries.items():
         if name == "start":
             continue

@@ -92,3 +92,28 @@ def test_bench_command_bad_inputs_exit_2(capsys):
     assert "--points: must be >= 100" in capsys.readouterr().err
     assert main(["bench", "--model", "no_such_module:make"]) == 2
     assert "cannot load the model factory" in capsys.readouterr().err
+
+
+def test_calibrate_plans_and_bad_plans_exit_2(capsys):
+    from calib_app.bench_calibrate import CalibrateBenchConfig, plan_config
+
+    fast = plan_config("fast")
+    assert (fast.method, fast.search, fast.start_hypothesis, fast.heading_flip) == ("auto", "fine", False, False)
+    assert plan_config("default").start_hypothesis and plan_config("global").method == "learned"
+    CalibrateBenchConfig(plans=("fast", "global")).check()
+    assert main(["bench", "--calibrate", "fast,quick"]) == 2
+    assert "unknown plan 'quick'" in capsys.readouterr().err
+    assert main(["bench", "--calibrate", "fast", "--calibrate-frames", "0"]) == 2
+    assert "--calibrate-frames: must be >= 1" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_calibrate_bench_times_the_global_plan_on_a_rig_test_frame(checkpoint, real_rigs):
+    from calib_app.bench_calibrate import CalibrateBenchConfig, format_calibrate_report, run_calibrate_bench
+
+    res = run_calibrate_bench(CalibrateBenchConfig(plans=("global",), data=str(real_rigs), checkpoint=str(checkpoint),
+                                                   cameras=("image_02",)))
+    (row,) = res["runs"]
+    assert row["frame"].startswith("kitti_raw_2011_09_26/image_02/") and row["seconds"] > 0 and row["cpu_s"] > 0
+    assert 0 <= row["rot_deg"] <= 180 and res["plans"]["global"]["frames"] == 1
+    assert "global" in format_calibrate_report(res)

@@ -12,7 +12,7 @@ import pytest
 
 from calib_app.calibrate import default_fine_schedule
 from calib_app.cli import main
-from calib_app.evaluate import ABLATION, iteration_rows, summarize
+from calib_app.evaluate import ABLATION, group_summaries, iteration_rows, summarize
 from calib_app.geometry.se3 import T_from_xyz_rpy
 
 
@@ -46,6 +46,31 @@ def test_summaries_count_successes_and_take_medians_over_all_pairs():
 
 
 # -------------------------------------------------------------------------------------------------- end to end
+def test_group_summaries_per_rig_and_camera():
+    T_gt = np.repeat(np.eye(4)[None], 3, axis=0)
+    T_pred = np.stack([np.eye(4), T_from_xyz_rpy(np.array([6.0, 0, 0]), np.zeros(3)), np.eye(4)])
+    rows = [{"sequence": "kitti", "camera": "image_02"}, {"sequence": "nusc", "camera": "CAM_BACK"},
+            {"sequence": "nusc", "camera": "CAM_FRONT"}]
+    g = group_summaries(rows, T_pred, T_gt)
+    assert list(g) == ["kitti", "kitti/image_02", "nusc", "nusc/CAM_BACK", "nusc/CAM_FRONT"]
+    assert g["nusc"]["n"] == 2 and g["nusc"]["rr"] == 0.5 and g["nusc/CAM_BACK"]["rr"] == 0.0
+    assert group_summaries(rows[:1], T_pred[:1], T_gt[:1]) == {}  # one rig and camera: no breakdown
+
+
+@pytest.mark.slow
+def test_eval_paper_protocol_on_real_rig_test_frames(real_rigs, checkpoint, tmp_path, capsys):
+    out = tmp_path / "real.json"
+    assert main(["eval", "--data", str(real_rigs), "--protocol", "paper", "--method", "learned", "--checkpoint",
+                 str(checkpoint), "--limit", "11", "--hypotheses", "1", "--tail-restarts", "0", "--iterations", "2",
+                 "--no-progress", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "per rig and camera (result)" in text and "kitti_raw_2011_09_26/image_02" in text
+    res = json.loads(out.read_text())["summaries"]["result"]
+    assert res["groups"]["kitti_raw_2011_09_26"]["n"] == 10 and res["groups"]["nuscenes_scene-0523"]["n"] == 1
+    rows = _csv(tmp_path / "real.csv")
+    assert rows[0]["sequence"] == "kitti_raw_2011_09_26" and rows[0]["frame"] == "0000000020"  # test frames only
+
+
 def test_eval_calib_protocol_prints_metrics_and_writes_json_and_csv(toy, tmp_path, capsys):
     out = tmp_path / "res" / "eval.json"
     argv = ["eval", "--data", str(toy), "--split", "all", "--protocol", "calib", "--method", "edge", "--limit", "3",

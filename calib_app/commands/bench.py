@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from pathlib import Path
 
 from calib_app.errors import InputError
 
@@ -14,7 +15,12 @@ and candidates, and a same-run GEMM for the FLOP/s bound.
 
 The paper-size case: 40960 points of a synthetic 64-beam scan, a 512x160 image (features 128x40, f=32), the paper
 schedule (9 iterations x 729 candidates), and a random-weight 10-conv similarity net (or --model MODULE:FACTORY,
-called as FACTORY(in_channels) -> nn.Module). Takes about a minute; --quick skips the scaling runs.'''
+called as FACTORY(in_channels) -> nn.Module). Takes about a minute; --quick skips the scaling runs.
+
+--calibrate PLANS also times calibrate without an initial guess (method auto) on the simulator's demo frames or, with
+--calibrate-data, on the test frames of rig folders (their time split): plans default (calibrate's defaults),
+fast (the global stage, then the edge fine stage alone) and global (the learned global stage alone).
+  calib-app bench --quick --threads 2 --calibrate fast,default --calibrate-data ../shared/data/real'''
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -27,6 +33,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--model', metavar='MODULE:FACTORY', help='similarity net to time instead of the bench one')
     p.add_argument('--correlation', action='store_true',
                    help='units with the F2d . F~3d channel (as F_s built with fs_correlation)')
+    p.add_argument('--calibrate', metavar='PLANS',
+                   help='also time no-guess calibrate with these plans (comma-separated: default, fast, global)')
+    p.add_argument('--calibrate-data', metavar='DIR', help='rig folders whose test frames --calibrate runs on '
+                                                           '(default: the simulator\'s demo frames)')
+    p.add_argument('--calibrate-frames', type=int, default=1, metavar='N',
+                   help='demo seeds 0..N-1, or N test frames per rig camera (default 1)')
+    p.add_argument('--calibrate-cameras', nargs='+', metavar='CAMERA', help='only these rig cameras (folder names)')
+    p.add_argument('--checkpoint', help='--calibrate: the network checkpoint (default: the shipped one)')
     p.add_argument('--repeats', type=int, default=3,
                    help='paper-size retrievals to run; the fastest is reported with the median (default 3)')
 
@@ -52,6 +66,16 @@ def run(args: argparse.Namespace) -> int:
         if v is not None and v < 1:
             raise InputError(f'--{name}', f'must be >= 1, got {v}')
     from calib_app.bench import BenchConfig, format_report, run_bench, write_json
+    from calib_app.bench_calibrate import CalibrateBenchConfig, format_calibrate_report, run_calibrate_bench
+
+    calib = None
+    if args.calibrate is not None:
+        if args.calibrate_data is not None and not Path(args.calibrate_data).is_dir():
+            raise InputError(args.calibrate_data, 'no such folder (--calibrate-data)')
+        calib = CalibrateBenchConfig(plans=tuple(x for x in args.calibrate.split(',') if x), data=args.calibrate_data,
+                                     frames=args.calibrate_frames, checkpoint=args.checkpoint,
+                                     cameras=tuple(args.calibrate_cameras) if args.calibrate_cameras else None)
+        calib.check()
 
     similarity = _load_model(args.model, 2 * args.f + 2 + int(args.correlation)) if args.model else None
     kwargs = {}
@@ -62,8 +86,12 @@ def run(args: argparse.Namespace) -> int:
                          correlation=args.correlation, **kwargs)
     res = run_bench(config, log=lambda s: print(f'bench: {s}', file=sys.stderr))
     res['arguments'] = {k: getattr(args, k) for k in ('quick', 'threads', 'workers', 'points', 'f', 'model', 'repeats',
-                                                    'correlation')}
+                                                    'correlation', 'calibrate', 'calibrate_data', 'calibrate_frames',
+                                                    'calibrate_cameras', 'checkpoint')}
     print(format_report(res))
+    if calib is not None:
+        res['calibrate'] = run_calibrate_bench(calib, log=lambda s: print(f'bench: {s}', file=sys.stderr))
+        print(format_calibrate_report(res['calibrate']))
     if args.json:
         write_json(res, args.json)
         print(f'wrote {args.json}', file=sys.stderr)
