@@ -17,14 +17,18 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
+from calib_app import calibrate as cal
+from calib_app.data.rigs import RigPairIndex
 from calib_app.errors import InputError
 from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
+from calib_app.io.rig import load_view
+from calib_app.retrieval.frames import Frame
 
 PLANS = ("default", "fast", "global")
 
@@ -33,7 +37,8 @@ PLANS = ("default", "fast", "global")
 class CalibrateBenchConfig:
     """plans: names from PLANS; data: rig folders (None: the simulator's demo frames); frames: frames to run (demo
     seeds 0..frames-1, or per camera of the rigs); checkpoint: the network (None: calibrate's default);
-    split_frames: the rigs' training frames (``ProtocolConfig.rig_train_frames``; None: the checkpoint's)."""
+    cameras: only these rig cameras (None: all); the rigs' test frames follow the checkpoint's time split
+    (``ProtocolConfig.rig_train_frames``)."""
 
     plans: tuple[str, ...] = ("fast",)
     data: str | None = None
@@ -52,19 +57,15 @@ class CalibrateBenchConfig:
 
 def plan_config(name: str):
     """The CalibrateConfig of a plan (module docstring)."""
-    from calib_app.calibrate import CalibrateConfig
-
     if name == "default":
-        return CalibrateConfig(method="auto")
+        return cal.CalibrateConfig(method="auto")
     if name == "fast":
-        return CalibrateConfig(method="auto", search="fine", start_hypothesis=False, heading_flip=False)
-    return CalibrateConfig(method="learned")
+        return cal.CalibrateConfig(method="auto", search="fine", start_hypothesis=False, heading_flip=False)
+    return cal.CalibrateConfig(method="learned")
 
 
 def bench_frames(config: CalibrateBenchConfig, model) -> list[tuple[str, Callable, np.ndarray]]:
     """[(name, load() -> Frame, T_ref (4, 4))]: demo frames, or test frames of the rigs (the model's time split)."""
-    from calib_app.retrieval.frames import Frame
-
     if config.data is None:
         from calib_app.synth.generate import make_demo_frame  # the simulator loads only here
 
@@ -74,9 +75,6 @@ def bench_frames(config: CalibrateBenchConfig, model) -> list[tuple[str, Callabl
             frame = Frame(points=f.points, image=f.image, camera=f.camera, intensity=f.intensity)
             out.append((f"synth seed {seed}", lambda fr=frame: fr, np.asarray(f.T_cam_lidar, np.float64)))
         return out
-    from calib_app.data.rigs import RigPairIndex
-    from calib_app.io.rig import load_view
-
     specs = model.data.rig_train_frames if model is not None else ()
     index = RigPairIndex(config.data, "test", specs, cameras=config.cameras)
     if len(index) == 0:
@@ -106,8 +104,6 @@ def _rig_frames(index, rig: str):
 def run_calibrate_bench(config: CalibrateBenchConfig, log: Callable[[str], None] | None = None) -> dict:
     """Every plan on every frame: {"setup": ..., "runs": [{plan, frame, seconds, cpu_s, rot_deg, trans_cm, kept}],
     "plans": {plan: {median/max seconds, median errors}}}."""
-    from calib_app import calibrate as cal
-
     log = log or (lambda s: None)
     config.check()
     ckpt = cal.resolve_checkpoint("learned", config.checkpoint, False)

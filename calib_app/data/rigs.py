@@ -21,6 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from calib_app.errors import InputError
+from calib_app.io.clouds import read_cloud
+from calib_app.io.images import read_image, undistorted_image
+from calib_app.io.intrinsics import check_image_matches
 from calib_app.io.rig import RigFrame, RigView, find_rigs, read_rig
 
 SPLITS = ("train", "test", "all")
@@ -102,11 +105,6 @@ class RigPairIndex:
     def load(self, i: int) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
         """Pair i -> (points (N, 3) float32 LiDAR frame at scan time, intensity (N,) or None, image (H, W, 3) uint8
         RGB undistorted, K (3, 3), T_cam_lidar (4, 4) the reference of that image)."""
-        from calib_app.calibrate.inputs import undistorted_image
-        from calib_app.io.clouds import read_cloud
-        from calib_app.io.images import read_image
-        from calib_app.io.intrinsics import check_image_matches
-
         pair = self.pairs[i]
         view = pair.view
         cloud = read_cloud(pair.cloud_path)

@@ -19,7 +19,7 @@ from calib_app.errors import InputError
 from calib_app.geometry.camera import PinholeCamera
 from calib_app.geometry.se3 import T_from_xyz_rpy
 from calib_app.io.clouds import Cloud, write_cloud
-from calib_app.io.images import write_image
+from calib_app.io.images import read_image, write_image
 
 K = np.array([[300.0, 0.0, 319.5], [0.0, 300.0, 119.5], [0.0, 0.0, 1.0]])
 # LiDAR x forward, y left, z up -> camera x right, y down, z forward, plus a small offset
@@ -147,8 +147,6 @@ def test_a_distorted_real_camera_is_undistorted_keeping_k(real_rigs):
     assert pair.view.camera.is_distorted
     _, _, image, K_out, T = idx.load(0)
     np.testing.assert_allclose(K_out, pair.view.camera.K)
-    from calib_app.io.images import read_image
-
     raw = read_image(pair.image_path)
     assert image.shape == raw.shape and np.abs(image.astype(int) - raw.astype(int)).mean() > 1.0
     assert np.allclose(T, pair.view.T_cam_lidar) and not np.allclose(T, T_from_xyz_rpy(np.zeros(3), np.zeros(3)))
