@@ -7,17 +7,29 @@ import pytest
 import torch
 
 SHIPPED = Path(__file__).resolve().parents[3] / "static" / "checkpoints" / "mafree_small_synth.pt"
+REAL = SHIPPED.with_name("mafree_small_real.pt")  # the real-trained network (not the default; docs/training.md)
 
 
 
-def test_shipped_checkpoint_loads_weights_only_and_is_small():
+@pytest.mark.parametrize("path", [SHIPPED, REAL], ids=["synthetic", "real"])
+def test_shipped_checkpoint_loads_weights_only_and_is_small(path):
     from calib_app.mafree.model import load_model
 
-    raw = torch.load(SHIPPED, weights_only=True)
+    raw = torch.load(path, weights_only=True)
     assert raw["format"] == "calib_app.mafree/1" and raw["optimizer"] == {}
-    assert SHIPPED.stat().st_size <= 20 * 2 ** 20
-    model = load_model(SHIPPED)
+    assert path.stat().st_size <= 10 * 2 ** 20
+    model = load_model(path)
     assert model.feat_dim == raw["model_config"]["feat_dim"]
+
+
+def test_the_real_trained_checkpoint_carries_its_view_and_yaml():
+    from calib_app.calibrate import load_learned_model
+    from calib_app.train import TrainConfig
+
+    learned = load_learned_model(REAL)
+    assert learned.data.focal_px == 180.0 and learned.data.rig_train_frames  # the view calibrate makes for it
+    yaml_cfg = TrainConfig.load(REAL.with_suffix(".yaml"))
+    assert yaml_cfg.to_dict() == torch.load(REAL, weights_only=True)["train_config"]
 
 
 @pytest.mark.slow
