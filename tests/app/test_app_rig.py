@@ -119,6 +119,7 @@ def test_picks_solve_report_and_reopen_in_the_app(tri, sessions_root) -> None:
         g = app.gui
         g.dd_camera.value = "CAMERA_05"
         app.submit(app.cmd.show_view)
+        assert app.wait_idle(60)  # the camera's switch sets the frame list; then pick the frame, as a user would
         g.dd_frame.value = "2: 002"
         app.submit(app.cmd.show_view)
         assert app.wait_idle(60)
