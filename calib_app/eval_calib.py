@@ -21,9 +21,7 @@ velodyne/; every frame its own truth, so only single-frame windows) and the simu
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import io
 import json
 import math
 import time
@@ -54,6 +52,7 @@ from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
 from calib_app.geometry.se3 import invert, matrix_to_axis_angle
 from calib_app.io.atomic import atomic_write_text
 from calib_app.io.clouds import read_cloud
+from calib_app.io.csv_text import rows_to_csv
 from calib_app.io.deskew import check_sweep_hz, parse_frame_speeds
 from calib_app.io.images import read_image
 from calib_app.io.kitti import read_kitti_calib
@@ -567,12 +566,7 @@ def format_spread(report: BenchReport, rot_deg: float = 0.5, trans_cm: float = 5
 
 
 def runs_csv(runs: list[dict[str, Any]]) -> str:
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=CSV_FIELDS, extrasaction="ignore", lineterminator="\n")
-    w.writeheader()
-    for r in runs:
-        w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
-    return buf.getvalue()
+    return rows_to_csv(runs, CSV_FIELDS, 6)
 
 
 def write_report(report: BenchReport, out: str | Path) -> list[Path]:

@@ -18,7 +18,6 @@ baseline (no ZOIF, no W2d, no W3d), +ZOIF, +W2d, +W3d (= the full model), on the
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import hashlib
 import io
@@ -42,6 +41,7 @@ from calib_app.geometry.camera import PinholeCamera
 from calib_app.geometry.metrics import per_axis_errors, registration_summary, rre_euler_sum_deg, rre_geodesic_deg, rte_m
 from calib_app.geometry.se3 import apply, invert
 from calib_app.io.atomic import atomic_write_bytes, atomic_write_text
+from calib_app.io.csv_text import rows_to_csv
 from calib_app.mafree.cost_volume import CostVolumeConfig
 from calib_app.mafree.scorers import run_backbone
 from calib_app.retrieval.frames import Frame
@@ -543,12 +543,7 @@ def format_report(report: EvalReport) -> str:
 
 
 def rows_csv(rows: list[dict]) -> str:
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=CSV_FIELDS, extrasaction="ignore", lineterminator="\n")
-    w.writeheader()
-    for r in rows:
-        w.writerow({k: (f"{v:.9g}" if isinstance(v, float) else v) for k, v in r.items()})
-    return buf.getvalue()
+    return rows_to_csv(rows, CSV_FIELDS, 9)
 
 
 def write_outputs(report: EvalReport, json_path: str | Path | None, csv_path: str | Path | None) -> list[Path]:

@@ -11,10 +11,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "edges"))
-from edge_toy import toy_frame
+from edge_toy import toy_frame, write_toy_rig
 
 import calib_app.eval_calib as ec
 from calib_app.cli import main
@@ -34,9 +33,7 @@ from calib_app.eval_calib import (
     start_offsets,
     windows,
 )
-from calib_app.geometry.se3 import T_from_xyz_rpy, invert, is_rigid
-from calib_app.io.clouds import Cloud, write_cloud
-from calib_app.io.images import write_image
+from calib_app.geometry.se3 import T_from_xyz_rpy, is_rigid
 from calib_app.retrieval.sampling import offsets_to_T
 
 FAST = dict(restarts=0, seeds=2, levels=((2.0, 0.10),), guard_steps=0)  # the plan alone: what the tables count
@@ -167,24 +164,6 @@ def test_every_kth_ring_keeps_those_rings_and_numbers_them_on():
 
 
 # ------------------------------------------------------------------------------------------------ rig folders
-def write_toy_rig(root: Path, motions: list[np.ndarray]) -> Path:
-    """The toy scene as a rig folder of len(motions) frames: frame k's scan is stored at scan time, i.e. the toy
-    points moved by inv(motion_k); its meta.yaml gives the motion and T_cam_lidar.txt = static @ motion."""
-    frame, T = toy_frame()
-    names = [f"{k:03d}" for k in range(len(motions))]
-    for name, M in zip(names, motions):
-        p_scan = frame.points.astype(np.float64) @ invert(M)[:3, :3].T + invert(M)[:3, 3]
-        write_cloud(root / name / "cloud.bin", Cloud(p_scan, frame.intensity))
-        d = root / name / "cam"
-        write_image(d / "image.png", frame.image)
-        (d / "camera_info.yaml").write_text(yaml.safe_dump({
-            "image_width": frame.camera.width, "image_height": frame.camera.height,
-            "camera_matrix": {"rows": 3, "cols": 3, "data": frame.camera.K.ravel().tolist()},
-            "distortion_model": "plumb_bob", "distortion_coefficients": {"rows": 1, "cols": 5, "data": [0.0] * 5}}))
-        (d / "T_cam_lidar.txt").write_text("\n".join(" ".join(repr(float(x)) for x in row) for row in T @ M) + "\n")
-        (d / "meta.yaml").write_text(yaml.safe_dump({"static_T_cam_lidar": T.tolist(), "motion_T_lidar": M.tolist()}))
-    (root / "rig.yaml").write_text(yaml.safe_dump({"rig": "toyrig", "frames": names, "consecutive": True}))
-    return root
 
 
 def test_multi_frame_windows_score_the_static_extrinsic_on_clouds_moved_to_image_time(tmp_path):

@@ -439,18 +439,18 @@ def zoom_geometry(image_w: int, image_h: int, canvas_w: int, canvas_h: int, zoom
 def zoom_compose(crop: np.ndarray, zw: ZoomWindow) -> np.ndarray:
     """The view (canvas_h, canvas_w, 3) uint8 from the image's part ``crop`` (zw.box of it): scaled (nearest
     neighbour when magnified, INTER_AREA when shrunk, none at scale 1) and letterboxed in black."""
-    vm, (out_w, out_h), (shift_x, shift_y) = zw.view_map, zw.out_size, zw.shift
-    cw, ch = vm.canvas_w, vm.canvas_h
+    vmap, (out_w, out_h), (shift_x, shift_y) = zw.view_map, zw.out_size, zw.shift
+    cw, ch = vmap.canvas_w, vmap.canvas_h
     if (out_w, out_h) == (crop.shape[1], crop.shape[0]):
         scaled = crop
     else:
         interp = cv2.INTER_AREA if out_w < crop.shape[1] else cv2.INTER_NEAREST_EXACT
         scaled = cv2.resize(crop, (out_w, out_h), interpolation=interp)
-    part = scaled[shift_y:shift_y + ch - vm.oy, shift_x:shift_x + cw - vm.ox]
+    part = scaled[shift_y:shift_y + ch - vmap.oy, shift_x:shift_x + cw - vmap.ox]
     if part.shape[:2] == (ch, cw):
         return np.ascontiguousarray(part)
     view = np.zeros((ch, cw, 3), np.uint8)
-    view[vm.oy:vm.oy + part.shape[0], vm.ox:vm.ox + part.shape[1]] = part
+    view[vmap.oy:vmap.oy + part.shape[0], vmap.ox:vmap.ox + part.shape[1]] = part
     return view
 
 

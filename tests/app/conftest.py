@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import app_browser as ab
 import numpy as np
 import pytest
 
@@ -65,3 +66,16 @@ def oracle(demo_inputs):
     T_gt = demo_inputs.matrix("T_gt")
     register_scorer("oracle", lambda **kw: OracleScorer(T_gt), overwrite=True)
     return T_gt
+
+
+@pytest.fixture(scope="module")
+def browser():
+    """A headless Chromium for the browser tests (skipped without playwright or Chromium), one per test module."""
+    pw = pytest.importorskip("playwright.sync_api")
+    exe = ab.chromium_path()
+    if exe is None:
+        pytest.skip("Chromium is not installed (make browser-deps)")
+    with pw.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=exe, headless=True, args=ab.CHROMIUM_ARGS)
+        yield b
+        b.close()

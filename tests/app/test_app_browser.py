@@ -18,18 +18,6 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 
 @pytest.fixture(scope="module")
-def browser():
-    pw = pytest.importorskip("playwright.sync_api")
-    exe = ab.chromium_path()
-    if exe is None:
-        pytest.skip("Chromium is not installed (make browser-deps)")
-    with pw.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=exe, headless=True, args=ab.CHROMIUM_ARGS)
-        yield b
-        b.close()
-
-
-@pytest.fixture(scope="module")
 def root(tmp_path_factory) -> Path:
     return tmp_path_factory.mktemp("browser_sessions")
 

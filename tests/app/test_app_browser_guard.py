@@ -12,18 +12,6 @@ from calib_app.app.controller import SessionController
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 
-@pytest.fixture(scope="module")
-def browser():
-    pw = pytest.importorskip("playwright.sync_api")
-    exe = ab.chromium_path()
-    if exe is None:
-        pytest.skip("Chromium is not installed (make browser-deps)")
-    with pw.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=exe, headless=True, args=ab.CHROMIUM_ARGS)
-        yield b
-        b.close()
-
-
 def test_the_token_url_opens_the_app_and_a_failed_save_is_shown(browser, new_session, oracle) -> None:
     from calib_app.app.server import CalibApp
 

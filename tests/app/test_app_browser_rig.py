@@ -31,18 +31,6 @@ START_OFF_DEG = 1.0   # each camera starts this far (yaw) from the rig's referen
 
 
 @pytest.fixture(scope="module")
-def browser():
-    pw = pytest.importorskip("playwright.sync_api")
-    exe = ab.chromium_path()
-    if exe is None:
-        pytest.skip("Chromium is not installed (make browser-deps)")
-    with pw.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=exe, headless=True, args=ab.CHROMIUM_ARGS)
-        yield b
-        b.close()
-
-
-@pytest.fixture(scope="module")
 def rig(real_rigs, tmp_path_factory):
     """The session (created once) and a dict the tests share: the running app and its page."""
     root = tmp_path_factory.mktemp("rig_sessions")

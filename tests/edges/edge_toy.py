@@ -7,11 +7,16 @@ LiDAR frame: x forward, y left, z up, sensor at the origin, road at z = -1.73. T
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2
 import numpy as np
+import yaml
 
 from calib_app.geometry.camera import PinholeCamera
-from calib_app.geometry.se3 import make_T
+from calib_app.geometry.se3 import invert, make_T
+from calib_app.io.clouds import Cloud, write_cloud
+from calib_app.io.images import write_image
 from calib_app.retrieval.frames import Frame
 
 GROUND_Z = -1.73
@@ -112,3 +117,23 @@ def toy_frame(full_circle: bool = False) -> tuple[Frame, np.ndarray]:
     T = toy_T_cam_lidar()
     points, intensity = toy_scan(full_circle=full_circle)
     return Frame(points=points, image=toy_image(cam, T), camera=cam, intensity=intensity), T
+
+
+def write_toy_rig(root: Path, motions) -> Path:
+    """The toy scene as a rig folder "toyrig" (camera "cam") of len(motions) frames: frame k's scan is stored at scan time, i.e. the toy
+    points moved by inv(motion_k); its meta.yaml gives the motion and T_cam_lidar.txt = static @ motion."""
+    frame, T = toy_frame()
+    names = [f"{k:03d}" for k in range(len(motions))]
+    for name, M in zip(names, motions):
+        p_scan = frame.points.astype(np.float64) @ invert(M)[:3, :3].T + invert(M)[:3, 3]
+        write_cloud(root / name / "cloud.bin", Cloud(p_scan, frame.intensity))
+        d = root / name / "cam"
+        write_image(d / "image.png", frame.image)
+        (d / "camera_info.yaml").write_text(yaml.safe_dump({
+            "image_width": frame.camera.width, "image_height": frame.camera.height,
+            "camera_matrix": {"rows": 3, "cols": 3, "data": frame.camera.K.ravel().tolist()},
+            "distortion_model": "plumb_bob", "distortion_coefficients": {"rows": 1, "cols": 5, "data": [0.0] * 5}}))
+        (d / "T_cam_lidar.txt").write_text("\n".join(" ".join(repr(float(x)) for x in row) for row in T @ M) + "\n")
+        (d / "meta.yaml").write_text(yaml.safe_dump({"static_T_cam_lidar": T.tolist(), "motion_T_lidar": M.tolist()}))
+    (root / "rig.yaml").write_text(yaml.safe_dump({"rig": "toyrig", "frames": names, "consecutive": True}))
+    return root
