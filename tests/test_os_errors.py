@@ -134,14 +134,14 @@ def test_a_folder_given_as_an_input(work: Path) -> None:
 
 def test_a_sessions_root_that_is_not_writable(work: Path) -> None:
     root = locked(_mkdir(work / "sessions_ro"))
-    code, _, err = run_cli(["serve", "--port", "0", "--session", "s", "--cloud", str(work / "cloud.npy"), "--image",
-                            str(work / "image.png"), "--intrinsics", str(work / "cam.yaml"), "--sessions-root",
-                            str(root)])
+    # --method edge: no shipped checkpoint is looked up, so the sessions root is the first thing that can fail (a
+    # checkout in a folder only its owner may enter would otherwise fail first on the checkpoint, rightly)
+    serve = ["serve", "--port", "0", "--method", "edge", "--session", "s", "--cloud", str(work / "cloud.npy"),
+             "--image", str(work / "image.png"), "--intrinsics", str(work / "cam.yaml"), "--sessions-root"]
+    code, _, err = run_cli(serve + [str(root)])
     assert code == 2
     _one_line(err, str(root), "not writable")
-    code, _, err = run_cli(["serve", "--port", "0", "--session", "s", "--cloud", str(work / "cloud.npy"), "--image",
-                            str(work / "image.png"), "--intrinsics", str(work / "cam.yaml"), "--sessions-root",
-                            str(root / "sub")])
+    code, _, err = run_cli(serve + [str(root / "sub")])
     assert code == 2
     _one_line(err, "sessions", "permission denied")
 
