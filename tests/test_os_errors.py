@@ -132,11 +132,13 @@ def test_a_folder_given_as_an_input(work: Path) -> None:
     _one_line(err, "dir.npy", "is a folder, not a file")
 
 
-def test_a_sessions_root_that_is_not_writable(work: Path) -> None:
+def test_a_sessions_root_that_is_not_writable(work: Path, monkeypatch) -> None:
+    # The forked child drops to nobody inside a checkout it may not be able to enter (a clone in an owner-only
+    # folder): looking for the shipped checkpoint there would fail first, rightly. That is not this case, so the
+    # child is told there is none before it forks.
+    monkeypatch.setattr("calib_app.app.engine.checkpoint_path", lambda: None)
     root = locked(_mkdir(work / "sessions_ro"))
-    # --method edge: no shipped checkpoint is looked up, so the sessions root is the first thing that can fail (a
-    # checkout in a folder only its owner may enter would otherwise fail first on the checkpoint, rightly)
-    serve = ["serve", "--port", "0", "--method", "edge", "--session", "s", "--cloud", str(work / "cloud.npy"),
+    serve = ["serve", "--port", "0", "--session", "s", "--cloud", str(work / "cloud.npy"),
              "--image", str(work / "image.png"), "--intrinsics", str(work / "cam.yaml"), "--sessions-root"]
     code, _, err = run_cli(serve + [str(root)])
     assert code == 2

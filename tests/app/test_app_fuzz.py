@@ -21,6 +21,7 @@ import websockets.exceptions
 from raw_ws import RawClient
 
 import calib_app
+from calib_app.mafree import native
 from calib_app.session_state import check_state
 from calib_app.sessions import Session
 
@@ -111,8 +112,12 @@ def _outside_allowed(line: str, session_dir: Path, inputs: list[str]) -> str | N
     p = os.path.realpath(path)
     if p == str(session_dir) or p.startswith(str(session_dir) + os.sep):
         return None
+    kernel_cache = os.path.realpath(native.cache_dir())  # the compiled projection kernel: program code too
+    if p == kernel_cache and event == "os.mkdir":
+        return None  # made if missing (exist_ok); nothing is written in it unless a build is needed
     if mode == "r":
-        program = {sys.prefix, sys.base_prefix, sys.exec_prefix, str(REPO / "calib_app"), str(REPO / "static")}
+        program = {sys.prefix, sys.base_prefix, sys.exec_prefix, str(REPO / "calib_app"), str(REPO / "static"),
+                   kernel_cache}
         program |= {os.path.realpath(x) for x in program}
         if any(p.startswith(x + os.sep) for x in program) or p.startswith(("/proc/", "/sys/", "/dev/")):
             return None
