@@ -10,13 +10,14 @@ initial guess / ground truth are read again from the input files by whoever open
 
 from __future__ import annotations
 
+import copy
 import math
 import re
 from pathlib import PurePosixPath
 from typing import Any, Callable
 
 from calib_app.errors import InputError
-from calib_app.session_rig import BadRig, check_rig
+from calib_app.session_rig import BadRig, apply_view, check_picks, check_rig, make_rig
 
 FORMAT_VERSION = 1
 INPUT_KINDS = ("cloud", "image", "intrinsics", "init", "gt")
@@ -160,8 +161,9 @@ def check_state(state: Any, file: Any) -> dict[str, Any]:
 def rebuild_state(name: str, history: list[dict[str, Any]], default: dict[str, Any]) -> dict[str, Any]:
     """A state for session ``name`` from its history events (oldest first), on top of ``default`` (a fresh state);
     ValueError when the history has no ``create`` event to start from. A session of several frames and cameras
-    comes back as its first view (the ``create`` event's files) with its first camera's events only: the history
-    does not hold each view's files, intrinsics and motion, which the rig section needs."""
+    comes back whole from its ``rig`` event (every view's files, intrinsics and motion): each camera with its own
+    events and picks, showing the last view shown. (An older rig event without the views brings back the first
+    view with its first camera's events only.)"""
     creates = [e for e in history if e.get("event") == "create" and isinstance(e.get("inputs"), dict)]
     if not creates:
         raise ValueError("its history has no create event")
@@ -173,12 +175,54 @@ def rebuild_state(name: str, history: list[dict[str, Any]], default: dict[str, A
             state[key] = first[key]
     state["created"] = str(first.get("time", state["created"]))
     rig = next((e for e in history if e.get("event") == "rig" and isinstance(e.get("cameras"), list)), None)
+    if rig is not None and _rebuild_rig(state, rig, history):
+        state["extra"]["rebuilt_from_history"] = True
+        return state
     camera = rig["cameras"][0] if rig and rig["cameras"] else None  # a rig session comes back as its first view
     for e in history:
         if camera is None or e.get("camera") in (None, camera):
             _replay(state, e)
     state["extra"]["rebuilt_from_history"] = True
     return state
+
+
+def _rebuild_rig(state: dict[str, Any], event: dict[str, Any], history: list[dict[str, Any]]) -> bool:
+    """The rig section from a ``rig`` event that holds the views, each camera's events replayed on its own
+    fields; False (state untouched) when the event lacks them or they do not check."""
+    cameras, views, T_inits = event.get("cameras"), event.get("views"), event.get("T_inits") or {}
+    if not isinstance(views, list) or not isinstance(T_inits, dict):
+        return False
+    method, schedule = str(event.get("method", state["method"])), str(event.get("schedule", state["schedule"]))
+    try:
+        rig = make_rig(views, cameras, {c: T_inits.get(c) for c in cameras}, method, schedule)
+        names = [f["name"] for f in views]
+        for e in history:
+            cam = e.get("camera")
+            if cam not in rig["per_camera"]:
+                continue
+            _replay(rig["per_camera"][cam], e)
+            _replay_pick(rig["per_camera"][cam]["picks"], e, names)
+            if e.get("event") == "show" and e.get("frame") in names and cam in views[names.index(e["frame"])]["views"]:
+                rig["frame"], rig["camera"] = names.index(e["frame"]), cam
+        check_rig(rig)
+    except (BadRig, ValueError, TypeError, KeyError, AttributeError, StopIteration):
+        return False
+    state["rig"] = rig
+    state.update(copy.deepcopy(rig["per_camera"][rig["camera"]]))
+    apply_view(state)
+    return True
+
+
+def _replay_pick(picks: list[dict[str, Any]], e: dict[str, Any], frames: list[str]) -> None:
+    pick = {"frame": e.get("frame"), "uv": e.get("uv"), "xyz": e.get("xyz")}
+    try:
+        check_picks([pick], "pick", frames)
+    except BadRig:
+        return
+    if e.get("event") == "pick":
+        picks.append(pick)
+    elif e.get("event") == "unpick" and pick in picks:
+        picks.remove(pick)
 
 
 def _replay(state: dict[str, Any], e: dict[str, Any]) -> None:

@@ -6,6 +6,7 @@ import ctypes
 import datetime as _dt
 import glob
 import os
+import shutil
 import signal
 import threading
 from pathlib import Path
@@ -94,9 +95,12 @@ def create_session_from_files(name: str | None, *, method: str | None = None, sc
 def create_rig_session(name: str | None, frames: list[dict[str, Any]], cameras: list[str], *,
                        T_inits: dict[str, Any] | None = None, method: str | None = None,
                        schedule: str | None = None, root: str | Path | None = None,
-                       source: str | None = None) -> Session:
+                       source: str | None = None, copy_inputs: bool = False,
+                       extra: dict[str, Any] | None = None) -> Session:
     """A session of several frames and cameras (``calib_app.session_rig``): ``frames`` as its rig section holds
-    them (every file already read and checked by the caller), ``T_inits`` {camera: (4, 4)} the initial guesses."""
+    them (every file already read and checked by the caller), ``T_inits`` {camera: (4, 4)} the initial guesses.
+    ``copy_inputs``: every frame's files are copied into the session's ``inputs/`` folder (a failed copy leaves no
+    session). ``extra`` goes into the state's ``extra`` (e.g. ``{"deskew": ...}``, ``check_deskew``)."""
     name = name or _dt.datetime.now().strftime("session_%Y%m%d_%H%M%S")
     validate_session_name(name)
     if Session.exists(name, root):
@@ -117,14 +121,39 @@ def create_rig_session(name: str | None, frames: list[dict[str, Any]], cameras: 
     v0 = f0["views"][rig["camera"]]
     session = Session.create(name, cloud=f0["cloud"], image=v0["image"], intrinsics=v0["intrinsics"],
                              method=method, schedule=schedule, root=root,
-                             extra={"rig_source": source} if source else None)
-    st = session.state
-    st["rig"] = rig
-    st.update({k: v for k, v in rig["per_camera"][rig["camera"]].items()})
-    session_rig.apply_view(st)
-    session.save()
-    session.log("rig", cameras=cameras, frames=[f["name"] for f in frames], source=source)
+                             extra={**(extra or {}), **({"rig_source": source} if source else {})})
+    try:
+        if copy_inputs:
+            rig["frames"] = _copy_frames(rig["frames"], session.path / "inputs")
+        st = session.state
+        st["rig"] = rig
+        st.update({k: v for k, v in rig["per_camera"][rig["camera"]].items()})
+        session_rig.apply_view(st)
+        session.save()
+    except BaseException:
+        shutil.rmtree(session.path, ignore_errors=True)  # a new session that could not be made complete
+        raise
+    session.log("rig", cameras=cameras, frames=[f["name"] for f in rig["frames"]], source=source,
+                views=rig["frames"], T_inits=T_inits, method=method, schedule=schedule)
     return session
+
+
+def _copy_frames(frames: list[dict[str, Any]], inputs: Path) -> list[dict[str, Any]]:
+    """``frames`` with every file copied to ``inputs/FFF/`` (the cloud) and ``inputs/FFF/CAMERA/`` (image and
+    intrinsics), FFF the frame's index; the paths in the copy point there."""
+    def put(src: str, folder: Path, stem: str) -> str:
+        folder.mkdir(parents=True, exist_ok=True)
+        dst = folder / (stem + Path(src).suffix)
+        shutil.copyfile(src, dst)
+        return str(dst)
+
+    out = []
+    for k, f in enumerate(frames):
+        fdir = inputs / f"{k:03d}"
+        views = {cam: {**v, "image": put(v["image"], fdir / cam, "image"),
+                       "intrinsics": put(v["intrinsics"], fdir / cam, "intrinsics")} for cam, v in f["views"].items()}
+        out.append({**f, "cloud": put(f["cloud"], fdir, "cloud"), "views": views})
+    return out
 
 
 def rig_frames(rig_dir: str | Path, cameras: list[str] | None = None) -> tuple[list[dict[str, Any]], list[str]]:

@@ -110,6 +110,7 @@ class Views:
     def show_main(self, overlay: bool) -> None:
         """The main area: the Overlay view (3D scene hidden, hotkeys on) or the 3D view."""
         self.server.scene.set_global_visibility(not overlay)
+        self.g.img_overlay.visible = not overlay  # not drawn while the full-size view is: hidden, never stale
         if not overlay:
             self.server.scene.set_background_image(None)
             self.view_map = None
@@ -293,7 +294,7 @@ class Views:
         t0 = time.perf_counter()
         T = self._overlay_T()
         if self.g.cb_overlay_view.value and not self.app.pick_3d:
-            self.draw_overlay_view(T)  # the full-size view; the panel's small copy waits until it is closed
+            self.draw_overlay_view(T)  # the full-size view; the panel's small copy is hidden until it is closed
         else:
             self.g.img_overlay.image = self._panel_overlay(T)
         now = time.perf_counter()

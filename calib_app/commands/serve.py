@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import tempfile
 from pathlib import Path
 
@@ -18,8 +17,9 @@ DESCRIPTION = '''Opens (or creates) a session under sessions/NAME and serves the
   calib-app serve --session NAME --cloud A B ... --image A B ... --intrinsics F [--init F]   many frames, one camera
   calib-app serve --session NAME --rig DIR [--camera NAME ...] [--init F ...]   every frame and camera of a rig
       folder (docs/inputs.md); --init gives one initial guess per camera, in --camera order
-  calib-app serve [--session NAME] --bag REC [--init-from-tf] [--frame K]   a new one on a frame picked from a
-      recording (also --kitti-raw DIR, --nuscenes DIR --scene NAME; docs/recordings.md)
+  calib-app serve [--session NAME] --bag REC [--init-from-tf] [--frames N] [--frame K]   a new one on the frames
+      picked from a recording, showing the K-th (also --kitti-raw DIR, --nuscenes DIR --scene NAME;
+      docs/recordings.md)
 Sessions live under $CALIB_APP_SESSIONS (default ./sessions). The URL is printed; Ctrl-C stops the server.'''
 
 
@@ -51,7 +51,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--init-from-tf', action='store_true', help='with a recording: start from its LiDAR -> camera '
                                                               'transform (/tf_static, a dataset\'s calibration)')
     p.add_argument('--frame', type=int, default=0, metavar='K',
-                   help='with a recording: which of the picked frames the session shows (default 0, the first)')
+                   help='with a recording: which of the picked frames the session shows first (default 0)')
     add_recording_arguments(p, frames_default=4, intrinsics=False)
     camera = next(a for a in p._actions if '--camera' in a.option_strings)  # the recordings' --camera, also --rig's
     camera.nargs, camera.metavar = '+', 'NAME'
@@ -135,37 +135,58 @@ def _serve_frames(args: argparse.Namespace) -> int:
 
 
 def _serve_recording(args: argparse.Namespace) -> int:
-    """A new session on frame --frame of the frames picked from the recording (its files copied into the session)."""
-    from calib_app.app.launch import create_session_from_files, serve_forever, start_app
-    from calib_app.recordings import to_calibrate
+    """A new session on every frame picked from the recording, written as a rig folder and copied into the
+    session (``inputs/``), showing frame --frame; the recording's /tf extrinsic is the start with --init-from-tf,
+    never a reference."""
+    from calib_app.app.launch import check_deskew, create_rig_session, rig_frames, serve_forever, start_app
+    from calib_app.io.extrinsics import read_extrinsic
     from calib_app.recordings.options import read_recording
+    from calib_app.recordings.rig_writer import write_rig
+    from calib_app.recordings.to_calibrate import init_source
+    from calib_app.sessions import Session
 
     if args.cloud or args.image or args.rig:
         raise InputError(None, "give either a recording or --cloud/--image/--rig, not both")
     if args.init and len(args.init) > 1:
         raise InputError(None, "--init: one file with a recording")
-    args.init = args.init[0] if args.init else None
     if args.init and args.init_from_tf:
         raise InputError(None, "give --init or --init-from-tf, not both")
     if args.camera and len(args.camera) > 1:
         raise InputError(None, "--camera: one camera with a recording")
     args.camera = args.camera[0] if args.camera else None
+    T_init = read_extrinsic(args.init[0]) if args.init else None
+    T_gt = read_extrinsic(args.gt).tolist() if args.gt else None
+    deskew = check_deskew(args.ego_speed, 10.0 if args.sweep_hz is None else args.sweep_hz, args.spin or "cw")
+    if args.session and Session.exists(args.session, args.sessions_root):  # before reading the recording
+        raise InputError(None, f"session {args.session!r} already exists: open it with --session {args.session} alone")
     rec = read_recording(args)
     if not 0 <= args.frame < len(rec.frames):
         raise InputError(rec.source, f"--frame {args.frame}: the recording gave {len(rec.frames)} frames "
                                      f"(0..{len(rec.frames) - 1})")
-    one = dataclasses.replace(rec, frames=(rec.frames[args.frame],))
+    if args.init_from_tf:
+        if rec.T_init is None:
+            raise InputError(rec.source, f"--init-from-tf: {init_source(rec)} has no transform between "
+                                         f"{rec.lidar_frame!r} and {rec.camera_frame!r}")
+        T_init = rec.T_init
     with tempfile.TemporaryDirectory() as tmp:
-        files = to_calibrate.prepare(one, Path(tmp) / "serve.yaml", args.init_from_tf, args.init, "edge")
-        try:
-            session = create_session_from_files(args.session, cloud=files.clouds[0], image=files.images[0],
-                                                intrinsics=files.intrinsics, init=files.init, gt=args.gt,
-                                                method=args.method, schedule=args.schedule, copy_inputs=True,
-                                                root=args.sessions_root, ego_speed=args.ego_speed,
-                                                sweep_hz=10.0 if args.sweep_hz is None else args.sweep_hz,
-                                                spin=args.spin or "cw")
-        finally:
-            files.cleanup()
+        frames, cameras = rig_frames(write_rig(Path(tmp) / "frames", rec))
+        for f in frames:
+            for v in f["views"].values():
+                v["T_gt"] = T_gt  # the recording's own extrinsic is what is being checked, not a reference
+        session = create_rig_session(args.session, frames, cameras, method=args.method, schedule=args.schedule,
+                                     T_inits={} if T_init is None else {cameras[0]: T_init},
+                                     root=args.sessions_root, source=str(rec.source), copy_inputs=True,
+                                     extra=None if deskew is None else {"deskew": deskew})
+    _show_frame(session, args.frame)
     app = start_app(session, host=args.host, port=args.port, root=args.sessions_root,
                     allow_origins=tuple(args.allow_origin))
-    return serve_forever(app)
+    return serve_forever(app, f"{len(frames)} frames of")
+
+
+def _show_frame(session: object, frame: int) -> None:
+    """Make picked frame ``frame`` the one a new recording session shows first."""
+    from calib_app import session_rig
+
+    st = session.state
+    if session_rig.show(st, frame, session_rig.shown(st)[1]):
+        session.save()

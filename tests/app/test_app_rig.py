@@ -60,6 +60,39 @@ def test_a_rig_session_holds_every_frame_and_camera_each_camera_its_own_extrinsi
     assert again.calibration_path.name == "calibration_CAMERA_01.yaml"
 
 
+def test_a_lost_session_json_comes_back_whole_from_the_history(tri, sessions_root) -> None:
+    """Every view, each camera's own edits and picks, and the view last shown: all are in history.jsonl."""
+    from calib_app.sessions import LAST_GOOD_FILE
+
+    ctl = SessionController.open(tri)
+    ctl.nudge("yaw", +1)
+    ctl.flush()
+    T01 = ctl.T_current.copy()
+    ctl.show_view(1, "CAMERA_05")
+    ctl5 = SessionController(tri, load_scene(tri))
+    ctl5.add_pick((100.0, 200.0), (5.0, 1.0, 0.5))
+    ctl5.add_pick((300.0, 400.0), (6.0, 1.0, 0.5))
+    ctl5.remove_pick(0)
+    ctl5.nudge("x", -1)
+    ctl5.flush()
+    T05 = ctl5.T_current.copy()
+    before = json.loads((tri.path / "session.json").read_text())
+    tri.release()
+    (tri.path / "session.json").unlink()
+    (tri.path / LAST_GOOD_FILE).unlink(missing_ok=True)
+    again = Session.open("tri", sessions_root)
+    assert "rebuilt" in again.notes[0]
+    st = again.state
+    check_state(json.loads((again.path / "session.json").read_text()), "session.json")
+    assert st["rig"]["frames"] == before["rig"]["frames"] and st["rig"]["cameras"] == before["rig"]["cameras"]
+    assert (st["rig"]["frame"], st["rig"]["camera"]) == (1, "CAMERA_05") and st["inputs"] == before["inputs"]
+    assert st["picks"] == [{"frame": "001", "uv": [300.0, 400.0], "xyz": [6.0, 1.0, 0.5]}]
+    np.testing.assert_allclose(st["T_current"], T05)
+    np.testing.assert_allclose(st["rig"]["per_camera"]["CAMERA_01"]["T_current"], T01)
+    np.testing.assert_allclose(st["rig"]["per_camera"]["CAMERA_06"]["T_current"],
+                               before["rig"]["per_camera"]["CAMERA_06"]["T_current"])
+
+
 def test_each_frame_is_moved_to_its_image_time_so_the_static_extrinsic_fits(tri, real_rigs) -> None:
     """TRI DGP's T_cam_lidar.txt = static @ motion: the session's points are the scan moved by motion, so the static
     extrinsic (the session's reference) projects them where the image's own reference projects the raw scan."""
@@ -189,12 +222,21 @@ def test_the_guard_lets_through_only_the_apps_commands_and_clicks_in_the_view(ne
         from calib_app.app.state import apply_nudge
 
         np.testing.assert_allclose(app.ctl.T_current, apply_nudge(T0, "yaw", app.ctl.rotation_step_deg))
+        assert not app.gui.img_overlay.visible  # the panel's small copy is not drawn meanwhile: hidden, not stale
+        app.gui.cb_overlay_view.value = False
+        app.submit(app.cmd.overlay_view)
+        app.wait_idle(10)
+        panel = app.gui.img_overlay.image.copy()
+        app.ctl.nudge("yaw", -1)
+        app.submit(app.cmd.overlay_view)  # any redraw of the overlay now draws the panel's copy at the new pose
+        app.wait_idle(10)
+        assert app.gui.img_overlay.visible and not np.array_equal(app.gui.img_overlay.image, panel)
         c.close()
     finally:
         app.stop()
 
 
-def test_a_rig_session_rebuilt_from_history_is_its_first_view_with_that_cameras_edits(tri, sessions_root) -> None:
+def test_an_older_history_without_the_views_comes_back_as_the_first_view(tri, sessions_root) -> None:
     ctl = SessionController.open(tri)
     ctl.nudge("yaw", +1)
     ctl.flush()
@@ -203,6 +245,11 @@ def test_a_rig_session_rebuilt_from_history_is_its_first_view_with_that_cameras_
     ctl5 = SessionController(tri, load_scene(tri))
     ctl5.nudge("x", +1)
     ctl5.flush()
+    hist = tri.path / "history.jsonl"
+    lines = [json.loads(x) for x in hist.read_text().splitlines()]
+    for x in lines:
+        x.pop("views", None)  # the rig event as it was written before it held the views
+    hist.write_text("".join(json.dumps(x) + "\n" for x in lines))
     (tri.path / "session.json").write_text("{ torn")
     (tri.path / "session.json.bak").unlink(missing_ok=True)
     again = Session.open("tri", sessions_root)

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import json
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import numpy as np
 import pytest
 from bag_builder import spec, write_bag
 
 from calib_app.app import launch
+from calib_app.app.controller import SessionController
 from calib_app.cli import main
 from calib_app.geometry.se3 import apply, euler_to_matrix, invert, make_T, rotation_angle
 from calib_app.io.calibration import read_calibration
@@ -115,10 +117,10 @@ def test_calibrate_bag_result_against_the_reference(tmp_path, kitti_sample_full,
     assert rot_d < 1e-6 and tr_d < 1e-6, (rot_d, tr_d)
 
 
-def test_serve_bag_creates_a_session_on_a_picked_frame(tmp_path, kitti_sample, monkeypatch, capsys):
+def test_serve_bag_creates_a_session_of_every_picked_frame(tmp_path, kitti_sample, monkeypatch, capsys):
     served = []
     monkeypatch.setattr(launch, "start_app", lambda session, **kw: served.append(session) or "app")
-    monkeypatch.setattr(launch, "serve_forever", lambda app: 0)
+    monkeypatch.setattr(launch, "serve_forever", lambda app, what="session": 0)
     bag = write_bag(tmp_path / "drive.bag", kitti_sample, spec(version="ros1", compressed=True))
     root = tmp_path / "sessions"
     assert main(["serve", "--bag", str(bag), "--init-from-tf", "--frame", "1", "--frames", "3", "--session", "s1",
@@ -126,9 +128,16 @@ def test_serve_bag_creates_a_session_on_a_picked_frame(tmp_path, kitti_sample, m
     session = Session.open("s1", root)
     assert served and served[0].path == session.path
     np.testing.assert_allclose(session.state["T_init"], kitti_sample.static_T_cam_lidar, atol=1e-7)
+    assert session.state["T_gt"] is None  # the recording's /tf is the start being checked, not a reference
+    rig = session.state["rig"]
+    assert len(rig["frames"]) == 3 and rig["frame"] == 1  # every picked frame, the --frame one shown
     inputs = session.state["inputs"]
-    assert all(str(session.path) in inputs[k] for k in ("cloud", "image", "intrinsics", "init"))  # copied in
-    np.testing.assert_array_equal(read_cloud(inputs["cloud"]).points, kitti_sample.frames[1].points[:, :3])
+    assert all(inputs[k].startswith(str(session.path / "inputs")) for k in ("cloud", "image", "intrinsics"))
+    for f in rig["frames"]:  # every frame's files copied in: the session does not need the recording again
+        assert Path(f["cloud"]).is_file() and f["cloud"].startswith(str(session.path))
+    scans = {len(read_cloud(f["cloud"]).points) for f in rig["frames"]}
+    assert scans <= {len(f.points) for f in kitti_sample.frames} and len(scans) > 1  # three different scans
+    assert len(SessionController.open(session).run_frames()) == 3  # a Run scores all of them
     assert main(["serve", "--bag", str(bag), "--frame", "5", "--session", "s2", "--sessions-root", str(root)]) == 2
     assert "--frame 5: the recording gave 3 frames (0..2)" in capsys.readouterr().err
     assert not (root / "s2").exists()
