@@ -372,7 +372,7 @@ def calibrate_views(frames: list[Frame], T_init: np.ndarray, config: BenchConfig
                               model=settings.model)
     apply_restarts(result, settings.repeat)
     if config.guard_steps > 0:
-        apply_evidence(result, EvidenceConfig(steps=config.guard_steps))
+        apply_evidence(result, EvidenceConfig(steps=config.guard_steps), frames)
     return result
 
 

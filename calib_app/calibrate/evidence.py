@@ -1,22 +1,79 @@
 """The last word on an edge run from a guess: the held-out guard (``edges.evidence``) with the run's own edge plan as
-the fit, and the per-axis uncertainty of the result."""
+the fit, a second opinion from an objective that shares nothing with the edges (LiDAR intensity against the image,
+``edges.nid``), and the per-axis uncertainty of the result.
+
+Why the second opinion: held-out image tiles cannot see a bias that every tile shares. On a cloud without rings
+(TRI DGP in the shared real data: rings from elevation bins) both halves of the image agreed on the same wrong
+rotation, 6-8 deg from the truth; the intensity's NID rated both of those moves below the start, and none of the
+moves that brought KITTI object or OpenCalib starts within 0.5 deg (docs/benchmarks-real.md)."""
 
 from __future__ import annotations
 
+import dataclasses
 import time
+from collections.abc import Sequence
 
 import numpy as np
 
+from calib_app.calibrate.inputs import undistorted_image
 from calib_app.calibrate.result import CalibrationResult
 from calib_app.edges.evidence import EvidenceConfig, axis_uncertainty, guarded_walk
+from calib_app.edges.nid import NID
 from calib_app.edges.refine import retrieve_and_refine
+from calib_app.retrieval.frames import Frame, MultiFrame
+
+# fewer points with intensity seen in a frame give that frame no say in the intensity check
+MIN_INTENSITY_POINTS = 500
 
 
-def apply_evidence(result: CalibrationResult, config: EvidenceConfig | None = None) -> dict | None:
+def intensity_check(frames: Sequence[Frame], T_start: np.ndarray, T_kept: np.ndarray) -> dict:
+    """1 - NID of LiDAR intensity against the image (``edges.nid``) at T_kept and at T_start (4, 4), both over the
+    points seen at T_start, averaged over the frames that have an intensity with more than one value.
+
+    Returns {"objective", "start", "kept", "frames", "passed"}: passed is True when T_kept scores at least T_start,
+    None when no frame could say (no intensity, or fewer than MIN_INTENSITY_POINTS points seen)."""
+    objective, scores = NID(), []
+    for f in frames:
+        if f.intensity is None or not np.ptp(np.asarray(f.intensity)) > 0:
+            continue
+        image, camera = undistorted_image(f.image, f.camera)
+        state = objective.anchor(objective.prepare(dataclasses.replace(f, image=image, camera=camera)), T_start)
+        if len(state.anchor_points) >= MIN_INTENSITY_POINTS:
+            scores.append(objective.score(state, np.stack([T_start, T_kept]).astype(np.float64)))
+    out = {"objective": "1 - NID of LiDAR intensity against the image", "frames": len(scores)}
+    if not scores:
+        return {**out, "start": None, "kept": None, "passed": None}
+    s = np.mean(scores, axis=0)
+    return {**out, "start": float(s[0]), "kept": float(s[1]), "passed": bool(s[1] >= s[0])}
+
+
+def _second_opinion(record: dict, frames: Sequence[Frame], T_start: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """The pose to keep after ``intensity_check`` of a move the held-out test kept: T, or T_start (and the record
+    says why) when the intensity rates the move below the start."""
+    check = intensity_check(frames, T_start, T)
+    record["intensity"] = check
+    if check["passed"] is not False:
+        return T
+    record["reason"] = (f"kept the start: the held-out edge check supported the move ({record['kept']}), but the "
+                        f"LiDAR intensity against the image, which shares nothing with the edges, rates it below "
+                        f"the start (1 - NID {check['kept']:.4f} < {check['start']:.4f})")
+    record["kept"] = "start"
+    return np.array(T_start, dtype=np.float64)
+
+
+def frames_of(frame: Frame | MultiFrame) -> tuple[Frame, ...]:
+    """The frames of a Frame (itself) or of a MultiFrame."""
+    return tuple(frame.frames) if isinstance(frame, MultiFrame) else (frame,)
+
+
+def apply_evidence(result: CalibrationResult, config: EvidenceConfig | None = None,
+                   frames: Sequence[Frame] | None = None) -> dict | None:
     """Keep the result, its rotation alone or the start of an edge run started from a guess (``--init``, fine
     search), as held-out data support (``edges.evidence.guarded_walk``, the fit: ``retrieve_and_refine`` with the
     last stage's schedule); record the decision, the test and the uncertainty in ``result.evidence``; on "start" set
-    ``reverted``, ``score`` and ``guard_note``, on "rotation" add the reason to ``note``. Runs without an initial
+    ``reverted``, ``score`` and ``guard_note``, on "rotation" add the reason to ``note``. With ``frames`` (the
+    run's frames, LiDAR frame at image time) and ``config.intensity_check``, a kept move must also pass
+    ``intensity_check``, else the start is kept. Runs without an initial
     guess, after a global stage or with the wide search get the uncertainty only. Returns result.evidence (None
     without an edge stage)."""
     config = EvidenceConfig() if config is None else config
@@ -37,6 +94,8 @@ def apply_evidence(result: CalibrationResult, config: EvidenceConfig | None = No
             return retrieve_and_refine(sc, None, T0, sched, prepared=pp).T_cam_lidar
 
         T, record = guarded_walk(scorer, prepared, result.T_start, result.T_cam_lidar, fit, config)
+        if record["kept"] != "start" and frames and config.intensity_check:
+            T = _second_opinion(record, frames, result.T_start, T)
         result.evidence = record
         result.T_cam_lidar = T
         if record["kept"] == "start":

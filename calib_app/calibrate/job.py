@@ -21,7 +21,7 @@ from calib_app.calibrate.config import (
     check_several_frames,
     check_tail_restarts,
 )
-from calib_app.calibrate.evidence import apply_evidence
+from calib_app.calibrate.evidence import apply_evidence, frames_of
 from calib_app.calibrate.inputs import CalibrationInputs, load_inputs, load_learned_model, resolve_checkpoint
 from calib_app.calibrate.pipeline import calibrate_moving
 from calib_app.calibrate.plan import plan_stages
@@ -175,7 +175,7 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
                               config=cfg, model=model)
     apply_restarts(result, repeat_cfg)
     if job.evidence is not None:
-        apply_evidence(result, job.evidence)
+        apply_evidence(result, job.evidence, frames_of(frame))
     paths: dict[str, Any] = {"out": str(out), "trace": None, "trace_json": None, **inputs.paths,
                              "checkpoint": None if ckpt is None else str(ckpt)}
     if trace_path is not None:  # named in the YAML; written only once the YAML is on disk

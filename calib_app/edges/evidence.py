@@ -53,7 +53,9 @@ class EvidenceConfig(Config):
     outline points) of the result, or the move is not reproducible from half the data; steps: after a supported
     move, run the plan again from the kept pose and test that move too, up to this many moves in all (a start
     beyond the plan's reach is walked in, each step checked); step_rot_deg / step_trans_m: finite-difference steps
-    of ``axis_uncertainty``."""
+    of ``axis_uncertainty``; intensity_check: a move the held-out test keeps must also not lower 1 - NID of LiDAR
+    intensity against the image (``calib_app.edges.nid``, an objective independent of the edges), when the cloud has
+    intensity (``calib_app.calibrate.evidence``)."""
 
     tiles: tuple[int, int] = (6, 3)
     sigma_rel: float = 0.0055
@@ -65,6 +67,7 @@ class EvidenceConfig(Config):
     steps: int = 1
     step_rot_deg: float = 0.1
     step_trans_m: float = 0.01
+    intensity_check: bool = True
 
     def __post_init__(self) -> None:
         if len(self.tiles) != 2 or min(self.tiles) < 1 or self.tiles[0] * self.tiles[1] < 2:

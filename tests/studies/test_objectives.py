@@ -8,10 +8,11 @@ import dataclasses
 import numpy as np
 import pytest
 
+from calib_app.edges.nid import NID, equalise, nid
 from calib_app.geometry.camera import PinholeCamera
 from calib_app.geometry.se3 import T_from_xyz_rpy
 from calib_app.retrieval.sampling import offsets_to_T
-from calib_app.studies.objectives import NID, OBJECTIVES, FrameMean, equalise, nid, pinhole
+from calib_app.studies.objectives import OBJECTIVES, FrameMean, pinhole
 
 
 def turned(T: np.ndarray, axis: int, deg: float) -> np.ndarray:
