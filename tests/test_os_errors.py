@@ -10,7 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from unprivileged import as_root, locked, run_cli, shared_dir, world_readable
+from unprivileged import as_root, locked, preload_package, run_cli, shared_dir, world_readable
 
 from calib_app.cli import main
 
@@ -38,11 +38,7 @@ def work():
         (d / "w").mkdir()
         (d / "w").chmod(0o777)  # where nobody may write
         assert main(_overlay(d, d / "warm.png")) == 0
-        import calib_app.app.launch  # noqa: F401  (loaded for the serve cases)
-        import calib_app.app.server  # noqa: F401
-        import calib_app.calibrate  # noqa: F401
-        import calib_app.commands.serve  # noqa: F401
-
+        assert preload_package() > 50  # every module a command may import later, before the children fork
         yield d
 
 

@@ -7,7 +7,9 @@ as itself first (``warm``). Without root the child keeps the user, whom the same
 
 from __future__ import annotations
 
+import importlib
 import os
+import pkgutil
 import shutil
 import sys
 import tempfile
@@ -34,6 +36,19 @@ def shared_dir() -> Iterator[Path]:
             if p.is_dir() and not p.is_symlink():
                 os.chmod(p, 0o755)
         shutil.rmtree(d, ignore_errors=True)
+
+
+def preload_package() -> int:
+    """Import every module of calib_app (but ``__main__``) in this process, so a forked child that has dropped to
+    ``nobody`` never needs to read one (the commands import theirs lazily, and a checkout in an owner-only folder is
+    unreadable to ``nobody``). Returns how many were loaded."""
+    import calib_app
+
+    names = [m.name for m in pkgutil.walk_packages(calib_app.__path__, "calib_app.")
+             if not m.name.endswith("__main__")]
+    for name in names:
+        importlib.import_module(name)
+    return len(names)
 
 
 def world_readable(*paths: Path) -> None:
