@@ -17,7 +17,7 @@ from calib_app.app.launch import create_rig_session, file_frames, rig_frames
 from calib_app.errors import InputError
 from calib_app.geometry.se3 import make_T, rot_y
 from calib_app.session_state import check_state
-from calib_app.sessions import Session
+from calib_app.sessions import LAST_GOOD_FILE, Session
 
 TRI = "tri_dgp_scene_01"
 
@@ -60,16 +60,20 @@ def test_a_rig_session_holds_every_frame_and_camera_each_camera_its_own_extrinsi
     assert again.calibration_path.name == "calibration_CAMERA_01.yaml"
 
 
-def test_a_lost_session_json_comes_back_whole_from_the_history(tri, sessions_root) -> None:
-    """Every view, each camera's own edits and picks, and the view last shown: all are in history.jsonl."""
-    from calib_app.sessions import LAST_GOOD_FILE
-
-    ctl = SessionController.open(tri)
+def _nudge_then_show(session, frame: int, camera: str):
+    """Nudge the shown camera (CAMERA_01) by one yaw step, then show (frame, camera): (its T_current, the new
+    view's controller)."""
+    ctl = SessionController.open(session)
     ctl.nudge("yaw", +1)
     ctl.flush()
-    T01 = ctl.T_current.copy()
-    ctl.show_view(1, "CAMERA_05")
-    ctl5 = SessionController(tri, load_scene(tri))
+    T = ctl.T_current.copy()
+    ctl.show_view(frame, camera)
+    return T, SessionController(session, load_scene(session))
+
+
+def test_a_lost_session_json_comes_back_whole_from_the_history(tri, sessions_root) -> None:
+    """Every view, each camera's own edits and picks, and the view last shown: all are in history.jsonl."""
+    T01, ctl5 = _nudge_then_show(tri, 1, "CAMERA_05")
     ctl5.add_pick((100.0, 200.0), (5.0, 1.0, 0.5))
     ctl5.add_pick((300.0, 400.0), (6.0, 1.0, 0.5))
     ctl5.remove_pick(0)
@@ -237,12 +241,7 @@ def test_the_guard_lets_through_only_the_apps_commands_and_clicks_in_the_view(ne
 
 
 def test_an_older_history_without_the_views_comes_back_as_the_first_view(tri, sessions_root) -> None:
-    ctl = SessionController.open(tri)
-    ctl.nudge("yaw", +1)
-    ctl.flush()
-    T01 = ctl.T_current.copy()
-    ctl.show_view(0, "CAMERA_05")
-    ctl5 = SessionController(tri, load_scene(tri))
+    T01, ctl5 = _nudge_then_show(tri, 0, "CAMERA_05")
     ctl5.nudge("x", +1)
     ctl5.flush()
     hist = tri.path / "history.jsonl"
