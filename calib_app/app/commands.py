@@ -95,8 +95,9 @@ class Commands:
         run_id = self.ctl.finish_run(trace, method, schedule, seconds)
         g = self.app.gui
         g.progress.value = 100.0
+        verdict = (trace.guard or {}).get("verdict")
         g.md_run.content = (f"**done**: {run_id}, {engine.n_iterations(trace)} iterations in {seconds:.1f} s "
-                            f"({method}, {schedule})")
+                            f"({method}, {schedule})" + (f"; the guard {verdict}" if verdict else ""))
         return Redraw.POSE | Redraw.ITERATION | Redraw.SLIDER | Redraw.TRACES
 
     def run_failed(self, client: Any, message: str) -> Redraw:

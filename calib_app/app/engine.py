@@ -18,6 +18,7 @@ from calib_app.calibrate import (
     METHODS,
     T_CAM_LIDAR_AXES,
     CalibrateConfig,
+    apply_evidence,
     apply_restarts,
     calibrate_frame,
     default_checkpoint,
@@ -27,6 +28,8 @@ from calib_app.calibrate import (
     make_scorer,
     search_level,
 )
+from calib_app.calibrate.evidence import frames_of
+from calib_app.edges.evidence import EvidenceConfig
 from calib_app.edges.image_edges import detect_image_edges
 from calib_app.edges.lidar_edges import detect_depth_edges
 from calib_app.edges.repeatability import repeatability
@@ -132,7 +135,9 @@ def run(method: str, schedule: str, scene: Any, T_init: np.ndarray,
     circle, +-10 m), started at T_init; a schedule file replaces the (fine) stage's schedule. ``auto`` plans its
     own stages (learned/edge global then edge fine for ``paper``; edge fine for ``fine``).
     A method that calibrate does not plan (any scorer registered with ``register_scorer``) runs one stage. After an
-    edge stage the edge plan is restarted 8 times near the result and the best-rated end kept, as calibrate does.
+    edge stage the edge plan is restarted 8 times near the result and the best-rated end kept, and a run from a
+    guess ends with calibrate's held-out guard (``calibrate.evidence.apply_evidence``): the trace's ``guard`` then
+    holds its ``verdict`` when it kept the start or the rotation alone.
     ``frames``: several SceneData of one camera (a rig session's frames, ``scene`` among them): the run scores them
     all with one extrinsic (calibrate's multi-frame path, a MultiFrame; the edge scorer only).
     """
@@ -155,7 +160,11 @@ def run(method: str, schedule: str, scene: Any, T_init: np.ndarray,
     result = calibrate_frame(frame, np.asarray(T_init, dtype=np.float64), config, model,
                              T_gt=scene.T_gt, progress=progress)
     apply_restarts(result)  # as calibrate --restarts 8: the best-rated of the result and 8 edge-plan restarts
-    return result.merged_trace()
+    apply_evidence(result, EvidenceConfig(), frames_of(frame))  # and its held-out guard, from a guess
+    trace = result.merged_trace()
+    if result.evidence and result.evidence.get("reason") and result.evidence.get("kept") != "result":
+        trace.guard["verdict"] = str(result.evidence["reason"])  # why the start, or the rotation alone, was kept
+    return trace
 
 
 def check_repeatability(scene: Any, T_cam_lidar: np.ndarray) -> Any:

@@ -184,9 +184,10 @@ def test_learned_method_runs_with_a_checkpoint(new_session, tmp_path, monkeypatc
 
 def test_edge_fine_is_the_calibrate_plan(new_session) -> None:
     """Schedule ``fine`` with ``edge`` runs what `calib-app calibrate --method edge --init` runs: the edge scorer's
-    own rotation-first schedule, then point-to-line refinement and the restarts (the result is not the last grid
-    choice)."""
-    from calib_app.calibrate import apply_restarts, calibrate_frame
+    own rotation-first schedule, then point-to-line refinement, the restarts and the held-out guard (the result is
+    not the last grid choice)."""
+    from calib_app.calibrate import apply_evidence, apply_restarts, calibrate_frame
+    from calib_app.edges.evidence import EvidenceConfig
     from calib_app.edges.scorer import fine_schedule
 
     ctl = SessionController.open(new_session(method=None))
@@ -194,11 +195,16 @@ def test_edge_fine_is_the_calibrate_plan(new_session) -> None:
     trace, _ = ctl.run_retrieval("edge", "fine")
     assert trace.schedule.name == fine_schedule().name and trace.n_iterations == fine_schedule().n_iterations
     cli = calibrate_frame(engine.make_frame(ctl.scene), ctl.scene.T_init, CalibrateConfig(method="edge"))
-    apply_restarts(cli)  # what run_calibrate does next (--restarts 8)
+    apply_restarts(cli)  # what run_calibrate does next (--restarts 8), then its guard
+    T_plan = cli.T_cam_lidar.copy()
+    apply_evidence(cli, EvidenceConfig(), [engine.make_frame(ctl.scene)])
     assert cli.refine is not None and cli.repeatability["restarts"] == 8
+    assert not np.array_equal(T_plan, trace.iterations[-1].T_chosen)  # the refinement moved off the last grid choice
     np.testing.assert_allclose(engine.final_pose(trace), cli.T_cam_lidar, atol=1e-9)
-    refined = engine.refined_result(trace)
-    assert refined is not None and not np.array_equal(refined, trace.iterations[-1].T_chosen)
+    # this small frame has too few outlines for the held-out test to support the move: the start is kept, and the
+    # run says why (a kept result needs no word)
+    assert cli.evidence["kept"] == "start" and trace.guard["verdict"] == cli.evidence["reason"]
+    np.testing.assert_array_equal(engine.final_pose(trace), ctl.scene.T_init)
     # a rotation-only level has a 1x1 translation grid; the app's picture shows its angle grid instead (9x9, 5x5)
     assert trace.heatmap_translation(0).scores.shape == (1, 1) and trace.heatmap_translation(0).values[0].size == 1
     first, last = (engine.heatmap_images(trace, i)["translation"] for i in (0, trace.n_iterations - 1))
