@@ -227,8 +227,8 @@ def _one_level(scorer: CostVolumeScorer, prepared, level: Level, T_center: np.nd
     it = tr.iterations[0]
     tim = scorer.last_timings
     m = len(it.scores)
-    return {"candidates": m, "seconds": wall, "cpu_s": cpu, "project_s": tim["project_s"], "scatter_s": tim["scatter_s"],
-            "score_s": tim["score_s"], "candidates_per_s": m / it.t_total_s,
+    return {"candidates": m, "seconds": wall, "cpu_s": cpu, "project_s": tim["project_s"],
+            "scatter_s": tim["scatter_s"], "score_s": tim["score_s"], "candidates_per_s": m / it.t_total_s,
             "points_kept_fraction": it.points_considered / max(1, m * len(prepared.volume.points))}
 
 

@@ -19,8 +19,8 @@ GLOBAL_HYPOTHESES = 3  # paths a global (paper-schedule) stage follows from its 
 GLOBAL_TAIL_RESTARTS = 6  # reruns of a global stage's last levels averaged into its result (tail_consensus)
 GLOBAL_TAIL_VIEWS = 2  # image phase views those reruns spread over (mafree/phase_views.py; docs/benchmarks.md)
 # After a global stage the fine stages may turn the camera at most this far from its result: the global rotation
-# error is within 4 deg on 98% of the successful selection-set pairs (3 hypotheses; docs/history.md, "The edge path"); an edge
-# result further away has locked onto other outlines.
+# error is within 4 deg on 98% of the successful selection-set pairs (3 hypotheses; docs/history.md, "The edge
+# path"); an edge result further away has locked onto other outlines.
 GLOBAL_TRUST_ROT_DEG = 4.0
 FEATURE_SCORERS = ("learned", "distance")  # scorers that need the network's features (a checkpoint)
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[2] / "static" / "checkpoints" / "mafree_small_synth.pt"

@@ -39,8 +39,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--init', nargs='+', help='initial T_cam_lidar: calibration YAML, 3x4/4x4 text matrix or KITTI '
                                              'calib (with --rig: one per camera)')
     p.add_argument('--gt', help='ground-truth T_cam_lidar, same formats as --init (the app then shows errors)')
-    p.add_argument('--method', help='scorer for Run (default: edge with --init; without it learned when the shipped checkpoint '
-                        'exists, else edge)')
+    p.add_argument('--method', help='scorer for Run (default: edge with --init; without it learned when the shipped '
+                                     'checkpoint exists, else edge)')
     p.add_argument('--schedule', help='fine (default with --init) or paper (default without)')
     p.add_argument('--ego-speed', metavar='M_PER_S', help='new session: the rig\'s forward speed when the scan was '
                         'taken; the cloud is de-skewed for it in everything the app does (default 0: standing still)')

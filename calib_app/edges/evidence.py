@@ -7,9 +7,9 @@ out:
 
 - units: tiles of each image (``tiles`` columns x rows; a LiDAR outline point belongs to the tile its projection
   falls in at the anchor pose);
-- two folds: a checkerboard of the tiles (one frame) or alternate frames (several: whole frames held out). The same plan that produced the
-  result (``fit``) is run from the start on each fold alone; each fold's result is then scored on the units of
-  the other fold, against the start, with the start's anchor set;
+- two folds: a checkerboard of the tiles (one frame) or alternate frames (several: whole frames held out). The
+  same plan that produced the result (``fit``) is run from the start on each fold alone; each fold's result is
+  then scored on the units of the other fold, against the start, with the start's anchor set;
 - the held-out improvements d_u of all units (each unit scored by the fit that did not see it) must have a mean
   above ``t_crit`` standard errors (a one-sided t test over units), and so must what the translation adds to the
   rotation alone (the result's rotation with the start's translation): translation is what single frames

@@ -2,8 +2,9 @@
 
 The edge map is Canny on the blurred image's strongest colour gradient (CIE Lab) with thresholds from the gradient
 statistics, minus short contours (texture, foliage speckle). The potential of a pixel is exp(-d / sigma),
-d = distance to the nearest edge pixel (cv2.distanceTransform): 1 on an edge, falling smoothly away from it. A large sigma gives a wide basin for a coarse
-search; a small one a sharp peak for the final steps — so sigma follows the search scale.
+d = distance to the nearest edge pixel (cv2.distanceTransform): 1 on an edge, falling smoothly away from it. A
+large sigma gives a wide basin for a coarse search; a small one a sharp peak for the final steps — so sigma
+follows the search scale.
 """
 
 from __future__ import annotations

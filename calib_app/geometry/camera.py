@@ -1,4 +1,5 @@
-"""Pinhole camera with OpenCV distortion models: projection, image/frustum masks, resize and crop that keep K consistent.
+"""Pinhole camera with OpenCV distortion models: projection, image/frustum masks, resize and crop that keep K
+consistent.
 
 Points are in the camera frame (OpenCV: x right, y down, z forward). Pixel (u, v) = (0, 0) is the centre of the
 top-left pixel, as in OpenCV. Distortion models, with OpenCV's coefficient order:

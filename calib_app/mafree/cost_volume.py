@@ -423,7 +423,8 @@ class PoseCostVolume:
         return out
 
     def correlation_rows(self, direction: torch.Tensor) -> "CorrelationHook":
-        """A ``scatter_sum`` hook adding ``direction`` (k,) x each hit's dot product to the first k columns of its row."""
+        """A ``scatter_sum`` hook adding ``direction`` (k,) x each hit's dot product to the first k columns of its
+        row."""
         return CorrelationHook(self, direction)
 
     def unit_values(self) -> tuple[torch.Tensor, Callable | None]:

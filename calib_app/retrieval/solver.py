@@ -178,8 +178,8 @@ def retrieve(scorer: Scorer, frame: Frame | None, T_init: np.ndarray, schedule: 
         if trace.consensus:  # which iteration's choice the reruns started around (a merged trace has more)
             trace.consensus["after_iteration"] = trace.n_iterations
     if not np.array_equal(T_final, T_init):
-        final_s, init_s = _checked_scores(
-            scorer.score(prepared, np.stack([T_final, T_init]), level=_search_level(schedule, n - 1, T_init)), 2, scorer)
+        level = _search_level(schedule, n - 1, T_init)
+        final_s, init_s = _checked_scores(scorer.score(prepared, np.stack([T_final, T_init]), level=level), 2, scorer)
         reverted = bool(init_s > final_s)
         trace.guard = {"init_score": float(init_s), "final_score": float(final_s), "reverted": reverted}
         if reverted:

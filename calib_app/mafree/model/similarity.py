@@ -19,8 +19,9 @@ import torch.nn.functional as F
 from torch import nn
 
 # Narrow layers (8..16 channels) on the large maps, wide ones (64) only after three stride-2 steps: the engine runs F_s
-# on thousands of candidates, and convs this small are memory-bound below ~32 channels, so widening the late, small maps
-# costs little time and buys capacity (measured: 69% of the GEMM bound vs 25% for a 16-8-16-24-32 net, `calib-app bench`).
+# on thousands of candidates, and convs this small are memory-bound below ~32 channels, so widening the late, small
+# maps costs little time and buys capacity (measured: 69% of the GEMM bound vs 25% for a 16-8-16-24-32 net,
+# `calib-app bench`).
 FS_CHANNELS = (8, 16, 16, 32, 32, 64, 64, 64, 64)
 FS_STRIDES = (2, 1, 2, 1, 2, 1, 1, 1)
 
