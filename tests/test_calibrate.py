@@ -317,7 +317,8 @@ def test_after_a_global_stage_the_guard_compares_with_its_result(synth, monkeypa
 
     monkeypatch.setitem(scorer_registry._REGISTRY, "edge", lambda **kw: Recording(synth["T_true"]))
     frame = load_inputs(synth["cloud"], synth["image"], synth["intrinsics"]).frame()
-    res = calibrate_frame(frame, None, CalibrateConfig(method="auto", search="fine", n_iterations=2, hypotheses=1, refine=False))
+    res = calibrate_frame(frame, None, CalibrateConfig(method="auto", search="fine", n_iterations=2, hypotheses=1,
+                                                       refine=False))
     glob = res.stages[0].trace.T_final
     assert res.stages[0].stage.role == "global" and rre_geodesic_deg(glob, T_CAM_LIDAR_AXES) > 30
     T_cand, level = calls[-1]  # the guard's call: (result, reference) at the fine stage's last level

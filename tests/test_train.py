@@ -314,7 +314,8 @@ def test_init_into_the_correlation_input_keeps_the_scorer(toy, tmp_path):
     assert torch.equal(w_new[:, :-1], old.state_dict()["similarity.first.weight"]) and not w_new[:, -1].any()
     rng = np.random.default_rng(0)
     cam = PinholeCamera(16, 8, np.array([[10.0, 0, 8], [0, 10.0, 4], [0, 0, 1]]))
-    pts, F2d, F3d = rng.uniform([-3, -2, 2], [3, 2, 9], (300, 3)), rng.normal(size=(8, 8, 16)), rng.normal(size=(300, 8))
+    pts = rng.uniform([-3, -2, 2], [3, 2, 9], (300, 3))
+    F2d, F3d = rng.normal(size=(8, 8, 16)), rng.normal(size=(300, 8))
     T = np.tile(np.eye(4), (4, 1, 1))
     T[:, 0, 3] = [0.0, 0.2, -0.3, 0.5]
     with torch.no_grad():

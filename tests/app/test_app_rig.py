@@ -1,6 +1,6 @@
 """Sessions of many frames and cameras (calib_app.session_rig through the app's controller and commands), the
-Overlay view's zoom mapping, Pick points with Solve, and the report, on a real rig (../shared/data/real/tri_dgp_scene_01:
-3 frames, 3 cameras) and on the demo frame's files."""
+Overlay view's zoom mapping, Pick points with Solve, and the report, on a real rig
+(../shared/data/real/tri_dgp_scene_01: 3 frames, 3 cameras) and on the demo frame's files."""
 
 from __future__ import annotations
 
@@ -167,7 +167,8 @@ def test_picks_solve_report_and_reopen_in_the_app(tri, sessions_root) -> None:
         p = sc.points[::401]
         pc = p @ T[:3, :3].T + T[:3, 3]
         uv, _ = sc.camera.project(pc)
-        ok = (pc[:, 2] > 3) & (uv[:, 0] > 0) & (uv[:, 0] < sc.camera.width) & (uv[:, 1] > 0) & (uv[:, 1] < sc.camera.height)
+        W, H = sc.camera.width, sc.camera.height
+        ok = (pc[:, 2] > 3) & (uv[:, 0] > 0) & (uv[:, 0] < W) & (uv[:, 1] > 0) & (uv[:, 1] < H)
         for k in np.flatnonzero(ok)[np.linspace(0, ok.sum() - 1, 5).astype(int)]:
             app.ctl.add_pick(tuple(uv[k]), tuple(p[k]))
         g.dd_pick.options = ["pair 1", "pair 2", "pair 3", "pair 4", "pair 5"]

@@ -147,7 +147,8 @@ def test_views_redraw_on_their_controls(app) -> None:
     app.gui.cb_edges.value = False
     app.gui.sl_blend.value = 0.2
     assert app.wait_idle(30)
-    assert not np.array_equal(app.gui.img_overlay.image, overlay) and not np.array_equal(app.gui.img_overlay.image, edges)
+    shown = app.gui.img_overlay.image
+    assert not np.array_equal(shown, overlay) and not np.array_equal(shown, edges)
     colours = np.asarray(app.views.cloud_handle.colors).copy()
     app.gui.dd_cloud_colour.value = "height"
     assert app.wait_idle(30)

@@ -120,8 +120,9 @@ def toy_frame(full_circle: bool = False) -> tuple[Frame, np.ndarray]:
 
 
 def write_toy_rig(root: Path, motions) -> Path:
-    """The toy scene as a rig folder "toyrig" (camera "cam") of len(motions) frames: frame k's scan is stored at scan time, i.e. the toy
-    points moved by inv(motion_k); its meta.yaml gives the motion and T_cam_lidar.txt = static @ motion."""
+    """The toy scene as a rig folder "toyrig" (camera "cam") of len(motions) frames: frame k's scan is stored at scan
+    time, i.e. the toy points moved by inv(motion_k); its meta.yaml gives the motion and T_cam_lidar.txt = static @
+    motion."""
     frame, T = toy_frame()
     names = [f"{k:03d}" for k in range(len(motions))]
     for name, M in zip(names, motions):

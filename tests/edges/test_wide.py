@@ -90,7 +90,9 @@ def test_auto_without_an_init_runs_the_wide_search_after_the_global_stage_by_def
 
     monkeypatch.setattr("calib_app.calibrate.stage.wide_search", spy)
     ticks = []
-    res = calibrate_frame(frame, T0, CalibrateConfig(method="auto", global_search=True, wide=SMALL, heading_flip=False, n_iterations=1, hypotheses=1), progress=lambda d, n: ticks.append((d, n)))
+    config = CalibrateConfig(method="auto", global_search=True, wide=SMALL, heading_flip=False, n_iterations=1,
+                             hypotheses=1)
+    res = calibrate_frame(frame, T0, config, progress=lambda d, n: ticks.append((d, n)))
     glob, fine = res.stages
     assert (glob.stage.role, fine.stage.role) == ("global", "fine")
     np.testing.assert_array_equal(glob.trace.T_init, T0)
@@ -100,7 +102,8 @@ def test_auto_without_an_init_runs_the_wide_search_after_the_global_stage_by_def
     done = [d for d, _ in ticks]
     assert done == sorted(done) and ticks[-1][0] == ticks[-1][1]  # progress runs once through all of it
 
-    plain = calibrate_frame(frame, T0, CalibrateConfig(method="auto", global_search=True, search="fine", n_iterations=1, hypotheses=1))
+    plain = calibrate_frame(frame, T0, CalibrateConfig(method="auto", global_search=True, search="fine",
+                                                       n_iterations=1, hypotheses=1))
     assert plain.wide is None and plain.method == "mafreei2p-edge+edge+refine" and len(seen) == 2
 
 
@@ -125,7 +128,8 @@ def test_auto_without_an_init_also_tries_the_default_start_and_keeps_the_better(
 
     monkeypatch.setattr("calib_app.calibrate.stage.wide_search", spy)
     ticks = []
-    res = calibrate_frame(seen, None, CalibrateConfig(method="auto", n_iterations=1, hypotheses=1, heading_flip=False), progress=lambda d, n: ticks.append((d, n)))
+    res = calibrate_frame(seen, None, CalibrateConfig(method="auto", n_iterations=1, hypotheses=1, heading_flip=False),
+                          progress=lambda d, n: ticks.append((d, n)))
     assert len(starts) == 2 and np.array_equal(starts[1], T_CAM_LIDAR_AXES)  # the global path's, then the start's
     choice = res.start_choice
     s = choice["edge_self_scores"]
@@ -138,7 +142,8 @@ def test_auto_without_an_init_also_tries_the_default_start_and_keeps_the_better(
     assert res.T_init is None and np.array_equal(res.T_start, T_CAM_LIDAR_AXES)
     done = [d for d, _ in ticks]
     assert done == sorted(done) and ticks[-1][0] == ticks[-1][1]  # one progress bar through both paths
-    plain = calibrate_frame(seen, None, CalibrateConfig(method="auto", n_iterations=1, hypotheses=1, start_hypothesis=False, heading_flip=False))
+    plain = calibrate_frame(seen, None, CalibrateConfig(method="auto", n_iterations=1, hypotheses=1,
+                                                        start_hypothesis=False, heading_flip=False))
     assert plain.start_choice is None and len(starts) == 3
 
 
@@ -156,7 +161,8 @@ def test_the_default_grid_is_wider_after_a_global_stage(rough, monkeypatch):
         return wide_search(scorer, prepared, T_init, SMALL)
 
     monkeypatch.setattr("calib_app.calibrate.stage.wide_search", spy)
-    calibrate_frame(frame, T0, CalibrateConfig(method="auto", global_search=True, n_iterations=1, hypotheses=1, heading_flip=False))
+    calibrate_frame(frame, T0, CalibrateConfig(method="auto", global_search=True, n_iterations=1, hypotheses=1,
+                                               heading_flip=False))
     calibrate_frame(frame, T0, CalibrateConfig(method="edge", search="wide", n_iterations=1))
     assert configs == [after_global_config(), WideConfig()]
     assert (configs[0].trans_counts, configs[0].trans_range_m) == (7, 0.825)
@@ -193,7 +199,8 @@ def test_auto_with_a_global_stage_also_tries_the_camera_turned_round(rough, monk
     for T_start, kept in ((T0, "found"), (turned_round(T0), "turned")):
         starts.clear()
         ticks = []
-        res = calibrate_frame(frame, T_start, CalibrateConfig(method="auto", global_search=True, n_iterations=1, hypotheses=1), progress=lambda d, n: ticks.append((d, n)))
+        res = calibrate_frame(frame, T_start, CalibrateConfig(method="auto", global_search=True, n_iterations=1,
+                                                              hypotheses=1), progress=lambda d, n: ticks.append((d, n)))
         choice = res.heading_choice
         assert choice["kept"] == kept and len(starts) == 2
         s = choice["edge_self_scores"]
@@ -215,7 +222,8 @@ def test_auto_with_a_global_stage_also_tries_the_camera_turned_round(rough, monk
         done = [d for d, _ in ticks]
         assert done == sorted(done) and ticks[-1][0] == ticks[-1][1]  # one progress bar through both paths
     # without a wide search there is no second path
-    plain = calibrate_frame(frame, T0, CalibrateConfig(method="auto", global_search=True, search="fine", n_iterations=1, hypotheses=1))
+    plain = calibrate_frame(frame, T0, CalibrateConfig(method="auto", global_search=True, search="fine",
+                                                       n_iterations=1, hypotheses=1))
     assert plain.heading_choice is None and len(starts) == 2
     # a scan of the view ahead only (a forward-looking LiDAR): behind, the scores are flat; the found path is kept
     ahead, _, _, _, _ = rough
