@@ -128,7 +128,8 @@ def _serve_frames(args: argparse.Namespace) -> int:
                                f"got {len(inits)}")
     T_inits = {c: read_extrinsic(f) for c, f in zip(cameras, inits)}
     session = create_rig_session(args.session, frames, cameras, T_inits=T_inits, method=args.method,
-                                 schedule=args.schedule, root=args.sessions_root, source=source)
+                                 schedule=args.schedule, root=args.sessions_root, source=source,
+                                 copy_inputs=args.copy_inputs)
     app = start_app(session, host=args.host, port=args.port, root=args.sessions_root,
                     allow_origins=tuple(args.allow_origin))
     return serve_forever(app, f"{len(frames)} frames of")

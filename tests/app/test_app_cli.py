@@ -56,3 +56,21 @@ def test_a_taken_port_exits_2_and_says_so(tmp_path: Path, demo_inputs) -> None:
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     assert f"port {port} on 127.0.0.1 is in use" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_serve_rig_with_copy_inputs_makes_a_session_that_holds_its_files(real_rigs, tmp_path: Path,
+                                                                          monkeypatch) -> None:
+    """``serve --rig DIR --copy-inputs``: every frame's cloud, image and intrinsics copied into the session."""
+    from calib_app.app import launch
+    from calib_app.cli import main
+    from calib_app.sessions import Session
+
+    monkeypatch.setattr(launch, "start_app", lambda session, **kw: "app")
+    monkeypatch.setattr(launch, "serve_forever", lambda app, what="session": 0)
+    root = tmp_path / "sessions"
+    assert main(["serve", "--rig", str(real_rigs / "tri_dgp_scene_01"), "--camera", "CAMERA_01", "--copy-inputs",
+                 "--session", "tri", "--sessions-root", str(root)]) == 0
+    rig = Session.open("tri", root).state["rig"]
+    files = [f["cloud"] for f in rig["frames"]] + [v[k] for f in rig["frames"] for v in f["views"].values()
+                                                   for k in ("image", "intrinsics")]
+    assert len(files) == 9 and all(f.startswith(str(root / "tri" / "inputs")) and Path(f).is_file() for f in files)
