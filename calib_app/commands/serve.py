@@ -139,11 +139,32 @@ def _serve_recording(args: argparse.Namespace) -> int:
     """A new session on every frame picked from the recording, written as a rig folder and copied into the
     session (``inputs/``), showing frame --frame; the recording's /tf extrinsic is the start with --init-from-tf,
     never a reference."""
-    from calib_app.app.launch import check_deskew, create_rig_session, rig_frames, serve_forever, start_app
-    from calib_app.io.extrinsics import read_extrinsic
+    from calib_app.app.launch import serve_forever, start_app
     from calib_app.recordings.options import read_recording
-    from calib_app.recordings.rig_writer import write_rig
-    from calib_app.recordings.to_calibrate import init_source
+
+    T_init, T_gt, deskew = _check_recording_args(args)
+    rec = read_recording(args)
+    if not 0 <= args.frame < len(rec.frames):
+        raise InputError(rec.source, f"--frame {args.frame}: the recording gave {len(rec.frames)} frames "
+                                     f"(0..{len(rec.frames) - 1})")
+    if args.init_from_tf:
+        from calib_app.recordings.to_calibrate import init_source
+
+        if rec.T_init is None:
+            raise InputError(rec.source, f"--init-from-tf: {init_source(rec)} has no transform between "
+                                         f"{rec.lidar_frame!r} and {rec.camera_frame!r}")
+        T_init = rec.T_init
+    session = _recording_session(args, rec, T_init, T_gt, deskew)
+    app = start_app(session, host=args.host, port=args.port, root=args.sessions_root,
+                    allow_origins=tuple(args.allow_origin))
+    return serve_forever(app, f"{len(session.state['rig']['frames'])} frames of")
+
+
+def _check_recording_args(args: argparse.Namespace) -> tuple:
+    """(T_init from --init or None, T_gt as a list or None, the de-skew settings or None), every option checked
+    before the recording is read (InputError naming the option; a taken session name too)."""
+    from calib_app.app.launch import check_deskew
+    from calib_app.io.extrinsics import read_extrinsic
     from calib_app.sessions import Session
 
     if args.cloud or args.image or args.rig:
@@ -158,17 +179,17 @@ def _serve_recording(args: argparse.Namespace) -> int:
     T_init = read_extrinsic(args.init[0]) if args.init else None
     T_gt = read_extrinsic(args.gt).tolist() if args.gt else None
     deskew = check_deskew(args.ego_speed, 10.0 if args.sweep_hz is None else args.sweep_hz, args.spin or "cw")
-    if args.session and Session.exists(args.session, args.sessions_root):  # before reading the recording
+    if args.session and Session.exists(args.session, args.sessions_root):
         raise InputError(None, f"session {args.session!r} already exists: open it with --session {args.session} alone")
-    rec = read_recording(args)
-    if not 0 <= args.frame < len(rec.frames):
-        raise InputError(rec.source, f"--frame {args.frame}: the recording gave {len(rec.frames)} frames "
-                                     f"(0..{len(rec.frames) - 1})")
-    if args.init_from_tf:
-        if rec.T_init is None:
-            raise InputError(rec.source, f"--init-from-tf: {init_source(rec)} has no transform between "
-                                         f"{rec.lidar_frame!r} and {rec.camera_frame!r}")
-        T_init = rec.T_init
+    return T_init, T_gt, deskew
+
+
+def _recording_session(args: argparse.Namespace, rec, T_init, T_gt, deskew):
+    """The rig session of ``rec``'s picked frames (their files copied in), showing frame --frame."""
+    from calib_app import session_rig
+    from calib_app.app.launch import create_rig_session, rig_frames
+    from calib_app.recordings.rig_writer import write_rig
+
     with tempfile.TemporaryDirectory() as tmp:
         frames, cameras = rig_frames(write_rig(Path(tmp) / "frames", rec))
         for f in frames:
@@ -178,16 +199,8 @@ def _serve_recording(args: argparse.Namespace) -> int:
                                      T_inits={} if T_init is None else {cameras[0]: T_init},
                                      root=args.sessions_root, source=str(rec.source), copy_inputs=True,
                                      extra=None if deskew is None else {"deskew": deskew})
-    _show_frame(session, args.frame)
-    app = start_app(session, host=args.host, port=args.port, root=args.sessions_root,
-                    allow_origins=tuple(args.allow_origin))
-    return serve_forever(app, f"{len(frames)} frames of")
-
-
-def _show_frame(session: object, frame: int) -> None:
-    """Make picked frame ``frame`` the one a new recording session shows first."""
-    from calib_app import session_rig
-
     st = session.state
-    if session_rig.show(st, frame, session_rig.shown(st)[1]):
+    if session_rig.show(st, args.frame, session_rig.shown(st)[1]):
         session.save()
+        session.log("show", frame=session_rig.frame_names(st)[args.frame])  # as the app's Frame selector logs it
+    return session
