@@ -1,4 +1,4 @@
-name: small_real_cont
+name: small_real_cont2
 model:
   feat_dim: 32
   image_channels:
@@ -76,8 +76,8 @@ data:
   rig_train_frames:
   - kitti_raw_2011_09_26:0-19
   - nuscenes_scene-0523:0-29
-stage1_epochs: 1
-stage2_epochs: 1
+stage1_epochs: 2
+stage2_epochs: 2
 batch_size: 2
 steps_per_epoch: 500
 stage2_steps_per_epoch: 400
@@ -107,6 +107,6 @@ fs_stage1_weight: 0.1
 real_fraction: 0.5
 num_workers: 0
 cache_frames: true
-seed: 1
+seed: 2
 checkpoint_every: 25
 device: auto
