@@ -1,4 +1,4 @@
-name: small_real_cont2
+name: small_real_cont3
 model:
   feat_dim: 32
   image_channels:
@@ -81,7 +81,7 @@ stage2_epochs: 2
 batch_size: 2
 steps_per_epoch: 500
 stage2_steps_per_epoch: 400
-lr: 0.0002
+lr: 0.0001
 lr_decay: 0.8
 lr_step_epochs: 3
 weight_decay: 0.0
@@ -107,6 +107,6 @@ fs_stage1_weight: 0.1
 real_fraction: 0.5
 num_workers: 0
 cache_frames: true
-seed: 2
+seed: 3
 checkpoint_every: 25
 device: auto
