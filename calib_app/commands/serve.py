@@ -148,12 +148,9 @@ def _serve_recording(args: argparse.Namespace) -> int:
         raise InputError(rec.source, f"--frame {args.frame}: the recording gave {len(rec.frames)} frames "
                                      f"(0..{len(rec.frames) - 1})")
     if args.init_from_tf:
-        from calib_app.recordings.to_calibrate import init_source
+        from calib_app.recordings.to_calibrate import tf_start
 
-        if rec.T_init is None:
-            raise InputError(rec.source, f"--init-from-tf: {init_source(rec)} has no transform between "
-                                         f"{rec.lidar_frame!r} and {rec.camera_frame!r}")
-        T_init = rec.T_init
+        T_init = tf_start(rec)
     session = _recording_session(args, rec, T_init, T_gt, deskew)
     app = start_app(session, host=args.host, port=args.port, root=args.sessions_root,
                     allow_origins=tuple(args.allow_origin))

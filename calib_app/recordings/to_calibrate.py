@@ -59,11 +59,8 @@ def check_out(out: str | Path) -> Path:
 def prepare(rec: Recording, out: str | Path, init_from_tf: bool = False, init: str | Path | None = None,
             method: str = "auto") -> CalibrateFiles:
     """Write the recording's frames as calibrate's input files in a temporary folder beside ``out``."""
-    if init_from_tf and rec.T_init is None:
-        raise InputError(rec.source, f"--init-from-tf: {init_source(rec)} has no transform between "
-                                     f"{rec.lidar_frame!r} and {rec.camera_frame!r}"
-                         + (f" (camera {rec.camera_name}: no T_cam_lidar.txt or meta.yaml static_T_cam_lidar)"
-                            if rec.kind == "rig" else ""))
+    if init_from_tf:
+        tf_start(rec)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     folder = Path(tempfile.mkdtemp(prefix=f".{out.stem}.frames.", dir=out.parent))
@@ -92,6 +89,16 @@ def prepare(rec: Recording, out: str | Path, init_from_tf: bool = False, init: s
         files.cleanup()
         raise
     return files
+
+
+def tf_start(rec: Recording) -> np.ndarray:
+    """The recording's own LiDAR -> camera transform (4, 4) for --init-from-tf; InputError when it has none."""
+    if rec.T_init is None:
+        raise InputError(rec.source, f"--init-from-tf: {init_source(rec)} has no transform between "
+                                     f"{rec.lidar_frame!r} and {rec.camera_frame!r}"
+                         + (f" (camera {rec.camera_name}: no T_cam_lidar.txt or meta.yaml static_T_cam_lidar)"
+                            if rec.kind == "rig" else ""))
+    return rec.T_init
 
 
 def init_source(rec: Recording) -> str:
