@@ -1,10 +1,12 @@
 """``calib-app calibrate --init`` on the inputs real rigs give (made here from the shared real frames): an image at 4K,
 clouds cropped to the camera's view (no full rings; with and without a ring field), a 16-beam scan as a PCD with
 ring and time fields, a 2 M point cloud (read and prepared), the raw distorted OpenCalib frame with its
-binary_compressed PCD. Each must run to a written calibration with no traceback; accuracy is the benchmark's job."""
+binary_compressed PCD, a lens with OpenCV's 8-coefficient rational model. Each must run to a written calibration with
+no traceback; accuracy is the benchmark's job."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 import yaml
@@ -90,7 +92,6 @@ def test_a_16_beam_pcd_with_ring_and_time_fields_calibrates(kitti_view, tmp_path
 
 @pytest.mark.slow
 def test_a_4k_image_calibrates(nuscenes_view, tmp_path, capsys):
-    import cv2
 
     cam = nuscenes_view.view.camera
     sx, sy = 3840 / cam.width, 2160 / cam.height
@@ -112,6 +113,34 @@ def test_the_raw_distorted_opencalib_frame_calibrates(real_rigs, tmp_path, capsy
     assert view.camera.is_distorted
     assert _calibrate(tmp_path, frame.cloud_path, view.image_path, view.intrinsics_path, view.T_cam_lidar,
                       capsys) < 5.0
+
+
+def _rational_lens_image(image, camera, dist):
+    """The pinhole ``image`` as a lens with the rational model ``dist`` (8) and the same K would have taken it."""
+    h, w = image.shape[:2]
+    grid = np.stack(np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64)), -1).reshape(-1, 1, 2)
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-9)
+    und = cv2.undistortPoints(grid, camera.K, dist, R=None, P=camera.K, criteria=criteria)
+    und = und.reshape(h, w, 2).astype(np.float32)
+    return cv2.remap(image, und[..., 0], und[..., 1], cv2.INTER_LINEAR)
+
+
+def test_a_rational_polynomial_lens_calibrates(kitti_view, tmp_path, capsys):
+    """A camera_info with distortion_model rational_polynomial (k4..k6 non-zero): calibrate undistorts with it and
+    the YAML keeps the model and its 8 coefficients."""
+    cam = kitti_view.view.camera
+    dist = np.array([0.12, 0.01, 0.0, 0.0, 0.0, 0.35, 0.02, 0.0])
+    image = write_image(tmp_path / "image.png", _rational_lens_image(kitti_view.image, cam, dist))
+    intr = tmp_path / "camera_info.yaml"
+    intr.write_text(yaml.safe_dump({
+        "image_width": cam.width, "image_height": cam.height, "distortion_model": "rational_polynomial",
+        "camera_matrix": {"rows": 3, "cols": 3, "data": np.ravel(cam.K).tolist()},
+        "distortion_coefficients": {"rows": 1, "cols": 8, "data": dist.tolist()}}))
+    c = kitti_view.cloud
+    cloud = write_cloud(tmp_path / "scan.pcd", Cloud(c.points, c.intensity))
+    assert _calibrate(tmp_path, cloud, image, intr, kitti_view.view.T_cam_lidar, capsys) < 5.0
+    written = read_calibration(tmp_path / "calib.yaml").camera
+    assert written.distortion_model == "rational_polynomial" and np.allclose(written.dist, dist)
 
 
 def test_a_2m_point_cloud_is_read_and_prepared(kitti_view, tmp_path):

@@ -4,8 +4,9 @@ consistent.
 Points are in the camera frame (OpenCV: x right, y down, z forward). Pixel (u, v) = (0, 0) is the centre of the
 top-left pixel, as in OpenCV. Distortion models, with OpenCV's coefficient order:
     ``none``         no distortion
-    ``plumb_bob``    (k1, k2, p1, p2, k3)   radial-tangential, cv2.projectPoints (ROS name; OpenCV "rational"
-                                            models with k4..k6 are not supported)
+    ``plumb_bob``    (k1, k2, p1, p2, k3)   radial-tangential, cv2.projectPoints (ROS name)
+    ``rational_polynomial``  (k1, k2, p1, p2, k3, k4, k5, k6)  radial factor (1 + k1 r^2 + k2 r^4 + k3 r^6) /
+                                            (1 + k4 r^2 + k5 r^4 + k6 r^6), cv2's 8-coefficient model (ROS name)
     ``equidistant``  (k1, k2, k3, k4)      fisheye, cv2.fisheye.projectPoints
 """
 
@@ -17,7 +18,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-DISTORTION_MODELS = {"none": 0, "plumb_bob": 5, "equidistant": 4}
+DISTORTION_MODELS = {"none": 0, "plumb_bob": 5, "rational_polynomial": 8, "equidistant": 4}
+RADIAL_TANGENTIAL = ("plumb_bob", "rational_polynomial")  # cv2.projectPoints / cv2.undistort models
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,8 +54,8 @@ class PinholeCamera:
         n = DISTORTION_MODELS[self.distortion_model]
         if self.distortion_model == "none":
             dist = np.zeros(0)
-        elif self.distortion_model == "plumb_bob" and dist.size in (4, 5):
-            dist = np.concatenate([dist, np.zeros(5 - dist.size)])  # k3 may be omitted
+        elif self.distortion_model in RADIAL_TANGENTIAL and 4 <= dist.size < n:
+            dist = np.concatenate([dist, np.zeros(n - dist.size)])  # k3 (and k4..k6) may be omitted
         elif dist.size > n and np.allclose(dist[n:], 0):
             dist = dist[:n]  # e.g. ROS camera_info pads with zeros
         if dist.size != n:
@@ -90,7 +92,8 @@ class PinholeCamera:
         return self.distortion_model != "none" and bool(np.any(self.dist != 0))
 
     def opencv_dist(self) -> np.ndarray:
-        """Coefficients as cv2 expects them (length 5 for plumb_bob, 4 for equidistant, empty for none)."""
+        """Coefficients as cv2 expects them (length 5 for plumb_bob, 8 for rational_polynomial, 4 for equidistant,
+        empty for none)."""
         return self.dist.copy()
 
     # ------------------------------------------------------------------------------------------------- projection
@@ -137,11 +140,9 @@ class PinholeCamera:
         """
         if not self.is_distorted:
             return float("inf")
-        if self.distortion_model == "plumb_bob":
-            k1, k2, _, _, k3 = self.dist
+        if self.distortion_model in RADIAL_TANGENTIAL:
             r = np.linspace(0.0, 20.0, 200001)[1:]  # up to ~87 deg off axis
-            r2 = r * r
-            rd = r * (1 + r2 * (k1 + r2 * (k2 + r2 * k3)))
+            rd = r * _radial(r * r, self.dist)
         else:
             k1, k2, k3, k4 = self.dist
             theta = np.linspace(0.0, np.pi / 2, 200001)[1:-1]
@@ -220,14 +221,25 @@ class PinholeCamera:
                 "distortion_model": self.distortion_model, "dist": self.dist.tolist()}
 
 
+def _radial(r2, d):
+    """The radial factor of plumb_bob (k1, k2, p1, p2, k3) or rational_polynomial (..., k4, k5, k6) at r2 = r^2;
+    r2: numpy array or torch tensor."""
+    k1, k2, k3 = d[0], d[1], d[4]
+    num = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    if len(d) < 8:
+        return num
+    k4, k5, k6 = d[5], d[6], d[7]
+    return num / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
+
+
 def _distort_np(xn: np.ndarray, yn: np.ndarray, model: str, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Normalised coordinates -> distorted normalised coordinates, as OpenCV does."""
     if model == "none" or d.size == 0:
         return xn, yn
-    if model == "plumb_bob":
-        k1, k2, p1, p2, k3 = d
+    if model in RADIAL_TANGENTIAL:
+        p1, p2 = d[2], d[3]
         r2 = xn * xn + yn * yn
-        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        radial = _radial(r2, d)
         xd = xn * radial + 2 * p1 * xn * yn + p2 * (r2 + 2 * xn * xn)
         yd = yn * radial + p1 * (r2 + 2 * yn * yn) + 2 * p2 * xn * yn
         return xd, yd
@@ -242,10 +254,10 @@ def _distort_np(xn: np.ndarray, yn: np.ndarray, model: str, d: np.ndarray) -> tu
 
 
 def _distort_torch(xn: torch.Tensor, yn: torch.Tensor, model: str, d: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-    if model == "plumb_bob":
-        k1, k2, p1, p2, k3 = (float(c) for c in d)
+    if model in RADIAL_TANGENTIAL:
+        p1, p2 = float(d[2]), float(d[3])
         r2 = xn * xn + yn * yn
-        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        radial = _radial(r2, [float(c) for c in d])
         xd = xn * radial + 2 * p1 * xn * yn + p2 * (r2 + 2 * xn * xn)
         yd = yn * radial + p1 * (r2 + 2 * yn * yn) + 2 * p2 * xn * yn
         return xd, yd

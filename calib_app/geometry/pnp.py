@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from calib_app.geometry.camera import PinholeCamera
+from calib_app.geometry.camera import RADIAL_TANGENTIAL, PinholeCamera
 from calib_app.geometry.se3 import make_T
 
 MIN_PAIRS = 4
@@ -55,7 +55,7 @@ def solve_pnp(uv: np.ndarray, xyz: np.ndarray, camera: PinholeCamera) -> PnPResu
     if not (np.all(np.isfinite(uv)) and np.all(np.isfinite(xyz))):
         raise ValueError("the pairs hold non-finite numbers")
     K = camera.K
-    dist = camera.dist if camera.distortion_model == "plumb_bob" else np.zeros(5)
+    dist = camera.dist if camera.distortion_model in RADIAL_TANGENTIAL else np.zeros(5)
     if camera.distortion_model == "equidistant":  # undistort to the pinhole first
         uv_in = cv2.fisheye.undistortPoints(uv[:, None, :], K, camera.dist, P=K).reshape(-1, 2)
         dist = np.zeros(5)

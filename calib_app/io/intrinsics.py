@@ -126,14 +126,19 @@ def _make_camera(path: Path, width: Any, height: Any, K: Any, model: str, dist: 
 def _model(path: Path, name: Any, dist: np.ndarray) -> tuple[str, np.ndarray]:
     """Map a distortion-model name (+ coefficients) to one of ours."""
     name = "" if name is None else str(name).strip().lower()
-    if name == "rational_polynomial":
-        if dist.size > 5 and np.any(dist[5:] != 0):
-            raise InputError(path, "distortion_model rational_polynomial with non-zero k4..k6 is not supported "
-                                   "(supported: none, plumb_bob, equidistant)")
+    if name in ("", "none") and dist.size > 5:
+        name = "rational_polynomial"  # an unnamed model with more than 5 coefficients is OpenCV's rational one
+    if name in ("rational_polynomial", "rational"):
+        if dist.size > 8 and np.any(dist[8:] != 0):
+            raise InputError(path, f"{dist.size} distortion coefficients with non-zero thin-prism or tilt terms "
+                                   "(s1..s4, tx, ty) are not supported (supported: none, plumb_bob, "
+                                   "rational_polynomial with 8, equidistant)")
+        if dist.size > 5 and np.any(dist[5:8] != 0):
+            return "rational_polynomial", dist[:8]
         return "plumb_bob", dist[:5]
     if name not in MODEL_ALIASES:
         raise InputError(path, f"distortion_model {name!r} is not supported (supported: none, plumb_bob, "
-                               "equidistant)")
+                               "rational_polynomial, equidistant)")
     model = MODEL_ALIASES[name]
     if model == "none" and dist.size and np.any(dist != 0):
         model = "plumb_bob"  # an unnamed model with coefficients is OpenCV's default (k1, k2, p1, p2[, k3])

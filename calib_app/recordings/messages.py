@@ -10,7 +10,7 @@
 - ``sensor_msgs/Image`` -> (H, W, 3) uint8 RGB: rgb8, bgr8, rgba8, bgra8, mono8, mono16 (stretched to 8 bits with a
   note, as calib_app.io.images does for 16-bit files), bayer_{rggb,bggr,gbrg,grbg}8 (demosaiced with cv2).
 - ``sensor_msgs/CompressedImage`` (JPEG/PNG) -> RGB with cv2.imdecode; the bytes are kept unchanged.
-- ``sensor_msgs/CameraInfo`` -> ``PinholeCamera`` (plumb_bob, equidistant, rational_polynomial when k4..k6 are 0).
+- ``sensor_msgs/CameraInfo`` -> ``PinholeCamera`` (plumb_bob, rational_polynomial, equidistant).
 
 Field names follow the bag (ROS 1 CameraInfo has ``D``/``K``, ROS 2 ``d``/``k``); both are read.
 """

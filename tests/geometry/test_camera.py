@@ -12,6 +12,7 @@ from calib_app.geometry.camera import PinholeCamera
 K = np.array([[600.0, 0.0, 330.0], [0.0, 580.0, 235.0], [0.0, 0.0, 1.0]])
 PLUMB_BOB = np.array([-0.28, 0.09, 0.0012, -0.0008, -0.012])
 EQUIDISTANT = np.array([-0.013, 0.021, -0.009, 0.0017])
+RATIONAL = np.array([0.42, -0.05, 0.0009, -0.0006, 0.002, 0.78, 0.03, 0.006])  # a wide lens's 8 coefficients
 
 
 def _points_in_view(rng: np.random.Generator, n: int = 500, half_fov: float = 0.6) -> np.ndarray:
@@ -37,6 +38,37 @@ def test_plumb_bob_matches_cv2_projectPoints(rng):
     assert np.abs(uv - ref.reshape(-1, 2)).max() < 1e-6
 
 
+def test_rational_polynomial_matches_cv2_projectPoints(rng):
+    cam = PinholeCamera(640, 480, K, "rational_polynomial", RATIONAL)
+    p = _points_in_view(rng, half_fov=0.9)
+    uv, _ = cam.project(p)
+    ref, _ = cv2.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, RATIONAL)
+    assert np.abs(uv - ref.reshape(-1, 2)).max() < 1e-6
+    assert np.abs(uv - cam.undistorted().project(p)[0]).max() > 5  # the lens really bends the points
+    assert cam.max_normalized_radius < np.inf
+
+
+def test_rational_polynomial_undistorts_as_cv2(rng):
+    """The image undistorted with the camera's own K: a point drawn where the lens puts it lands where the
+    undistorted (pinhole) camera projects it."""
+    from calib_app.io.images import undistorted_image
+
+    cam = PinholeCamera(640, 480, K, "rational_polynomial", RATIONAL)
+    p = np.array([[2.0, 1.2, 8.0]])
+    u, v = cam.project(p)[0][0]
+    img = np.zeros((480, 640, 3), np.uint8)
+    cv2.circle(img, (int(round(u)), int(round(v))), 3, (255, 255, 255), -1)
+    out, pinhole = undistorted_image(img, cam)
+    assert pinhole.distortion_model == "none"
+    ys, xs = np.nonzero(out[:, :, 0] > 100)
+    assert np.hypot(xs.mean() - pinhole.project(p)[0][0, 0], ys.mean() - pinhole.project(p)[0][0, 1]) < 1.5
+
+
+def test_rational_polynomial_five_coefficients_mean_k4_to_k6_zero():
+    cam = PinholeCamera(640, 480, K, "rational_polynomial", PLUMB_BOB)
+    assert cam.dist.shape == (8,) and not np.any(cam.dist[5:])
+
+
 def test_equidistant_matches_cv2_fisheye_projectPoints(rng):
     cam = PinholeCamera(640, 480, K, "equidistant", EQUIDISTANT)
     p = _points_in_view(rng, half_fov=2.0)  # fisheye: up to ~63 deg off axis
@@ -53,7 +85,8 @@ def test_plumb_bob_four_coefficients_mean_k3_zero(rng):
     assert np.abs(cam4.project(p)[0] - ref.reshape(-1, 2)).max() < 1e-6
 
 
-@pytest.mark.parametrize("model,dist", [("none", []), ("plumb_bob", PLUMB_BOB), ("equidistant", EQUIDISTANT)])
+@pytest.mark.parametrize("model,dist", [("none", []), ("plumb_bob", PLUMB_BOB), ("rational_polynomial", RATIONAL),
+                                        ("equidistant", EQUIDISTANT)])
 def test_torch_projection_matches_numpy(rng, model, dist):
     cam = PinholeCamera(640, 480, K, model, dist)
     p = _points_in_view(rng, 100)
@@ -155,7 +188,8 @@ def test_undistorted_keeps_K_and_drops_distortion():
     (dict(K=np.diag([0.0, 500.0, 1.0])), "fx and fy"),
     (dict(K=np.diag([500.0, -1.0, 1.0])), "fx and fy"),
     (dict(K=np.eye(2)), r"\(3, 3\)"),
-    (dict(K=K, distortion_model="rational_polynomial", dist=np.zeros(8)), "unknown distortion model"),
+    (dict(K=K, distortion_model="division", dist=np.zeros(1)), "unknown distortion model"),
+    (dict(K=K, distortion_model="plumb_bob", dist=RATIONAL), "needs 5"),
     (dict(K=K, distortion_model="equidistant", dist=np.ones(5)), "needs 4"),
     (dict(K=K, width=0), "image size"),
 ])

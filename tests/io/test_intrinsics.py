@@ -56,11 +56,15 @@ def test_ros_camera_info_equidistant(tmp_path):
     assert cam.distortion_model == "equidistant" and np.allclose(cam.dist, [0.01, -0.02, 0.003, -0.001])
 
 
-def test_rational_polynomial_only_when_it_is_plumb_bob(tmp_path):
+def test_rational_polynomial(tmp_path):
     cam = read_intrinsics(_camera_info(tmp_path, "rational_polynomial", D5 + [0.0, 0.0, 0.0]))
-    assert cam.distortion_model == "plumb_bob" and np.allclose(cam.dist, D5)
-    with pytest.raises(InputError, match="rational_polynomial with non-zero k4..k6 is not supported"):
-        read_intrinsics(_camera_info(tmp_path, "rational_polynomial", D5 + [0.1, 0.0, 0.0], name="r.yaml"))
+    assert cam.distortion_model == "plumb_bob" and np.allclose(cam.dist, D5)  # k4..k6 zero: the same camera
+    cam = read_intrinsics(_camera_info(tmp_path, "rational_polynomial", D5 + [0.1, 0.0, 0.0], name="r.yaml"))
+    assert cam.distortion_model == "rational_polynomial" and np.allclose(cam.dist, D5 + [0.1, 0.0, 0.0])
+    cam = read_intrinsics(_camera_info(tmp_path, "", D5 + [0.1, 0.02, 0.0], name="unnamed.yaml"))
+    assert cam.distortion_model == "rational_polynomial"  # 8 coefficients without a name: OpenCV's model
+    with pytest.raises(InputError, match="t.yaml.*thin-prism or tilt terms"):
+        read_intrinsics(_camera_info(tmp_path, "rational_polynomial", D5 + [0.1, 0, 0, 0.01, 0, 0, 0], name="t.yaml"))
 
 
 def test_unknown_model_is_rejected(tmp_path):
@@ -133,9 +137,10 @@ def test_opencv_filestorage_fisheye_and_missing_size(tmp_path):
     with pytest.raises(InputError, match="no image_width/image_height"):
         read_intrinsics(path)
     assert read_intrinsics(path, image_size=(800, 600)).size == (800, 600)
-    rational = _opencv_file(tmp_path, name="rat.yaml", dist=D5 + [0.2, 0.0, 0.0])
-    with pytest.raises(InputError, match="rational_polynomial"):
-        read_intrinsics(rational)
+    rational = read_intrinsics(_opencv_file(tmp_path, name="rat.yaml", dist=D5 + [0.2, 0.0, 0.0]))
+    assert rational.distortion_model == "rational_polynomial" and np.allclose(rational.dist, D5 + [0.2, 0.0, 0.0])
+    with pytest.raises(InputError, match="thin-prism"):
+        read_intrinsics(_opencv_file(tmp_path, name="prism.yaml", dist=D5 + [0.2, 0, 0, 0.01, 0, 0, 0]))
 
 
 def test_kitti_calib_needs_image_size(tmp_path):

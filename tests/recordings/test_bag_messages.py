@@ -157,7 +157,9 @@ def test_camera_info_models():
     assert decode_camera_info("b", _info("equidistant", [0.1, 0.01, -0.001, 0.0])).distortion_model == "equidistant"
     rp = decode_camera_info("b", _info("rational_polynomial", [0.1, -0.2, 0, 0, 0.05, 0, 0, 0]))
     assert rp.distortion_model == "plumb_bob"
-    with pytest.raises(InputError, match="rational_polynomial with non-zero k4..k6 is not supported"):
-        decode_camera_info("b", _info("rational_polynomial", [0.1, -0.2, 0, 0, 0.05, 0.3, 0, 0]))
+    rp = decode_camera_info("b", _info("rational_polynomial", [0.1, -0.2, 0, 0, 0.05, 0.3, 0, 0]))
+    assert rp.distortion_model == "rational_polynomial" and rp.dist[5] == 0.3
+    with pytest.raises(InputError, match="b: .*thin-prism"):
+        decode_camera_info("b", _info("rational_polynomial", [0.1, -0.2, 0, 0, 0.05, 0.3, 0, 0, 0.01, 0, 0, 0]))
     with pytest.raises(InputError, match="b: CameraInfo has no camera matrix K"):
         decode_camera_info("b", _info("plumb_bob", [], k=(0,) * 9))
