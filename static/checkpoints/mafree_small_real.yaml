@@ -1,4 +1,4 @@
-name: small_real_cont3
+name: small_real_cont4b
 model:
   feat_dim: 32
   image_channels:
@@ -104,9 +104,9 @@ fs_expected_weight: 0.5
 fs_train_backbone: false
 fs_backbone_lr_scale: 0.3
 fs_stage1_weight: 0.1
-real_fraction: 0.5
+real_fraction: 0.7
 num_workers: 0
 cache_frames: true
-seed: 3
+seed: 5
 checkpoint_every: 25
 device: auto
