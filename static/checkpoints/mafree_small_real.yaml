@@ -1,4 +1,4 @@
-name: small_real_cont4b
+name: small_real_cont5
 model:
   feat_dim: 32
   image_channels:
@@ -107,6 +107,6 @@ fs_stage1_weight: 0.1
 real_fraction: 0.7
 num_workers: 0
 cache_frames: true
-seed: 5
+seed: 6
 checkpoint_every: 25
 device: auto
