@@ -75,11 +75,11 @@ def make_rig(frames: list[dict[str, Any]], cameras: list[str], T_inits: dict[str
 
 
 def show(state: dict[str, Any], frame: int, camera: str) -> bool:
-    """Make (frame, camera) the shown view (ValueError when the session has no such view); False when it already
+    """Make (frame, camera) the shown view (ValueError when the rig has no such view); False when it already
     is. The caller saves the state."""
     rig = state["rig"]
     if camera not in rig["cameras"]:
-        raise ValueError(f"no camera {camera!r} in this session (cameras: {', '.join(rig['cameras'])})")
+        raise ValueError(f"no camera {camera!r} among the rig's cameras ({', '.join(rig['cameras'])})")
     if not isinstance(frame, int) or not 0 <= frame < len(rig["frames"]):
         raise ValueError(f"frame {frame!r} is not one of 0..{len(rig['frames']) - 1}")
     if camera not in rig["frames"][frame]["views"]:

@@ -92,7 +92,6 @@ def test_a_16_beam_pcd_with_ring_and_time_fields_calibrates(kitti_view, tmp_path
 
 @pytest.mark.slow
 def test_a_4k_image_calibrates(nuscenes_view, tmp_path, capsys):
-
     cam = nuscenes_view.view.camera
     sx, sy = 3840 / cam.width, 2160 / cam.height
     K = cam.K.copy()

@@ -219,7 +219,7 @@ class SessionController:
         it (``SessionController(session, load_scene(session))``). False when it is already shown."""
         self.flush()
         if not self.is_rig:
-            raise ValueError("this session holds one image")
+            raise ValueError("a single-image calibration has no other frames or cameras to show")
         if camera != self.camera_name() and frame not in session_rig.frames_of(self.session.state, camera):
             frame = session_rig.frames_of(self.session.state, camera)[0]  # the new camera's first frame
         changed = session_rig.show(self.session.state, frame, camera)

@@ -85,7 +85,8 @@ def default_method_reason(method: str, has_init: bool) -> str:
     """Why ``default_method(has_init)`` picks ``method`` (one clause, for the CLI's message)."""
     ckpt = checkpoint_path()
     if method != default_method(has_init):
-        return f"stored in this session when it was made; the default for it is {default_method(has_init)}"
+        return (f"saved in session.json when the calibration was set up; the default for it is "
+                f"{default_method(has_init)}")
     if has_init:
         return ("training-free; refines the initial guess with the edge scorer's own rotation-first schedule and "
                 "point-to-line refinement" + ("" if ckpt is None else

@@ -226,7 +226,7 @@ class Views:
         if ctl.session.name in names:
             self.g.dd_session.value = ctl.session.name
         n_runs = len(ctl.runs())
-        self.g.md_run.content = (f"{n_runs} run(s) in this session" if n_runs else "no run yet: press **Run**")
+        self.g.md_run.content = (f"{n_runs} run(s) so far" if n_runs else "no run yet: press **Run**")
 
     def _draw_cloud(self) -> None:
         sc = self.app.ctl.scene
