@@ -68,7 +68,7 @@ WORSE_TRANS_CM = 0.5
 ORDERS = ("file", "firing", "firing-no-ring")
 CSV_FIELDS = ("rig", "camera", "frames", "n_frames", "level", "seed", "start_rot_deg", "start_trans_cm", "rot_deg",
               "trans_cm", "rx_deg", "ry_deg", "rz_deg", "tx_cm", "ty_cm", "tz_cm", "worse", "reverted", "failed",
-              "crashed", "error", "method", "guard", "seconds", "cpu_seconds")
+              "crashed", "error", "method", "guard", "guard_reason", "seconds", "cpu_seconds")
 
 
 @dataclass(frozen=True)
@@ -386,6 +386,7 @@ def run_one(frames: list[Frame], T_true: np.ndarray, T_init: np.ndarray, config:
         res = calibrate_views(frames, T_init, config, settings)
         T, row["reverted"], row["method"] = res.T_cam_lidar, bool(res.reverted), res.method
         row["guard"] = (res.evidence or {}).get("kept", "")
+        row["guard_reason"] = (res.evidence or {}).get("reason", "")
         rep = res.repeatability or {}
         row["restarts"] = int(rep.get("restarts", 0))
         if rep.get("rot_deg"):

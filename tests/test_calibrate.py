@@ -541,6 +541,8 @@ BAD = {  # name: (extra argv builder, file that must be named, problem text)
                       "--trace must end in .npz"),
     "wide search with a network": (lambda s, t: ["--search", "wide", "--method", "learned"], None,
                                    "--search wide refines a rough pose with the edge scorer"),
+    "coupled search with a network": (lambda s, t: ["--search", "coupled", "--method", "learned"], None,
+                                      "--search coupled brings a guess several degrees off"),
     "no hypotheses": (lambda s, t: ["--hypotheses", "0"], None, "--hypotheses: must be >= 1, got 0"),
     "negative tail restarts": (lambda s, t: ["--tail-restarts", "-1"], None, "--tail-restarts: must be >= 0, got -1"),
     "tail from level 0": (lambda s, t: ["--tail-from-level", "0"], None,

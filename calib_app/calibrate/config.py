@@ -9,12 +9,14 @@ from typing import Any, Callable
 
 import numpy as np
 
+from calib_app.edges.coupled import CoupledConfig
 from calib_app.edges.wide import WideConfig
 from calib_app.errors import InputError
 from calib_app.retrieval.tail_consensus import TailConfig
 
 METHODS = ("learned", "edge", "distance", "auto")
-SEARCHES = ("fine", "wide")  # the stages alone, or the wide-basin edge search before the edge fine stage
+SEARCHES = ("fine", "wide", "coupled")  # the stages alone, or the wide-basin or coupled edge search before the edge
+# fine stage
 GLOBAL_HYPOTHESES = 3  # paths a global (paper-schedule) stage follows from its first iteration (solver.retrieve)
 GLOBAL_TAIL_RESTARTS = 6  # reruns of a global stage's last levels averaged into its result (tail_consensus)
 GLOBAL_TAIL_VIEWS = 2  # image phase views those reruns spread over (mafree/phase_views.py; docs/benchmarks.md)
@@ -56,9 +58,10 @@ class CalibrateConfig:
     schedule (and auto's fine stage's); n_iterations: run only the first levels of every stage; seed: the network
     view's point sampling; refine: point-to-line refinement after an edge fine stage; global_search: plan as
     without an initial guess but start at T_init (eval's ``paper`` protocol; None: when T_init is None);
-    search: fine, wide or None (``default_search``); hypotheses: paths a global stage follows from its first
+    search: fine, wide, coupled or None (``default_search``); hypotheses: paths a global stage follows from its first
     iteration; wide: the wide search's WideConfig (None: ``wide.after_global_config()`` after a global stage, else
-    WideConfig()); start_hypothesis / heading_flip: auto's two strategies (``strategies``); tail: the global
+    WideConfig()); coupled: the coupled search's CoupledConfig (None: the default); start_hypothesis /
+    heading_flip: auto's two strategies (``strategies``); tail: the global
     stage's tail consensus; cost_volume: the feature scorers' CostVolumeConfig (None: the default)."""
 
     method: str = "auto"
@@ -70,6 +73,7 @@ class CalibrateConfig:
     search: str | None = None
     hypotheses: int = GLOBAL_HYPOTHESES
     wide: WideConfig | None = None
+    coupled: CoupledConfig | None = None
     start_hypothesis: bool = True
     heading_flip: bool = True
     tail: TailSettings = field(default_factory=TailSettings)
@@ -93,7 +97,8 @@ def default_search(method: str, has_init: bool) -> str:
 def check_search(search: str | None, has_init: bool, method: str) -> str:
     """The run's search (None: ``default_search``); InputError unless it fits the run: ``wide`` runs the edge
     scorer's wide-basin search just before an edge fine stage, so it needs a plan with one: --method edge or auto
-    with --init, or auto without (after its global stage)."""
+    with --init, or auto without (after its global stage); ``coupled`` (``edges.coupled``) starts from a guess:
+    --method edge or auto with --init."""
     if search is None:
         return default_search(method, has_init)
     if search not in SEARCHES:
@@ -101,6 +106,9 @@ def check_search(search: str | None, has_init: bool, method: str) -> str:
     if search == "wide" and not (method == "auto" or (has_init and method == "edge")):
         raise InputError(None, "--search wide refines a rough pose with the edge scorer before its fine stage: it "
                                "needs --method auto, or --method edge with --init")
+    if search == "coupled" and not (has_init and method in ("auto", "edge")):
+        raise InputError(None, "--search coupled brings a guess several degrees off into the edge scorer's basin: "
+                               "it needs --init and --method auto or edge")
     return search
 
 

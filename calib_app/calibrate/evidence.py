@@ -17,6 +17,7 @@ import numpy as np
 
 from calib_app.calibrate.inputs import undistorted_image
 from calib_app.calibrate.result import CalibrationResult
+from calib_app.edges.coupled import CoupledConfig, coupled_search
 from calib_app.edges.evidence import EvidenceConfig, axis_uncertainty, guarded_walk
 from calib_app.edges.nid import NID
 from calib_app.edges.refine import retrieve_and_refine
@@ -73,9 +74,9 @@ def apply_evidence(result: CalibrationResult, config: EvidenceConfig | None = No
     last stage's schedule); record the decision, the test and the uncertainty in ``result.evidence``; on "start" set
     ``reverted``, ``score`` and ``guard_note``, on "rotation" add the reason to ``note``. With ``frames`` (the
     run's frames, LiDAR frame at image time) and ``config.intensity_check``, a kept move must also pass
-    ``intensity_check``, else the start is kept. Runs without an initial
-    guess, after a global stage or with the wide search get the uncertainty only. Returns result.evidence (None
-    without an edge stage)."""
+    ``intensity_check``, else the start is kept. With the coupled search (``edges.coupled``) the fit is that search
+    and then the plan, as the run was. Runs without an initial guess, after a global stage or with the wide search
+    get the uncertainty only. Returns result.evidence (None without an edge stage)."""
     config = EvidenceConfig() if config is None else config
     if result.edge_state is None or not result.stages:
         return None
@@ -90,7 +91,10 @@ def apply_evidence(result: CalibrationResult, config: EvidenceConfig | None = No
                                                        "search)",
                            "uncertainty": axis_uncertainty(scorer, prepared, result.T_cam_lidar, config)}
     else:
-        def fit(sc, pp, T0):
+        coupled = None if result.coupled is None else CoupledConfig.from_dict(result.coupled.get("config"))
+
+        def fit(sc, pp, T0):  # the run's own plan: the coupled search first when it ran
+            T0 = T0 if coupled is None else coupled_search(sc, pp, T0, coupled).T_cam_lidar
             return retrieve_and_refine(sc, None, T0, sched, prepared=pp).T_cam_lidar
 
         T, record = guarded_walk(scorer, prepared, result.T_start, result.T_cam_lidar, fit, config)

@@ -1,5 +1,6 @@
-"""One calibration by one plan: ``calibrate_once`` runs the planned stages (and the wide search before an edge fine
-stage), refines an edge result point-to-line, and applies the guard. The strategies (``strategies``) wrap it."""
+"""One calibration by one plan: ``calibrate_once`` runs the planned stages (and the wide or coupled search before an
+edge fine stage), refines an edge result point-to-line, and applies the guard. The strategies (``strategies``) wrap
+it."""
 
 from __future__ import annotations
 
@@ -24,7 +25,8 @@ from calib_app.calibrate.guard import final_guard, flat
 from calib_app.calibrate.inputs import LearnedModel
 from calib_app.calibrate.plan import Stage, plan_stages
 from calib_app.calibrate.result import CalibrationResult, StageRun
-from calib_app.calibrate.stage import StageContext, run_stage, run_wide
+from calib_app.calibrate.stage import StageContext, run_coupled, run_stage, run_wide
+from calib_app.edges.coupled import CoupledConfig
 from calib_app.edges.multi_frame import MultiFrameEdgeScorer
 from calib_app.edges.refine import refine_point_to_line
 from calib_app.edges.scorer import EdgeScorer
@@ -37,13 +39,14 @@ from calib_app.retrieval.tail_consensus import TailConfig
 @dataclass(frozen=True)
 class Plan:
     """The stages of one run with each stage's path count and tail, the wide search's config (None: no wide
-    search) and the run's iteration total (the progress bar's length)."""
+    search), the run's iteration total (the progress bar's length) and the coupled search's config (None: none)."""
 
     stages: list[Stage]
     paths: list[int]
     tails: list[TailConfig | None]
     wide: WideConfig | None
     total: int
+    coupled: CoupledConfig | None = None
 
 
 def make_plan(frame, config: CalibrateConfig, is_global: bool, has_model: bool) -> Plan:
@@ -58,13 +61,15 @@ def make_plan(frame, config: CalibrateConfig, is_global: bool, has_model: bool) 
     wide = None
     if search == "wide":
         wide = config.wide or (after_global_config() if is_global else WideConfig())
+    coupled = (config.coupled or CoupledConfig()) if search == "coupled" else None
     hypotheses = check_hypotheses(config.hypotheses)
     paths = [hypotheses if s.role == "global" else 1 for s in stages]  # fine stages follow one path
     tail = check_tail_restarts(config.tail.restarts, config.tail.from_level, config.tail.views)
     tails = [tail if s.role == "global" else None for s in stages]
     n_wide = 0 if wide is None else wide.trans_counts ** 3 + wide.top_k
+    n_wide += 0 if coupled is None else coupled.n_grids
     total = sum(iterations_run(s.schedule, k, tl) for s, k, tl in zip(stages, paths, tails)) + n_wide
-    return Plan(stages, paths, tails, wide, total)
+    return Plan(stages, paths, tails, wide, total, coupled)
 
 
 def is_edge_scorer(scorer) -> bool:
@@ -106,6 +111,8 @@ def calibrate_once(frame, T_init: np.ndarray | None = None, config: CalibrateCon
             T_guard = T  # the global stage's result: the guard's reference (module docstring)
         if plan.wide is not None and stage.scorer == "edge" and stage.role == "fine":
             T = run_wide(ctx, T, plan.wide)
+        if plan.coupled is not None and stage.scorer == "edge" and stage.role == "fine":
+            T = run_coupled(ctx, T, plan.coupled)
         run, scorer, prepared = run_stage(ctx, stage, T, n_paths, tail)
         runs.append(run)
         T, last = run.trace.T_final, (scorer, prepared, stage.schedule)
@@ -121,6 +128,6 @@ def calibrate_once(frame, T_init: np.ndarray | None = None, config: CalibrateCon
                              T_init=None if T_init is None else T_start.copy(), score=g.score,
                              start_score=g.start_score, reverted=g.reverted, stages=runs, timings=ctx.timings,
                              T_gt=None if T_gt is None else np.asarray(T_gt, dtype=np.float64),
-                             found_score=g.found_score, refine=refined, wide=ctx.wide,
+                             found_score=g.found_score, refine=refined, wide=ctx.wide, coupled=ctx.coupled,
                              T_guard=None if T_guard is None else T_guard.copy(), guard_note=g.note,
                              edge_state=(scorer, prepared) if is_edge_scorer(scorer) else None)

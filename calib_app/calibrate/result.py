@@ -57,6 +57,7 @@ class CalibrationResult:
     repeatability: dict | None = None  # the edge plan restarted near the result: spread, kept end (apply_restarts)
     note: str = ""  # for the user, e.g. Repeatability.note()
     evidence: dict | None = None  # the held-out guard's decision and the per-axis uncertainty (apply_evidence)
+    coupled: dict | None = None  # the coupled search's summary (search="coupled"), see calib_app.edges.coupled
     edge_state: tuple | None = field(default=None, repr=False)  # (EdgeScorer, prepared) of the last edge stage
 
     @property
@@ -67,6 +68,8 @@ class CalibrationResult:
         for s in self.stages:
             if self.wide and s.stage.scorer == "edge" and s.stage.role == "fine" and "wide" not in names:
                 names.append("wide")
+            if self.coupled and s.stage.scorer == "edge" and s.stage.role == "fine" and "coupled" not in names:
+                names.append("coupled")
             names.append(s.stage.scorer)
         return "mafreei2p-" + "+".join(names + (["refine"] if self.refine else []))
 
@@ -121,7 +124,8 @@ class CalibrationResult:
                 "T_start": self.T_start.tolist(), "T_init": None if self.T_init is None else self.T_init.tolist(),
                 "T_guard": None if self.T_guard is None else self.T_guard.tolist(), "guard_note": self.guard_note,
                 "stages": self.stage_summary(), "refine": self.refine, "timings": dict(self.timings),
-                "wide": self.wide, "ego_speed_mps": self.ego_speed_mps, "ego_speed_scores": self.ego_speed_scores,
+                "wide": self.wide, "coupled": self.coupled, "ego_speed_mps": self.ego_speed_mps,
+                "ego_speed_scores": self.ego_speed_scores,
                 "start_choice": self.start_choice, "heading_choice": self.heading_choice,
                 "repeatability": self.repeatability, "evidence": self.evidence,
                 "note": self.note,

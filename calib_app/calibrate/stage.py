@@ -15,6 +15,7 @@ from calib_app.calibrate.config import FEATURE_SCORERS, Progress
 from calib_app.calibrate.inputs import LearnedModel, learned_frame
 from calib_app.calibrate.plan import Stage
 from calib_app.calibrate.result import StageRun
+from calib_app.edges.coupled import CoupledConfig, coupled_search
 from calib_app.edges.multi_frame import edge_scorer_for
 from calib_app.edges.wide import WideConfig, wide_search
 from calib_app.errors import InputError
@@ -71,7 +72,8 @@ def make_scorer(name: str, model: LearnedModel | None, T_start: np.ndarray, cost
 class StageContext:
     """What every stage of one run shares: the frame, the network (model, its view ``net_frame``, precomputed
     ``features``), T_gt, the progress callback with the run's total, and the run's running state (iterations done,
-    timings, the wide search's summary, the edge scorer state the wide search prepared)."""
+    timings, the wide search's summary, the edge scorer state the wide search prepared, the coupled search's
+    summary)."""
 
     frame: Any
     model: LearnedModel | None
@@ -86,6 +88,7 @@ class StageContext:
     timings: dict = None
     wide: dict | None = None
     edge_state: tuple | None = None
+    coupled: dict | None = None
 
     def tick(self, base: int) -> Callable[[int, int], None]:
         """progress(k, n) of a part that starts at ``base`` iterations, on the run's bar."""
@@ -102,6 +105,20 @@ def run_wide(ctx: StageContext, T: np.ndarray, config: WideConfig) -> np.ndarray
     ctx.wide = res.summary()
     ctx.timings["wide_s"] = time.perf_counter() - t0
     ctx.done += config.trans_counts ** 3 + config.top_k
+    return res.T_cam_lidar
+
+
+def run_coupled(ctx: StageContext, T: np.ndarray, config: CoupledConfig) -> np.ndarray:
+    """The coupled search (``edges.coupled``) from T (4, 4); keeps its prepared frame for the edge stage that
+    follows."""
+    t0 = time.perf_counter()
+    if ctx.edge_state is None:
+        edge = edge_scorer_for(ctx.frame)
+        ctx.edge_state = (edge, edge.prepare(ctx.frame))
+    res = coupled_search(*ctx.edge_state, T, config, progress=None if ctx.progress is None else ctx.tick(ctx.done))
+    ctx.coupled = {**res.summary(), "config": config.to_dict()}  # the guard refits with the same config
+    ctx.timings["coupled_s"] = time.perf_counter() - t0
+    ctx.done += config.n_grids
     return res.T_cam_lidar
 
 

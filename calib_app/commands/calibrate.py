@@ -73,10 +73,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--tail-views', type=int, default=None, metavar='V',
                    help='spread those reruns over V views of the network\'s image shifted by half a feature pixel '
                         '(1, 2 or 4; one more backbone pass per view; default 2; 1 = the image alone)')
-    p.add_argument('--search', choices=['fine', 'wide'], default=None,
+    p.add_argument('--search', choices=['fine', 'wide', 'coupled'], default=None,
                    help='fine (the stages alone) or wide (the edge scorer\'s wide-basin search, about 20x slower, '
                         'just before the edge fine stage: with --init for a rough guess, up to ~10 deg and ~0.5 m '
-                        'per axis; with --method auto and no --init, around the global stage\'s result). Default: '
+                        'per axis; with --method auto and no --init, around the global stage\'s result) or coupled '
+                        '(with --init: dense grids that bring a guess several degrees and tens of cm off into the '
+                        'edge scorer\'s basin; made for several frames, docs/benchmarks-real.md). Default: '
                         'wide for auto without --init, else fine')
     p.add_argument('--ego-speed', default='0', metavar='auto|M_PER_S[,M_PER_S...]',
                    help='forward speed of the rig while the LiDAR swept, to de-skew the cloud: 0 = static (default), '

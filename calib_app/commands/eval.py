@@ -48,9 +48,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help='global search (paper protocol): follow the K best distinct first-iteration candidates to the '
                         'end and keep the best-scoring path (default 3, about 3x the time; 1 = the seed\'s single '
                         'path)')
-    p.add_argument('--search', choices=['fine', 'wide'], default=None,
+    p.add_argument('--search', choices=['fine', 'wide', 'coupled'], default=None,
                    help='fine or wide: the edge scorer\'s wide-basin search before the edge fine stage (calib '
-                        'protocol with edge/auto, or paper protocol with auto; ~20x slower). Default: as calibrate '
+                        'protocol with edge/auto, or paper protocol with auto; ~20x slower), or coupled (calib '
+                        'protocol: the coupled search before the edge fine stage). Default: as calibrate '
                         '(wide for auto under the paper protocol, else fine)')
     p.add_argument('--tail-restarts', type=int, default=None, metavar='N',
                    help='global search (paper protocol): rerun its last levels from N seeded starts near the result '

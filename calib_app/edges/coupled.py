@@ -1,0 +1,154 @@
+"""Coupled search: an initial extrinsic off by several degrees and tens of centimetres (e.g. +-5 deg / +-25 cm per
+axis), brought into the edge objective's basin by dense grids that respect how rotation and translation trade off.
+
+On real frames the edge objective's basin is narrow: anchored at the reference, its value falls to the background
+within about 1.5 deg of rotation or 20 cm of translation (KITTI, ten frames), and outside it the landscape is flat
+and noisy, so a coarse grid whose nearest candidate lies 1 deg from the truth, a wide potential, or a compass search
+from 5 deg end elsewhere (docs/benchmarks-real.md). And rotation and translation trade off: a turn about the camera's
+y axis moves outlines sideways as a shift along x does (by f * dtheta against f * t / z), a turn about x as a shift
+along y; with a rotation 1 deg off, the best translation lies tens of centimetres from the truth.
+
+So, every grid anchored at the current pose (``EdgeScorer.anchored``, a fixed potential of ``sigma_px``):
+
+1. rotation: a dense 3-D grid over +-``rot_range_deg`` (step ``rot_step_deg``, with the potential widened to half
+   a step's pixel motion when that is wider), the translation fixed;
+2. ``levels`` of coupled pairs: a 2-D grid over (rotation about y, translation along x), then (about x, along y),
+   then (about z, along z), each pair over +-range at its step, the other four offsets fixed; each level narrower.
+
+Measured on ten consecutive real KITTI frames from +-5 deg / +-25 cm (docs/benchmarks-real.md): the edge plan
+alone ends at a median 1.27 deg / 18.4 cm, this search at about 0.5 deg / 7.5 cm in ~30 s.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from calib_app.config import Config
+from calib_app.retrieval.sampling import offsets_to_T
+
+PAIRS = ((1, 0), (0, 1), (2, 2))  # (rotation axis, translation axis) in camera axes: yaw/x, pitch/y, roll/z
+
+
+@dataclass(frozen=True)
+class CoupledConfig(Config):
+    """rot_range_deg / rot_step_deg: the first, rotation-only grid (half-range and step per camera axis);
+    levels: (rotation half-range deg, rotation step deg, translation half-range m, translation step m) of each
+    level of coupled pairs, coarse to fine; sigma_px: the potential width of the pair grids (and the least of the
+    rotation grid's); chunk: candidates scored at once."""
+
+    rot_range_deg: float = 6.0
+    rot_step_deg: float = 0.75
+    levels: tuple[tuple[float, float, float, float], ...] = ((1.5, 0.125, 0.4, 0.025), (0.5, 0.05, 0.12, 0.01),
+                                                            (0.2, 0.02, 0.04, 0.004))
+    sigma_px: float = 4.0
+    chunk: int = 2048
+
+    @property
+    def n_grids(self) -> int:
+        """Grids one search scores (its progress steps): the rotation grid and three pairs per level."""
+        return 1 + len(PAIRS) * len(self.levels)
+
+    def __post_init__(self) -> None:
+        if not (self.rot_range_deg > 0 and self.rot_step_deg > 0 and self.sigma_px > 0 and self.chunk >= 1):
+            raise ValueError("rot_range_deg, rot_step_deg, sigma_px and chunk must be > 0")
+        for lv in self.levels:
+            if len(lv) != 4 or not all(np.isfinite(x) and x > 0 for x in lv):
+                raise ValueError(f"each level is 4 positive numbers (rot range, rot step, trans range, trans step), "
+                                 f"got {lv!r}")
+
+
+@dataclass
+class CoupledResult:
+    """T_cam_lidar (4, 4): the search's end; path (L, 4, 4): the pose after each grid (the rotation grid, then every
+    pair of every level); scores (L,): each grid's best score (each at its own anchor set and width); candidates:
+    how many poses were scored; seconds."""
+
+    T_cam_lidar: np.ndarray
+    path: np.ndarray
+    scores: np.ndarray
+    candidates: int
+    seconds: float = 0.0
+
+    def summary(self) -> dict:
+        return {"grids": int(len(self.path)), "candidates": int(self.candidates), "final_score":
+                float(self.scores[-1]), "seconds": self.seconds}
+
+
+def rotation_grid(range_deg: float, step_deg: float) -> np.ndarray:
+    """(M, 6) offsets: every rotation about the three camera axes on the grid -range..range by step, no
+    translation; the zero offset is among them."""
+    a = np.radians(_axis(range_deg, step_deg))
+    out = np.zeros((len(a) ** 3, 6))
+    out[:, :3] = np.array(list(itertools.product(a, a, a)))
+    return out
+
+
+def pair_grid(rot_axis: int, trans_axis: int, level: tuple[float, float, float, float]) -> np.ndarray:
+    """(M, 6) offsets: the 2-D grid of one rotation axis against one translation axis (``level``: rotation range
+    and step in deg, translation range and step in m), the other offsets zero."""
+    r_range, r_step, t_range, t_step = level
+    g = np.array(list(itertools.product(np.radians(_axis(r_range, r_step)), _axis(t_range, t_step))))
+    out = np.zeros((len(g), 6))
+    out[:, rot_axis], out[:, 3 + trans_axis] = g[:, 0], g[:, 1]
+    return out
+
+
+def _axis(half_range: float, step: float) -> np.ndarray:
+    n = int(np.floor(half_range / step + 1e-9))
+    return step * np.arange(-n, n + 1, dtype=np.float64)  # (2n + 1,), 0 in the middle
+
+
+def grid_scores(scorer, prepared, T: np.ndarray, offsets: np.ndarray, sigma_px: float,
+                chunk: int) -> tuple[np.ndarray, np.ndarray]:
+    """The poses (M, 4, 4) of ``offsets`` (M, 6) applied on the left of T (4, 4) and their scores (M,), anchored at
+    T with the potential sigma_px."""
+    state = scorer.with_sigma(scorer.anchored(prepared, T), sigma_px)
+    cand = offsets_to_T(offsets) @ T  # (M, 4, 4)
+    return cand, np.concatenate([scorer.score(state, cand[i:i + chunk]) for i in range(0, len(cand), chunk)])
+
+
+def best_on_grid(scorer, prepared, T: np.ndarray, offsets: np.ndarray, sigma_px: float,
+                 chunk: int) -> tuple[np.ndarray, float]:
+    """The best-scoring pose of ``offsets`` (M, 6) applied on the left of T (4, 4), anchored at T with the potential
+    sigma_px, and its score; T itself (the zero offset) wins ties."""
+    cand, s = grid_scores(scorer, prepared, T, offsets, sigma_px, chunk)
+    zero = int(np.flatnonzero(~offsets.any(axis=1))[0])
+    best = int(np.argmax(s))
+    if s[best] <= s[zero]:
+        best = zero
+    return cand[best], float(s[best])
+
+
+def rotation_sigma(prepared, sigma_px: float, step_deg: float) -> float:
+    """The rotation grid's potential: sigma_px, or half the pixel motion of one step (f * step / 2) when wider, so
+    that the nearest candidate to any pose still lies within one width of it on cameras of any focal length."""
+    cam = prepared.camera
+    f = 0.5 * (cam.fx + cam.fy)
+    return max(float(sigma_px), 0.5 * f * np.radians(step_deg))
+
+
+def coupled_search(scorer, prepared, T_init: np.ndarray, config: CoupledConfig = CoupledConfig(),
+                   progress: Callable[[int, int], None] | None = None) -> CoupledResult:
+    """The module docstring's search from T_init (4, 4) with an edge scorer (one frame or several) and its prepared
+    frame; progress(done, total) after each grid."""
+    t0 = time.perf_counter()
+    c = config
+    T = np.asarray(T_init, dtype=np.float64)
+    total = c.n_grids
+    grids = [(rotation_grid(c.rot_range_deg, c.rot_step_deg), rotation_sigma(prepared, c.sigma_px, c.rot_step_deg))]
+    grids += [(pair_grid(ra, ta, lv), c.sigma_px) for lv in c.levels for ra, ta in PAIRS]
+    path, scores, n = [], [], 0
+    for k, (offsets, sigma) in enumerate(grids):
+        T, s = best_on_grid(scorer, prepared, T, offsets, sigma, c.chunk)
+        path.append(T)
+        scores.append(s)
+        n += len(offsets)
+        if progress is not None:
+            progress(k + 1, total)
+    return CoupledResult(T_cam_lidar=T, path=np.stack(path), scores=np.asarray(scores), candidates=n,
+                         seconds=time.perf_counter() - t0)
