@@ -1,22 +1,24 @@
 """Coupled search: an initial extrinsic off by several degrees and tens of centimetres (e.g. +-5 deg / +-25 cm per
 axis), brought into the edge objective's basin by dense grids that respect how rotation and translation trade off.
 
-On real frames the edge objective's basin is narrow: anchored at the reference, its value falls to the background
-within about 1.5 deg of rotation or 20 cm of translation (KITTI, ten frames), and outside it the landscape is flat
-and noisy, so a coarse grid whose nearest candidate lies 1 deg from the truth, a wide potential, or a compass search
-from 5 deg end elsewhere (docs/benchmarks-real.md). And rotation and translation trade off: a turn about the camera's
-y axis moves outlines sideways as a shift along x does (by f * dtheta against f * t / z), a turn about x as a shift
-along y; with a rotation 1 deg off, the best translation lies tens of centimetres from the truth.
+On real frames the edge objective's basin is narrow and outside it the landscape is flat and noisy: from 5 deg the
+edge plan's 9^3 grid over +-2.8 deg (steps of 0.7 deg) and its LM stop short of it, and a compass search or a wider
+potential end further off (docs/history.md).
+And rotation and translation trade off: a turn about the camera's y axis moves outlines sideways as a shift along x
+does (by f * dtheta against f * t / z), a turn about x as a shift along y; with the rotation a degree off, the best
+translation lies tens of centimetres from the truth, so one searched after the other drifts.
 
-So, every grid anchored at the current pose (``EdgeScorer.anchored``, a fixed potential of ``sigma_px``):
+So, every grid anchored at the current pose (``EdgeScorer.anchored``) with a fixed potential of ``sigma_px``:
 
-1. rotation: a dense 3-D grid over +-``rot_range_deg`` (step ``rot_step_deg``, with the potential widened to half
-   a step's pixel motion when that is wider), the translation fixed;
+1. rotation: a dense 3-D grid over +-``rot_range_deg`` (step ``rot_step_deg``; the potential widened to half a
+   step's pixel motion where that is wider), the translation fixed;
 2. ``levels`` of coupled pairs: a 2-D grid over (rotation about y, translation along x), then (about x, along y),
-   then (about z, along z), each pair over +-range at its step, the other four offsets fixed; each level narrower.
+   then (about z, along z), each over +-range at its step with the other four offsets fixed; each level narrower.
 
-Measured on ten consecutive real KITTI frames from +-5 deg / +-25 cm (docs/benchmarks-real.md): the edge plan
-alone ends at a median 1.27 deg / 18.4 cm, this search at about 0.5 deg / 7.5 cm in ~30 s.
+``calibrate --search coupled`` runs it before the edge plan, and the held-out guard refits it on each fold. Measured
+on real rigs (docs/benchmarks-real.md, "10 frames ... with the coupled search"): over ten consecutive KITTI frames
+from +-5 deg / +-25 cm it takes the plan's median from 1.27 deg / 18.4 cm to about 0.5 deg / 7 cm; on nuScenes'
+32-beam cameras it is as often worse as better.
 """
 
 from __future__ import annotations
