@@ -44,7 +44,9 @@ AXIS_NAMES = {"rx": "rx pitch (deg)", "ry": "ry yaw (deg)", "rz": "rz roll (deg)
               "tx": "tx (m)", "ty": "ty (m)", "tz": "tz (m)"}
 AXIS_PAIRS = ("tx-tz", "ry-tx", "ry-tz", "rx-ry", "rx-rz", "ry-rz", "tx-ty", "ty-tz",
               "rx-tx", "rx-ty", "rx-tz", "ry-ty", "rz-tx", "rz-ty", "rz-tz")
-SCHEDULES = ("fine", "wide", "paper")  # wide: the edge scorer's wide-basin search for a rough guess first
+# wide: the edge scorer's wide-basin search for a rough guess first; coupled: the coupled search (several frames, a
+# guess degrees off) first
+SCHEDULES = ("fine", "wide", "coupled", "paper")
 
 
 # ---------------------------------------------------------------------------------------------------- scorers
@@ -145,8 +147,8 @@ def run(method: str, schedule: str, scene: Any, T_init: np.ndarray,
     if method not in METHODS:  # any other registered scorer: one retrieval stage with it
         return retrieve(build_scorer(method), make_frame(scene), T_init, schedule, progress=progress,
                         T_gt=scene.T_gt, method=method)
-    if schedule == "wide" and method not in ("edge", "auto"):
-        raise ValueError(f"the wide search runs the edge scorer: pick Method edge or auto (not {method})")
+    if schedule in ("wide", "coupled") and method not in ("edge", "auto"):
+        raise ValueError(f"the {schedule} search runs the edge scorer: pick Method edge or auto (not {method})")
     model = learned_model() if method in FEATURE_METHODS or (method == "auto" and schedule == "paper"
                                                              and checkpoint_path() is not None) else None
     # "fine" and "paper" are calibrate's own plans (as `calib-app calibrate` without --schedule): edge's fine stage
@@ -154,7 +156,8 @@ def run(method: str, schedule: str, scene: Any, T_init: np.ndarray,
     custom = None if method == "auto" or schedule in SCHEDULES else schedule
     config = CalibrateConfig(method=method, schedule=custom, global_search=schedule == "paper",
                              # paper: calibrate's default (the wide search after auto's global stage)
-                             search=None if schedule == "paper" else "wide" if schedule == "wide" else "fine")
+                             search=None if schedule == "paper" else schedule if schedule in ("wide", "coupled")
+                             else "fine")
     frame = make_frame(scene)
     if frames is not None and len(frames) > 1:
         frame = MultiFrame(tuple(make_frame(s) for s in frames))

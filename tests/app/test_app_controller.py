@@ -211,11 +211,12 @@ def test_edge_fine_is_the_calibrate_plan(new_session) -> None:
     assert first.shape != last.shape or not np.array_equal(first, last)
 
 
-def test_wide_search_is_offered_for_the_edge_scorer_only(new_session) -> None:
-    assert "wide" in engine.available_schedules()
+def test_wide_and_coupled_searches_are_offered_for_the_edge_scorer_only(new_session) -> None:
+    assert {"wide", "coupled"} <= set(engine.available_schedules())
     ctl = SessionController.open(new_session(method=None))
-    with pytest.raises(ValueError, match="wide search runs the edge scorer"):
-        engine.run("distance", "wide", ctl.scene, ctl.scene.T_init)
+    for schedule in ("wide", "coupled"):
+        with pytest.raises(ValueError, match=f"{schedule} search runs the edge scorer"):
+            engine.run("distance", schedule, ctl.scene, ctl.scene.T_init)
 
 
 def test_each_schedule_runs_calibrates_search(new_session, monkeypatch) -> None:
@@ -235,10 +236,11 @@ def test_each_schedule_runs_calibrates_search(new_session, monkeypatch) -> None:
 
     monkeypatch.setattr(engine, "calibrate_frame", spy)  # the app calls it by the name engine imported
     ctl = SessionController.open(new_session(method=None))
-    for schedule in ("paper", "fine", "wide"):
+    for schedule in ("paper", "fine", "wide", "coupled"):
         with pytest.raises(Stop):
             engine.run("auto", schedule, ctl.scene, ctl.scene.T_init)
-    assert seen == [(True, None, "wide"), (False, "fine", "fine"), (False, "wide", "wide")]
+    assert seen == [(True, None, "wide"), (False, "fine", "fine"), (False, "wide", "wide"),
+                    (False, "coupled", "coupled")]
 
 
 def test_iteration_panel_names_the_hypotheses_of_a_global_search() -> None:

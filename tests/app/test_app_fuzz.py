@@ -179,7 +179,7 @@ def test_random_messages_leave_the_server_up_and_the_session_sound(demo_inputs, 
     state = json.loads((session.path / "session.json").read_text())
     check_state(state, session.path / "session.json")
     reopened = Session.open("fuzz", sessions_root)
-    assert reopened.notes == [] and reopened.state["schedule"] in ("fine", "wide", "paper")
+    assert reopened.notes == [] and reopened.state["schedule"] in ("fine", "wide", "coupled", "paper")
     inputs = [os.path.realpath(p) for p in session.state["inputs"].values()]
     bad = [b for b in (_outside_allowed(line, session.path.resolve(), inputs)
                        for line in log_path.read_text().splitlines()) if b]
