@@ -77,7 +77,9 @@ class BenchConfig:
 
     levels: start errors ((deg, m) per axis); seeds: starts per window and level (seeds first_seed ..
     first_seed + seeds - 1); n_frames: frames per calibration (a window of consecutive frames of one camera that share
-    the truth); windows: at most this many windows per camera, spread evenly over its frames (None: all); rigs /
+    the truth); windows: at most this many windows per camera, spread evenly over its frames (None: all); spread:
+    instead, one window per camera of n_frames spread evenly over its frames that share one calibration, as
+    ``calibrate --rig --frames N`` picks them (``spread_window``); rigs /
     cameras: names to keep (None: all). The calibrate settings (method, checkpoint, schedule, search, restarts,
     ego_speed, sweep_hz, clockwise, refine, guard_steps) mean what they mean for ``calib-app calibrate``; order /
     rings_every change the scans first (``firing_order``, ``every_kth_ring``).
@@ -88,6 +90,7 @@ class BenchConfig:
     first_seed: int = 0
     n_frames: int = 1
     windows: int | None = None
+    spread: bool = False
     rigs: tuple[str, ...] | None = None
     cameras: tuple[str, ...] | None = None
     method: str = "auto"
@@ -115,6 +118,8 @@ class BenchConfig:
                 raise InputError(None, f"{name} must be >= {low}, got {v}")
         if self.windows is not None and self.windows < 1:
             raise InputError(None, f"--limit must be >= 1, got {self.windows}")
+        if self.spread and self.windows is not None and self.windows > 1:
+            raise InputError(None, f"--spread makes one window per camera; --limit {self.windows} does not apply")
         if self.order not in ORDERS:
             raise InputError(None, f"--order must be one of {', '.join(ORDERS)}, got {self.order!r}")
         if self.guard_steps < 0:
@@ -282,6 +287,24 @@ def windows(source: BenchSource, n_frames: int, limit: int | None) -> list[tuple
     return [tuple(range(i, i + n_frames)) for i in valid]
 
 
+def spread_window(source: BenchSource, n_frames: int) -> list[tuple[int, ...]]:
+    """One window of ``n_frames`` items spread evenly over the largest group of items that share the truth and the
+    camera (the earliest of equal groups), as ``recordings.rig_folder.pick_views`` picks calibrate's frames; none when
+    that group is shorter."""
+    groups: list[list[int]] = []
+    for i, item in enumerate(source.items):
+        for g in groups:
+            if _same_rig_state(source.items[g[0]], item):
+                g.append(i)
+                break
+        else:
+            groups.append([i])
+    group = max(groups, key=len, default=[])
+    if len(group) < n_frames:
+        return []
+    return [tuple(group[k] for k in np.linspace(0, len(group) - 1, n_frames).round().astype(int))]
+
+
 def _same_rig_state(a: BenchItem, b: BenchItem) -> bool:
     return same_rig_state(a.T_true, a.camera, b.T_true, b.camera)
 
@@ -430,7 +453,8 @@ def plan_runs(sources: list[BenchSource], config: BenchConfig) -> list[tuple[Ben
     """Every (source, window, level index, seed) the benchmark runs, in order."""
     plan = []
     for src in sources:
-        for win in windows(src, config.n_frames, config.windows):
+        wins = spread_window(src, config.n_frames) if config.spread else windows(src, config.n_frames, config.windows)
+        for win in wins:
             for li in range(len(config.levels)):
                 for seed in range(config.first_seed, config.first_seed + config.seeds):
                     plan.append((src, win, li, seed))
@@ -443,8 +467,8 @@ def run_bench(sources: list[BenchSource], config: BenchConfig, progress: bool = 
     settings = resolve_settings(config)
     plan = plan_runs(sources, config)
     if not plan:
-        raise InputError(None, f"no window of {config.n_frames} consecutive frames sharing one extrinsic in the "
-                               "selected data")
+        raise InputError(None, f"no window of {config.n_frames} {'' if config.spread else 'consecutive '}frames "
+                               "sharing one extrinsic in the selected data")
     report = BenchReport(settings={**_config_json(config), "search": settings.search, "planned_runs": len(plan)})
     cache: dict[tuple[str, str, int], Frame] = {}
     t_all = time.perf_counter()

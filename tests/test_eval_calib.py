@@ -29,7 +29,9 @@ from calib_app.eval_calib import (
     format_spread,
     format_tables,
     parse_levels,
+    plan_runs,
     run_bench,
+    spread_window,
     start_offsets,
     windows,
 )
@@ -84,6 +86,19 @@ def test_windows_take_consecutive_frames_of_one_truth_spread_evenly():
     assert windows(src, 3, None) == [(0, 1, 2), (5, 6, 7), (6, 7, 8)]  # never across the change of extrinsic
     assert windows(src, 1, 3) == [(0,), (4,), (8,)]
     assert windows(src, 3, 2) == [(0, 1, 2), (6, 7, 8)] and windows(src, 6, None) == []
+
+
+def test_a_spread_window_takes_frames_spread_over_the_largest_group_of_one_truth():
+    frame, T = toy_frame()
+    other = T_from_xyz_rpy(np.array([0.0, 0.0, 0.1]), np.zeros(3)) @ T
+    truths = [T, T, other, other, T, T, T, T, T]  # 7 frames share T (not all consecutive), 2 share the other
+    src = BenchSource("r", "c", tuple(BenchItem(str(i), t, frame.camera, lambda: frame) for i, t in enumerate(truths)))
+    assert spread_window(src, 3) == [(0, 5, 8)] and spread_window(src, 7) == [(0, 1, 4, 5, 6, 7, 8)]
+    assert spread_window(src, 1) == [(0,)] and spread_window(src, 8) == []
+    plan = plan_runs([src], BenchConfig(n_frames=3, spread=True, seeds=2, levels=((2.0, 0.1),)))
+    assert [(w, seed) for _, w, _, seed in plan] == [((0, 5, 8), 0), ((0, 5, 8), 1)]
+    with pytest.raises(InputError, match="--spread makes one window per camera"):
+        BenchConfig(spread=True, windows=2)
 
 
 # ------------------------------------------------------------------------------------------------------- runs

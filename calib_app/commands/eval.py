@@ -80,6 +80,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     b.add_argument('--cameras', nargs='+', metavar='CAMERA', help='only these cameras (folder names)')
     b.add_argument('--frames', type=int, default=1, metavar='N',
                    help='frames calibrated together per run: N consecutive frames of one camera (default 1)')
+    b.add_argument('--spread', action='store_true',
+                   help='instead of consecutive windows: one window per camera of --frames N frames spread evenly '
+                        'over its frames that share one calibration, as calibrate --rig --frames N picks them')
     b.add_argument('--levels', nargs='+', metavar='DEG,CM',
                    help='start errors, uniform per axis (default: 2,10 5,25)')
     b.add_argument('--seeds', type=int, default=3, metavar='K', help='starts per window and level (default 3; '
@@ -124,7 +127,8 @@ def run_bench(args: argparse.Namespace) -> int:
     from calib_app.eval_calib import run_bench as bench
 
     config = BenchConfig(levels=parse_levels(args.levels), seeds=args.seeds, first_seed=args.seed,
-                         n_frames=args.frames, windows=args.limit, rigs=tuple(args.rigs) if args.rigs else None,
+                         n_frames=args.frames, windows=args.limit, spread=args.spread,
+                         rigs=tuple(args.rigs) if args.rigs else None,
                          cameras=tuple(args.cameras) if args.cameras else None, method=args.method,
                          checkpoint=args.checkpoint, schedule=args.schedule, search=args.search,
                          restarts=8 if args.restarts is None else args.restarts, ego_speed=args.ego_speed,
