@@ -375,7 +375,7 @@ def resolve_settings(config: BenchConfig) -> CalibrateSettings:
         speeds = parse_frame_speeds(config.ego_speed, config.n_frames)
     except ValueError as e:
         raise InputError(None, f"--ego-speed: {e}") from None
-    search = check_search(config.search, True, config.method)
+    search = check_search(config.search, True, config.method, config.n_frames)
     sched = None if config.schedule is None else load_schedule(config.schedule)
     ckpt = resolve_checkpoint(config.method, config.checkpoint, True)
     model = None if ckpt is None else load_learned_model(ckpt)

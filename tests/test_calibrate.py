@@ -129,6 +129,9 @@ def test_plans_follow_the_method_table():
     assert names("auto", True, True) == [("edge", edge_fine, "fine")]
     assert default_search("auto", has_init=False) == "wide"  # the global stage leaves ~0.6 m: the wide basin
     assert [default_search(m, h) for m, h in [("auto", True), ("edge", False), ("learned", False)]] == ["fine"] * 3
+    # a guess and several frames: the coupled search (one frame pins the translation too weakly for it)
+    assert default_search("auto", True, n_frames=4) == "coupled" and default_search("edge", True, 4) == "fine"
+    assert default_search("auto", False, n_frames=4) == "wide"
     assert names("edge", True, False) == [("edge", edge_fine, "fine")]
     assert names("edge", False, False) == [("edge", "paper", "global")]
     assert names("learned", True, True) == [("learned", "fine", "fine")]

@@ -194,7 +194,7 @@ def test_multi_frame_windows_score_the_static_extrinsic_on_clouds_moved_to_image
     moved = src.items[1].load()
     np.testing.assert_allclose(moved.points, frame.points, atol=2e-4)  # back at image time: the toy's own points
     np.testing.assert_allclose(src.items[1].T_true, T, atol=1e-9)  # the unknown is the static extrinsic
-    (r,) = run_bench([src], BenchConfig(**{**FAST, "seeds": 1, "n_frames": 2}), progress=False).runs
+    (r,) = run_bench([src], BenchConfig(**{**FAST, "seeds": 1, "n_frames": 2, "search": "fine"}), progress=False).runs
     assert r["frames"] == "000+001" and r["n_frames"] == 2
     assert r["rot_deg"] < 0.3 and r["trans_cm"] < 4.0 and not r["worse"]
     # frame 001 alone: with its motion as accurate as the still frame; with the motion ignored, degrees off

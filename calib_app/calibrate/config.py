@@ -84,23 +84,31 @@ class CalibrateConfig:
         return T_init is None if self.global_search is None else bool(self.global_search)
 
 
-def default_search(method: str, has_init: bool) -> str:
-    """``wide`` for ``auto`` without an initial guess, else ``fine``.
+def default_search(method: str, has_init: bool, n_frames: int = 1) -> str:
+    """``wide`` for ``auto`` without an initial guess, ``coupled`` for ``auto`` with a guess and several frames, else
+    ``fine``.
 
     The learned global stage ends ~0.6 m and ~1 deg off (docs/benchmarks.md), outside the edge fine plan's
     few-cm basin but inside the wide search's grid (``wide.after_global_config``, +-0.825 m after a global stage);
     measured in docs/benchmarks.md ("No guess at all": median 3.0 cm on the synthetic test set's first 40 pairs).
-    With --init the guess is the user's, so the fast plan stays the default."""
-    return "wide" if method == "auto" and not has_init else "fine"
+    With a guess and several frames the coupled search (``edges.coupled``) reaches what the plan alone does not,
+    and the held-out guard keeps the start where the frames do not support its move (docs/benchmarks-real.md: ten
+    frames spread over a drive, from +-5 deg / +-25 cm, none worse); on one frame it pins the translation too
+    weakly, so one frame keeps the fast plan."""
+    if method != "auto":
+        return "fine"
+    if not has_init:
+        return "wide"
+    return "coupled" if n_frames > 1 else "fine"
 
 
-def check_search(search: str | None, has_init: bool, method: str) -> str:
+def check_search(search: str | None, has_init: bool, method: str, n_frames: int = 1) -> str:
     """The run's search (None: ``default_search``); InputError unless it fits the run: ``wide`` runs the edge
     scorer's wide-basin search just before an edge fine stage, so it needs a plan with one: --method edge or auto
     with --init, or auto without (after its global stage); ``coupled`` (``edges.coupled``) starts from a guess:
-    --method edge or auto with --init."""
+    --method edge or auto with --init. n_frames: frames calibrated together (the default's choice)."""
     if search is None:
-        return default_search(method, has_init)
+        return default_search(method, has_init, n_frames)
     if search not in SEARCHES:
         raise InputError(None, f"unknown --search {search!r}; expected one of {', '.join(SEARCHES)}")
     if search == "wide" and not (method == "auto" or (has_init and method == "edge")):

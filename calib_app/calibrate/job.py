@@ -87,7 +87,7 @@ def _check_job(out: str | Path, n_frames: int, job: CalibrateJob, has_init: bool
     except ValueError as e:
         raise InputError(None, f"--ego-speed: {e}") from None
     check_sweep_hz(job.sweep_hz)
-    search = check_search(cfg.search, job.init is not None if has_init is None else has_init, cfg.method)
+    search = check_search(cfg.search, job.init is not None if has_init is None else has_init, cfg.method, n_frames)
     check_hypotheses(cfg.hypotheses)
     check_tail_restarts(cfg.tail.restarts, cfg.tail.from_level, cfg.tail.views)
     try:

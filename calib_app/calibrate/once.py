@@ -55,7 +55,8 @@ def make_plan(frame, config: CalibrateConfig, is_global: bool, has_model: bool) 
     if config.n_iterations is not None:
         stages = [dataclasses.replace(s, schedule=s.schedule.replace(
             levels=s.schedule.levels[:max(1, min(config.n_iterations, s.schedule.n_iterations))])) for s in stages]
-    search = check_search(config.search, not is_global, config.method)
+    search = check_search(config.search, not is_global, config.method,
+                          len(frame.frames) if isinstance(frame, MultiFrame) else 1)
     if isinstance(frame, MultiFrame):
         check_several_frames(stages, config.method)
     wide = None

@@ -79,7 +79,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         'per axis; with --method auto and no --init, around the global stage\'s result) or coupled '
                         '(with --init: dense grids that bring a guess several degrees and tens of cm off into the '
                         'edge scorer\'s basin; made for several frames, docs/benchmarks-real.md). Default: '
-                        'wide for auto without --init, else fine')
+                        'wide for auto without --init, coupled for auto with --init and several frames, else fine')
     p.add_argument('--ego-speed', default='0', metavar='auto|M_PER_S[,M_PER_S...]',
                    help='forward speed of the rig while the LiDAR swept, to de-skew the cloud: 0 = static (default), '
                         'a speed in m/s, one per frame comma-separated (9,7.5 for two --cloud/--image pairs), or auto '

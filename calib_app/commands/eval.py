@@ -51,7 +51,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--search', choices=['fine', 'wide', 'coupled'], default=None,
                    help='fine or wide: the edge scorer\'s wide-basin search before the edge fine stage (calib '
                         'protocol with edge/auto, or paper protocol with auto; ~20x slower), or coupled (calib '
-                        'protocol: the coupled search before the edge fine stage). Default: as calibrate '
+                        'protocol: the coupled search before the edge fine stage; calibrate\'s default for auto '
+                        'with several frames). Default: as calibrate '
                         '(wide for auto under the paper protocol, else fine)')
     p.add_argument('--tail-restarts', type=int, default=None, metavar='N',
                    help='global search (paper protocol): rerun its last levels from N seeded starts near the result '
