@@ -56,7 +56,7 @@ from calib_app.io.csv_text import rows_to_csv
 from calib_app.io.deskew import check_sweep_hz, parse_frame_speeds
 from calib_app.io.images import read_image
 from calib_app.io.kitti import read_kitti_calib
-from calib_app.io.rig import find_rigs, load_view, read_rig, same_rig_state
+from calib_app.io.rig import find_rigs, largest_shared_group, load_view, read_rig, same_rig_state, spread_indices
 from calib_app.io.rings import rings_for
 from calib_app.retrieval.frames import Frame, MultiFrame
 from calib_app.retrieval.sampling import offsets_to_T
@@ -291,18 +291,10 @@ def spread_window(source: BenchSource, n_frames: int) -> list[tuple[int, ...]]:
     """One window of ``n_frames`` items spread evenly over the largest group of items that share the truth and the
     camera (the earliest of equal groups), as ``recordings.rig_folder.pick_views`` picks calibrate's frames; none when
     that group is shorter."""
-    groups: list[list[int]] = []
-    for i, item in enumerate(source.items):
-        for g in groups:
-            if _same_rig_state(source.items[g[0]], item):
-                g.append(i)
-                break
-        else:
-            groups.append([i])
-    group = max(groups, key=len, default=[])
+    group, _ = largest_shared_group(list(source.items), _same_rig_state)
     if len(group) < n_frames:
         return []
-    return [tuple(group[k] for k in np.linspace(0, len(group) - 1, n_frames).round().astype(int))]
+    return [tuple(group[int(k)] for k in spread_indices(len(group), n_frames))]
 
 
 def _same_rig_state(a: BenchItem, b: BenchItem) -> bool:

@@ -67,9 +67,9 @@ def make_plan(frame, config: CalibrateConfig, is_global: bool, has_model: bool) 
     paths = [hypotheses if s.role == "global" else 1 for s in stages]  # fine stages follow one path
     tail = check_tail_restarts(config.tail.restarts, config.tail.from_level, config.tail.views)
     tails = [tail if s.role == "global" else None for s in stages]
-    n_wide = 0 if wide is None else wide.trans_counts ** 3 + wide.top_k
-    n_wide += 0 if coupled is None else coupled.n_grids
-    total = sum(iterations_run(s.schedule, k, tl) for s, k, tl in zip(stages, paths, tails)) + n_wide
+    n_search = ((0 if wide is None else wide.trans_counts ** 3 + wide.top_k)
+                + (0 if coupled is None else coupled.n_grids))  # the progress steps of the search before the fine stage
+    total = sum(iterations_run(s.schedule, k, tl) for s, k, tl in zip(stages, paths, tails)) + n_search
     return Plan(stages, paths, tails, wide, total, coupled)
 
 

@@ -23,7 +23,6 @@ from +-5 deg / +-25 cm it takes the plan's median from 1.27 deg / 18.4 cm to abo
 
 from __future__ import annotations
 
-import itertools
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -31,7 +30,7 @@ from typing import Callable
 import numpy as np
 
 from calib_app.config import Config
-from calib_app.retrieval.sampling import offsets_to_T
+from calib_app.retrieval.sampling import grid_params, offsets_to_T
 
 PAIRS = ((1, 0), (0, 1), (2, 2))  # (rotation axis, translation axis) in camera axes: yaw/x, pitch/y, roll/z
 
@@ -85,19 +84,16 @@ def rotation_grid(range_deg: float, step_deg: float) -> np.ndarray:
     """(M, 6) offsets: every rotation about the three camera axes on the grid -range..range by step, no
     translation; the zero offset is among them."""
     a = np.radians(_axis(range_deg, step_deg))
-    out = np.zeros((len(a) ** 3, 6))
-    out[:, :3] = np.array(list(itertools.product(a, a, a)))
-    return out
+    return grid_params([a, a, a] + [np.zeros(1)] * 3)
 
 
 def pair_grid(rot_axis: int, trans_axis: int, level: tuple[float, float, float, float]) -> np.ndarray:
     """(M, 6) offsets: the 2-D grid of one rotation axis against one translation axis (``level``: rotation range
     and step in deg, translation range and step in m), the other offsets zero."""
     r_range, r_step, t_range, t_step = level
-    g = np.array(list(itertools.product(np.radians(_axis(r_range, r_step)), _axis(t_range, t_step))))
-    out = np.zeros((len(g), 6))
-    out[:, rot_axis], out[:, 3 + trans_axis] = g[:, 0], g[:, 1]
-    return out
+    axes = [np.zeros(1)] * 6
+    axes[rot_axis], axes[3 + trans_axis] = np.radians(_axis(r_range, r_step)), _axis(t_range, t_step)
+    return grid_params(axes)
 
 
 def _axis(half_range: float, step: float) -> np.ndarray:
@@ -105,20 +101,13 @@ def _axis(half_range: float, step: float) -> np.ndarray:
     return step * np.arange(-n, n + 1, dtype=np.float64)  # (2n + 1,), 0 in the middle
 
 
-def grid_scores(scorer, prepared, T: np.ndarray, offsets: np.ndarray, sigma_px: float,
-                chunk: int) -> tuple[np.ndarray, np.ndarray]:
-    """The poses (M, 4, 4) of ``offsets`` (M, 6) applied on the left of T (4, 4) and their scores (M,), anchored at
-    T with the potential sigma_px."""
-    state = scorer.with_sigma(scorer.anchored(prepared, T), sigma_px)
-    cand = offsets_to_T(offsets) @ T  # (M, 4, 4)
-    return cand, np.concatenate([scorer.score(state, cand[i:i + chunk]) for i in range(0, len(cand), chunk)])
-
-
 def best_on_grid(scorer, prepared, T: np.ndarray, offsets: np.ndarray, sigma_px: float,
                  chunk: int) -> tuple[np.ndarray, float]:
     """The best-scoring pose of ``offsets`` (M, 6) applied on the left of T (4, 4), anchored at T with the potential
     sigma_px, and its score; T itself (the zero offset) wins ties."""
-    cand, s = grid_scores(scorer, prepared, T, offsets, sigma_px, chunk)
+    state = scorer.with_sigma(scorer.anchored(prepared, T), sigma_px)
+    cand = offsets_to_T(offsets) @ T  # (M, 4, 4)
+    s = np.concatenate([scorer.score(state, cand[i:i + chunk]) for i in range(0, len(cand), chunk)])
     zero = int(np.flatnonzero(~offsets.any(axis=1))[0])
     best = int(np.argmax(s))
     if s[best] <= s[zero]:

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import yaml
@@ -121,6 +121,25 @@ def same_rig_state(T_a: np.ndarray | None, camera_a: PinholeCamera, T_b: np.ndar
     return (camera_a.size == camera_b.size and np.allclose(camera_a.K, camera_b.K)
             and np.asarray(camera_a.dist).shape == np.asarray(camera_b.dist).shape
             and np.allclose(camera_a.dist, camera_b.dist))
+
+
+def largest_shared_group(items: list, same: Callable[[Any, Any], bool]) -> tuple[list[int], int]:
+    """(indices of the largest group of ``items`` that share one calibration, number of groups): each item joins the
+    first group whose first item is ``same`` as it; of equal groups the earliest."""
+    groups: list[list[int]] = []
+    for i, item in enumerate(items):
+        for g in groups:
+            if same(items[g[0]], item):
+                g.append(i)
+                break
+        else:
+            groups.append([i])
+    return max(groups, key=len, default=[]), len(groups)
+
+
+def spread_indices(length: int, n: int) -> np.ndarray:
+    """(min(n, length),) int64 indices spread evenly over range(length), first and last included."""
+    return np.unique(np.linspace(0, length - 1, min(n, length)).round().astype(np.int64))
 
 
 # ------------------------------------------------------------------------------------------------------- finding

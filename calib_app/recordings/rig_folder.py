@@ -20,7 +20,16 @@ from typing import Any
 import numpy as np
 
 from calib_app.errors import InputError
-from calib_app.io.rig import RIG_FILE, Rig, RigFrame, RigView, load_view, same_rig_state
+from calib_app.io.rig import (
+    RIG_FILE,
+    Rig,
+    RigFrame,
+    RigView,
+    largest_shared_group,
+    load_view,
+    same_rig_state,
+    spread_indices,
+)
 from calib_app.recordings.frames import RecordedFrame, Recording
 
 DEFAULT_LIDAR_FRAME = "lidar"
@@ -67,24 +76,16 @@ def pick_views(rig: Rig, camera: str, n: int) -> RigPick:
     if n < 1:
         raise InputError(None, f"--frames must be >= 1, got {n}")
     views = rig.views(camera)
-    groups: list[list[tuple[RigFrame, RigView]]] = []
-    for fv in views:
-        for g in groups:
-            v0 = g[0][1]
-            if same_rig_state(v0.static_T_cam_lidar, v0.camera, fv[1].static_T_cam_lidar, fv[1].camera):
-                g.append(fv)
-                break
-        else:
-            groups.append([fv])
-    group = max(groups, key=len)  # max keeps the first of equal lengths: the earliest group
+    group, n_groups = largest_shared_group(views, lambda a, b: same_rig_state(
+        a[1].static_T_cam_lidar, a[1].camera, b[1].static_T_cam_lidar, b[1].camera))
     notes = []
-    if len(groups) > 1:
-        notes.append(f"{camera}'s frames hold {len(groups)} different calibrations (extrinsic or intrinsics); "
+    if n_groups > 1:
+        notes.append(f"{camera}'s frames hold {n_groups} different calibrations (extrinsic or intrinsics); "
                      f"used the {len(group)} frames that share the most common one")
     if len(group) < n:
         notes.append(f"{camera}: asked for {n} frames, {len(group)} share one calibration")
-    picks = np.unique(np.linspace(0, len(group) - 1, min(n, len(group))).round().astype(int))
-    return RigPick(camera, tuple(group[i] for i in picks), len(views), "; ".join(notes))
+    return RigPick(camera, tuple(views[group[i]] for i in spread_indices(len(group), n)), len(views),
+                   "; ".join(notes))
 
 
 def frame_ids(rig: Rig, camera: str) -> tuple[str, str]:
