@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from calib_app.geometry.camera import PinholeCamera
-from calib_app.geometry.se3 import apply
+from calib_app.geometry.se3 import apply, apply_planes
 from calib_app.retrieval.frames import Frame
 
 # the focal length (px) the edge scorer's pixel defaults were tuned at (KITTI); scaled pixel sizes follow f / F_REF
@@ -30,12 +30,10 @@ NID_CHUNK = 64
 
 def project(camera: PinholeCamera, points: np.ndarray, T_cand: np.ndarray) -> tuple[np.ndarray, ...]:
     """Pinhole projections of points (A, 3) under T_cand (M, 4, 4): u, v, z, each (M, A) float32."""
-    R = T_cand[:, :3, :3].astype(np.float32)
-    t = T_cand[:, None, :3, 3].astype(np.float32)
-    pc = np.einsum("mij,aj->mai", R, points.astype(np.float32)) + t  # (M, A, 3)
-    z = pc[..., 2]
+    pc = apply_planes(T_cand, points)  # (M, 3, A) float32
+    z = pc[:, 2]
     zs = np.where(z > 1e-3, z, 1.0)
-    return camera.fx * pc[..., 0] / zs + camera.cx, camera.fy * pc[..., 1] / zs + camera.cy, z
+    return camera.fx * pc[:, 0] / zs + camera.cx, camera.fy * pc[:, 1] / zs + camera.cy, z
 
 
 def scaled_kernel(fx: float) -> tuple[int, int]:

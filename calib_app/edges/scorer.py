@@ -42,7 +42,7 @@ from calib_app.edges.image_edges import (
 from calib_app.edges.lidar_edges import LidarEdgeConfig, LidarEdges, detect_depth_edges
 from calib_app.edges.reflectance_edges import ReflectanceEdgeConfig, detect_reflectance_edges
 from calib_app.geometry.camera import PinholeCamera
-from calib_app.geometry.se3 import apply
+from calib_app.geometry.se3 import apply, apply_planes
 from calib_app.io.rings import rings_for
 from calib_app.retrieval.schedule import Level, Schedule
 from calib_app.retrieval.scorers import register_scorer
@@ -335,18 +335,17 @@ def edge_alignment(camera: PinholeCamera, distance: np.ndarray, points: np.ndarr
     out = np.empty(M)
     step = max(int(chunk), 1)
     for s in range(0, M, step):
-        Tc = T[s:s + step].astype(np.float32)
-        pc = np.einsum("mij,aj->mai", Tc[:, :3, :3], pts) + Tc[:, None, :3, 3]  # (m, A, 3)
+        pc = apply_planes(T[s:s + step], pts)  # (m, 3, A) float32
         if camera.is_distorted:
             import torch
 
-            uv, z = camera.project_torch(torch.from_numpy(np.ascontiguousarray(pc)))
+            uv, z = camera.project_torch(torch.from_numpy(np.ascontiguousarray(pc.transpose(0, 2, 1))))
             uv, z = uv.numpy(), z.numpy()
             u, v = uv[..., 0], uv[..., 1]
         else:
-            z = pc[..., 2]
+            z = pc[:, 2]
             zs = np.where(z > 1e-3, z, 1.0)
-            xn, yn = pc[..., 0] / zs, pc[..., 1] / zs
+            xn, yn = pc[:, 0] / zs, pc[:, 1] / zs
             u = fx * xn + skew * yn + cx
             v = fy * yn + cy
         d, inside = _bilinear(flat, H, W, u, v, base)  # (m, A)

@@ -204,7 +204,17 @@ def apply(T_a_b: np.ndarray, p_b: np.ndarray) -> np.ndarray:
     R, t = T_a_b[..., :3, :3], T_a_b[..., :3, 3]
     if T_a_b.ndim == 2:
         return p_b @ R.T + t
-    return np.einsum("...ij,nj->...ni", R, p_b) + t[..., None, :]
+    return p_b @ np.swapaxes(R, -1, -2) + t[..., None, :]  # matmul: an einsum here is ~20x slower
+
+
+def apply_planes(T_a_b: np.ndarray, p_b: np.ndarray, dtype=np.float32) -> np.ndarray:
+    """Map points (N, 3) from frame b to frame a under each of T_a_b (M, 4, 4): (M, 3, N) in ``dtype``, the x, y and
+    z coordinates each a contiguous (N,) row. One matrix product ((3M, 4) @ (4, N)): the hot loop of scoring
+    thousands of candidate poses, two orders of magnitude faster than an einsum over (M, N, 3)."""
+    T = np.asarray(T_a_b, dtype=dtype).reshape(-1, 4, 4)
+    p = np.asarray(p_b, dtype=dtype).reshape(-1, 3)
+    P = np.concatenate([p, np.ones((len(p), 1), dtype)], axis=1).T  # (4, N)
+    return (T[:, :3, :].reshape(-1, 4) @ P).reshape(len(T), 3, len(p))
 
 
 def rigidity_error(T: np.ndarray) -> float:

@@ -77,6 +77,16 @@ def test_apply_batched_matches_loop():
     assert np.allclose(se3.invert(Ts) @ Ts, np.eye(4), atol=1e-12)
 
 
+def test_apply_planes_is_apply_as_coordinate_planes():
+    rng = np.random.default_rng(2)
+    Ts = se3.T_from_xyz_rpy(rng.normal(size=(5, 3)), rng.uniform(-1, 1, size=(5, 3)))
+    p = rng.normal(size=(7, 3)) * 20
+    planes = se3.apply_planes(Ts, p)
+    assert planes.shape == (5, 3, 7) and planes.dtype == np.float32
+    assert np.allclose(planes.transpose(0, 2, 1), se3.apply(Ts, p), atol=1e-4)
+    assert se3.apply_planes(Ts, p, dtype=np.float64).dtype == np.float64
+
+
 def test_frame_convention_example():
     """A LiDAR (x forward, y left, z up) looking the camera's way: p_cam = T_cam_lidar @ p_lidar."""
     R_cam_lidar = np.array([[0, -1, 0], [0, 0, -1], [1, 0, 0]], dtype=float)
