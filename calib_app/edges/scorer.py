@@ -275,7 +275,7 @@ def visible_edge_points(camera: PinholeCamera, points: np.ndarray, edges: LidarE
     # z-buffer of the whole cloud
     pc = apply(T, points)
     uv, z = camera.project(pc)
-    inside = camera.in_frustum(pc, min_depth=0.5, max_depth=np.inf)
+    inside = (z > 0.5) & camera.in_image(uv) & camera.in_fov(pc)  # camera.in_frustum(pc, 0.5), projected once
     u = np.rint(uv[inside, 0]).astype(np.int64)
     v = np.rint(uv[inside, 1]).astype(np.int64)
     depth = np.full(H * W, 1e6, dtype=np.float32)
@@ -362,13 +362,16 @@ def _bilinear(flat: np.ndarray, H: int, W: int, u: np.ndarray, v: np.ndarray,
     inside = (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)
     uc = np.clip(u, 0, W - 1.001)
     vc = np.clip(v, 0, H - 1.001)
-    u0 = uc.astype(np.int64)
-    v0 = vc.astype(np.int64)
-    du = (uc - u0).astype(np.float32)
-    dv = (vc - v0).astype(np.float32)
-    i00 = v0 * W + u0 + base  # (m, A)
+    fu, fv = np.floor(uc), np.floor(vc)  # >= 0: the truncation, in u's dtype
+    du = (uc - fu).astype(np.float32, copy=False)  # exact: the fraction of a float32 is a float32
+    dv = (vc - fv).astype(np.float32, copy=False)
+    i00 = fv.astype(np.int64)  # (m, A): the top-left neighbour, built in place (this is the scorers' hot loop)
+    i00 *= W
+    i00 += fu.astype(np.int64)
+    i00 += base
     p00, p01 = flat[i00], flat[i00 + 1]
-    p10, p11 = flat[i00 + W], flat[i00 + W + 1]
+    i00 += W
+    p10, p11 = flat[i00], flat[i00 + 1]
     val = (p00 * (1 - du) + p01 * du) * (1 - dv) + (p10 * (1 - du) + p11 * du) * dv
     return val, inside
 

@@ -109,7 +109,7 @@ class PinholeCamera:
         with np.errstate(divide="ignore", invalid="ignore"):
             xn = np.where(z > 0, p[:, 0] / z, np.nan)
             yn = np.where(z > 0, p[:, 1] / z, np.nan)
-        xd, yd = _distort_np(xn, yn, self.distortion_model, self.dist)
+        xd, yd = _distort_np(xn, yn, self.distortion_model, self.dist) if self.is_distorted else (xn, yn)
         uv = np.stack([self.fx * xd + self.K[0, 1] * yd + self.cx, self.fy * yd + self.cy], axis=1)
         return uv, z
 
@@ -165,6 +165,8 @@ class PinholeCamera:
         """Mask (N,) of points with z > 0 whose undistorted radius is below ``max_normalized_radius``."""
         p = np.asarray(p_cam, dtype=np.float64)
         z = p[:, 2]
+        if not self.is_distorted:  # every finite radius is seen
+            return (z > 0) & np.isfinite(p[:, 0]) & np.isfinite(p[:, 1])
         with np.errstate(divide="ignore", invalid="ignore"):
             r = np.hypot(p[:, 0], p[:, 1]) / z
         return (z > 0) & (r < self.max_normalized_radius)
