@@ -30,6 +30,18 @@ def test_undistorted_projection_is_K_p_over_z(rng):
     assert not cam.is_distorted and cam.size == (640, 480)
 
 
+def test_zero_coefficients_project_and_mask_as_no_distortion(rng):
+    p = np.r_[_points_in_view(rng), [[np.nan, 0.0, 5.0], [np.inf, 1.0, 5.0], [1.0, 1.0, -2.0]]]
+    plain = PinholeCamera(640, 480, K)
+    zeros = PinholeCamera(640, 480, K, distortion_model="plumb_bob", dist=np.zeros(5))
+    assert not zeros.is_distorted
+    (uv_a, z_a), (uv_b, z_b) = plain.project(p), zeros.project(p)
+    assert np.array_equal(uv_a, uv_b, equal_nan=True) and np.array_equal(z_a, z_b)
+    fov = zeros.in_fov(p)
+    assert fov[:-3].all() and not fov[-3:].any()  # non-finite and behind: out
+    assert np.array_equal(zeros.in_frustum(p), plain.in_frustum(p))
+
+
 def test_plumb_bob_matches_cv2_projectPoints(rng):
     cam = PinholeCamera(640, 480, K, "plumb_bob", PLUMB_BOB)
     p = _points_in_view(rng)
