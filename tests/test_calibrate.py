@@ -711,8 +711,13 @@ def test_calibrate_says_when_it_kept_the_camera_turned_round(synth, monkeypatch,
     assert main(_argv(synth, tmp_path / "c.yaml", "--json", init=False)) == 0
     cap = capsys.readouterr()
     assert "note: the global stage ended with the camera looking the wrong way; kept the camera turned round " \
-           "(edge self-scores 0.760 against 0.210)" in cap.err
+           "(edge self-scores turned 0.760, found 0.210)" in cap.err
     assert json.loads(cap.out)["heading_choice"] == choice
+    # decided by the intensity: the note says so, with both votes
+    choice.update(decided_by="intensity", intensity_scores={"found": 0.0092, "turned": 0.0187})
+    assert main(_argv(synth, tmp_path / "c.yaml", "--json", init=False)) == 0
+    assert "kept the camera turned round (decided by the LiDAR intensity against the image, 1 - NID turned 0.0187, " \
+           "found 0.0092; edge self-scores turned 0.760, found 0.210)" in capsys.readouterr().err
     choice["kept"] = "found"
     assert main(_argv(synth, tmp_path / "c.yaml", "--json", init=False)) == 0
     assert "turned round" not in capsys.readouterr().err  # nothing to say when the found one was kept

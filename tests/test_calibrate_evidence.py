@@ -78,3 +78,36 @@ def test_apply_evidence_reverts_to_the_start_when_the_intensity_disagrees(real_r
     r = result()
     evidence.apply_evidence(r, EvidenceConfig(intensity_check=False), [frame])  # the check turned off
     assert not r.reverted and np.array_equal(r.T_cam_lidar, T_off)
+
+
+def _result(T: np.ndarray) -> CalibrationResult:
+    return CalibrationResult(T_cam_lidar=np.asarray(T, dtype=np.float64), T_start=np.eye(4), T_init=None, score=0.0,
+                             start_score=0.0, reverted=False, stages=[], timings={})
+
+
+def test_intensity_self_scores_rate_the_truth_above_the_camera_turned_round_or_aside(real_rigs) -> None:
+    from calib_app.calibrate.strategies import turned_round
+
+    frame, T_true = _frame(real_rigs, "kitti_raw_2011_09_26", "image_02", k=20)
+    aside = offsets_to_T(np.array([[0.0, np.pi / 2, 0.0, 0.0, 0.0, 0.0]]))[0] @ T_true  # looking 90 deg to one side
+    s = evidence.intensity_self_scores([frame], [T_true, turned_round(T_true), aside])
+    assert s is not None and len(s) == 3 and s[0] > max(s[1:]), s
+    assert evidence.intensity_self_scores([dataclasses.replace(frame, intensity=None)], [T_true]) is None
+
+
+def test_pick_path_lets_the_intensity_decide_between_poses_far_apart_only(real_rigs, monkeypatch) -> None:
+    """Between the truth and the camera turned round the intensity decides (even where the edge rating prefers the
+    wrong one); between poses a few degrees apart, or without an intensity, the edge rating does."""
+    from calib_app.calibrate import strategies
+    from calib_app.calibrate.strategies import pick_path, turned_round
+
+    frame, T_true = _frame(real_rigs, "kitti_raw_2011_09_26", "image_02", k=20)
+    far = (_result(turned_round(T_true)), _result(T_true))
+    monkeypatch.setattr(strategies, "_pick_by_edge", lambda f, r: (0, [0.9, 0.1]))  # an edge rating that is wrong
+    best, why = pick_path(frame, far)
+    assert best == 1 and why["decided_by"] == "intensity" and why["intensity_scores"][1] > why["intensity_scores"][0]
+    assert why["edge_self_scores"] == [0.9, 0.1]
+    near = (_result(_off(T_true, 2.0, 5.0)), _result(T_true))
+    assert pick_path(frame, near) == (0, {"edge_self_scores": [0.9, 0.1], "intensity_scores": None,
+                                          "decided_by": "edge"})
+    assert pick_path(dataclasses.replace(frame, intensity=None), far)[1]["decided_by"] == "edge"

@@ -48,6 +48,23 @@ def intensity_check(frames: Sequence[Frame], T_start: np.ndarray, T_kept: np.nda
     return {**out, "start": float(s[0]), "kept": float(s[1]), "passed": bool(s[1] >= s[0])}
 
 
+def intensity_self_scores(frames: Sequence[Frame], Ts: Sequence[np.ndarray]) -> list[float] | None:
+    """1 - NID of LiDAR intensity against the image (``edges.nid``) of each pose T (4, 4), each over the points it
+    sees itself (poses far apart see different points), averaged over the frames with a usable intensity; None when
+    no frame has one, or some pose sees fewer than MIN_INTENSITY_POINTS points in every frame."""
+    objective, rows = NID(), []
+    for f in frames:
+        if f.intensity is None or not np.ptp(np.asarray(f.intensity)) > 0:
+            continue
+        image, camera = undistorted_image(f.image, f.camera)
+        prepared = objective.prepare(dataclasses.replace(f, image=image, camera=camera))
+        states = [objective.anchor(prepared, np.asarray(T, dtype=np.float64)) for T in Ts]
+        if all(len(st.anchor_points) >= MIN_INTENSITY_POINTS for st in states):
+            rows.append([float(objective.score(st, np.asarray(T, dtype=np.float64)[None])[0])
+                         for st, T in zip(states, Ts)])
+    return [float(v) for v in np.mean(rows, axis=0)] if rows else None
+
+
 def _second_opinion(record: dict, frames: Sequence[Frame], T_start: np.ndarray, T: np.ndarray) -> np.ndarray:
     """The pose to keep after ``intensity_check`` of a move the held-out test kept: T, or T_start (and the record
     says why) when the intensity rates the move below the start."""

@@ -1,5 +1,6 @@
-"""auto's strategies, each a named wrapper around ``calibrate_once`` that runs a second path and keeps the one the
-edge scorer rates best (``_pick_by_edge``: the fraction of each pose's own outline weight on image edges):
+"""auto's strategies, each a named wrapper around ``calibrate_once`` that runs a second path and keeps the better
+(``pick_path``: the edge scorer's rating, the fraction of each pose's own outline weight on image edges; between
+poses far apart, the LiDAR intensity's instead where the cloud has one):
 
 - ``with_start_hypothesis``: without a guess, also the wide edge search from the default start (camera along
   LiDAR +x), as if it were a rough guess (``keep_better_start``);
@@ -14,11 +15,13 @@ import dataclasses
 import numpy as np
 
 from calib_app.calibrate.config import T_CAM_LIDAR_AXES, CalibrateConfig, CalibrationFailed, Progress
+from calib_app.calibrate.evidence import frames_of, intensity_self_scores
 from calib_app.calibrate.inputs import LearnedModel
 from calib_app.calibrate.once import calibrate_once
 from calib_app.calibrate.result import CalibrationResult
 from calib_app.edges.multi_frame import edge_scorer_for
 from calib_app.edges.pick import pick_by_edge_score
+from calib_app.geometry.metrics import rre_geodesic_deg
 from calib_app.retrieval.frames import MultiFrame
 
 
@@ -79,6 +82,31 @@ def found_path(frame, T_init, config: CalibrateConfig, model: LearnedModel | Non
     return calibrate_once(frame, T_init, config, model, **kwargs)
 
 
+# two paths whose rotations differ by more than this are different hypotheses (another heading, another basin)
+FAR_DEG = 10.0
+
+
+def pick_path(frame, results: tuple[CalibrationResult, CalibrationResult]) -> tuple[int, dict]:
+    """Which of two results of one frame to keep, and the record of why: {"edge_self_scores": [a, b],
+    "intensity_scores": [a, b] or None, "decided_by": "edge" | "intensity"}.
+
+    The edge rating (``_pick_by_edge``) compares poses near each other well, but between poses far apart (the
+    camera turned round, a start 90 deg off) on real frames it rates outlines that land on clutter (trees, fences)
+    about as high as the right ones: on five real frames without a guess it kept the wrong one of two such paths in
+    three (docs/training.md, "How long a calibration without a guess takes"). Between poses more than FAR_DEG apart
+    the vote goes to 1 - NID of LiDAR intensity against the image, each pose over the points it sees
+    (``calibrate.evidence.intensity_self_scores``), an objective that shares nothing with the edges; without a
+    usable intensity the edge rating decides."""
+    best, edge = _pick_by_edge(frame, results)
+    record = {"edge_self_scores": edge, "intensity_scores": None, "decided_by": "edge"}
+    if rre_geodesic_deg(results[0].T_cam_lidar, results[1].T_cam_lidar) > FAR_DEG:
+        nid = intensity_self_scores(frames_of(frame), [r.T_cam_lidar for r in results])
+        if nid is not None:
+            best = int(np.argmax(nid))
+            record.update(intensity_scores=nid, decided_by="intensity")
+    return best, record
+
+
 def _pick_by_edge(frame, results: tuple[CalibrationResult, CalibrationResult]) -> tuple[int, list[float]]:
     """Which of two results of one frame the edge scorer rates best (``edges.pick.pick_by_edge_score``: the fraction of
     each pose's outline weight on image edges, each anchored at itself), and both scores; reuses an edge stage's
@@ -90,17 +118,16 @@ def _pick_by_edge(frame, results: tuple[CalibrationResult, CalibrationResult]) -
 
 
 def keep_better_start(frame, via_global: CalibrationResult, via_start: CalibrationResult) -> CalibrationResult:
-    """Of ``auto``'s two paths without a guess, the one whose result the edge scorer rates best (``_pick_by_edge``).
+    """Of ``auto``'s two paths without a guess, the better by ``pick_path``.
 
     via_global: the learned (or edge) global stage, the wide search around its result, the edge plan; via_start:
     the wide search and the edge plan around the default start T_CAM_LIDAR_AXES (camera along LiDAR +x), as for a
     rough guess. On synthetic scenes the first finds the pose from anywhere; on the real KITTI frames the shipped
     network, trained on synthetic scenes only, ends 12-81 deg off while their cameras do look along LiDAR +x
     (docs/method.md, "How calibrate puts them together"). The kept result says which it was in ``start_choice``."""
-    best, scores = _pick_by_edge(frame, (via_global, via_start))
+    best, why = pick_path(frame, (via_global, via_start))
     kept = (via_global, via_start)[best]
-    kept.start_choice = {"kept": ("global", "start")[best], "edge_self_scores": {"global": scores[0],
-                                                                                  "start": scores[1]},
+    kept.start_choice = {"kept": ("global", "start")[best], **_named(why, ("global", "start")),
                          "other_T_cam_lidar": (via_start, via_global)[best].T_cam_lidar.tolist()}
     kept.T_init = None  # the default start was not the user's guess
     kept.timings["total_s"] = float(via_global.timings.get("total_s", 0.0) + via_start.timings.get("total_s", 0.0))
@@ -113,24 +140,31 @@ def turned_round(T_cam_lidar: np.ndarray) -> np.ndarray:
 
 
 def keep_better_heading(frame, found: CalibrationResult, turned: CalibrationResult) -> CalibrationResult:
-    """Of ``auto``'s global path and the edge path from its result turned round, the one the edge scorer rates best
-    (``_pick_by_edge``).
+    """Of ``auto``'s global path and the edge path from its result turned round, the better by ``pick_path`` (the two
+    are 180 deg apart, so the intensity decides where the cloud has one).
 
     A street or a parking lot looks alike ahead and behind at the network's 20x64 maps: on two unseen synthetic
     sets every paper-protocol failure of the learned global stage (12 of 100 each) ends 146-179 deg off
-    (docs/benchmarks.md), with the camera centre near the truth. The edge scorer, at full resolution, tells the two
-    headings apart. The kept result says which it was in ``heading_choice``; T_init stays the caller's, and a kept
+    (docs/benchmarks.md), with the camera centre near the truth. At full resolution the two headings can be told
+    apart. The kept result says which it was in ``heading_choice``; T_init stays the caller's, and a kept
     turned path's stages begin with the global stage it was turned from, so its iterations are the found path's
     in number (the trace steps from the global stage's end to the turned start)."""
-    best, scores = _pick_by_edge(frame, (found, turned))
+    best, why = pick_path(frame, (found, turned))
     kept = (found, turned)[best]
     if best:  # the run is the global stage, then the edge path from its result turned round (traces, eval's rows)
         kept.stages = [s for s in found.stages if s.stage.role == "global"] + kept.stages
         kept.T_guard = kept.T_start  # the turned start: what its guard compared with (it has no global stage)
         kept.T_start = found.T_start
-    kept.heading_choice = {"kept": ("found", "turned")[best], "edge_self_scores": {"found": scores[0],
-                                                                                    "turned": scores[1]},
+    kept.heading_choice = {"kept": ("found", "turned")[best], **_named(why, ("found", "turned")),
                            "other_T_cam_lidar": (turned, found)[best].T_cam_lidar.tolist()}
     kept.T_init = found.T_init
     kept.timings["total_s"] = float(found.timings.get("total_s", 0.0) + turned.timings.get("total_s", 0.0))
     return kept
+
+
+def _named(why: dict, names: tuple[str, str]) -> dict:
+    """pick_path's record with each pair of scores keyed by the paths' names."""
+    out = {"decided_by": why["decided_by"]}
+    for key in ("edge_self_scores", "intensity_scores"):
+        out[key] = None if why[key] is None else dict(zip(names, why[key]))
+    return out

@@ -78,14 +78,12 @@ def print_notes(result, files, who: str = '') -> None:
         say('warning', f'the result scored below {ref} ({result.found_score:.6g} vs {result.start_score:.6g} by its '
                        f'own scorer); kept {kept}')
     if result.start_choice:
-        c, sc = result.start_choice, result.start_choice["edge_self_scores"]
+        c = result.start_choice
         kept = "the global stage's" if c["kept"] == "global" else "the default start's (camera along LiDAR +x)"
-        say('note', f'without --init, kept {kept} path (edge self-scores: global stage {sc["global"]:.3f}, default '
-                    f'start {sc["start"]:.3f})')
+        say('note', f'without --init, kept {kept} path ({_votes(c, "global", "start")})')
     if result.heading_choice and result.heading_choice["kept"] == "turned":
-        sc = result.heading_choice["edge_self_scores"]
         say('note', f'the global stage ended with the camera looking the wrong way; kept the camera turned round '
-                    f'(edge self-scores {sc["turned"]:.3f} against {sc["found"]:.3f})')
+                    f'({_votes(result.heading_choice, "turned", "found")})')
     if result.note:
         say('note', result.note)
     spread = uncertainty_text((result.evidence or {}).get('uncertainty'))
@@ -145,3 +143,13 @@ def job_from_args(args: argparse.Namespace):
     return CalibrateJob(init=args.init, checkpoint=args.checkpoint, trace=args.trace, ego_speed=args.ego_speed,
                         sweep_hz=args.sweep_hz, clockwise=args.spin == 'cw', restarts=args.restarts, config=config,
                         evidence=evidence_config(args.guard_steps))
+
+
+def _votes(choice: dict, a: str, b: str) -> str:
+    """'edge self-scores A against B' or '1 - NID of intensity A against B (edge self-scores ...)': what decided."""
+    edge = choice["edge_self_scores"]
+    text = f'edge self-scores {a} {edge[a]:.3f}, {b} {edge[b]:.3f}'
+    if choice.get("decided_by") == "intensity":
+        nid = choice["intensity_scores"]
+        return f'decided by the LiDAR intensity against the image, 1 - NID {a} {nid[a]:.4f}, {b} {nid[b]:.4f}; {text}'
+    return text
