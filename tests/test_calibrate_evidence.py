@@ -95,19 +95,18 @@ def test_intensity_self_scores_rate_the_truth_above_the_camera_turned_round_or_a
     assert evidence.intensity_self_scores([dataclasses.replace(frame, intensity=None)], [T_true]) is None
 
 
-def test_pick_path_lets_the_intensity_decide_between_poses_far_apart_only(real_rigs, monkeypatch) -> None:
-    """Between the truth and the camera turned round the intensity decides (even where the edge rating prefers the
-    wrong one); between poses a few degrees apart, or without an intensity, the edge rating does."""
+def test_pick_path_lets_the_intensity_decide_where_asked_and_usable(real_rigs, monkeypatch) -> None:
+    """Between the truth and the camera turned round the intensity decides when asked (even where the edge rating
+    prefers the wrong one); not asked, or without an intensity, the edge rating does."""
     from calib_app.calibrate import strategies
     from calib_app.calibrate.strategies import pick_path, turned_round
 
     frame, T_true = _frame(real_rigs, "kitti_raw_2011_09_26", "image_02", k=20)
-    far = (_result(turned_round(T_true)), _result(T_true))
+    pair = (_result(turned_round(T_true)), _result(T_true))
     monkeypatch.setattr(strategies, "_pick_by_edge", lambda f, r: (0, [0.9, 0.1]))  # an edge rating that is wrong
-    best, why = pick_path(frame, far)
+    best, why = pick_path(frame, pair, intensity=True)
     assert best == 1 and why["decided_by"] == "intensity" and why["intensity_scores"][1] > why["intensity_scores"][0]
     assert why["edge_self_scores"] == [0.9, 0.1]
-    near = (_result(_off(T_true, 2.0, 5.0)), _result(T_true))
-    assert pick_path(frame, near) == (0, {"edge_self_scores": [0.9, 0.1], "intensity_scores": None,
-                                          "decided_by": "edge"})
-    assert pick_path(dataclasses.replace(frame, intensity=None), far)[1]["decided_by"] == "edge"
+    assert pick_path(frame, pair, intensity=False) == (0, {"edge_self_scores": [0.9, 0.1], "intensity_scores": None,
+                                                         "decided_by": "edge"})
+    assert pick_path(dataclasses.replace(frame, intensity=None), pair, intensity=True)[1]["decided_by"] == "edge"

@@ -1,6 +1,6 @@
 """auto's strategies, each a named wrapper around ``calibrate_once`` that runs a second path and keeps the better
-(``pick_path``: the edge scorer's rating, the fraction of each pose's own outline weight on image edges; between
-poses far apart, the LiDAR intensity's instead where the cloud has one):
+(``pick_path``: the edge scorer's rating, the fraction of each pose's own outline weight on image edges; between the
+two headings, the LiDAR intensity's where the cloud has one):
 
 - ``with_start_hypothesis``: without a guess, also the wide edge search from the default start (camera along
   LiDAR +x), as if it were a rough guess (``keep_better_start``);
@@ -21,7 +21,6 @@ from calib_app.calibrate.once import calibrate_once
 from calib_app.calibrate.result import CalibrationResult
 from calib_app.edges.multi_frame import edge_scorer_for
 from calib_app.edges.pick import pick_by_edge_score
-from calib_app.geometry.metrics import rre_geodesic_deg
 from calib_app.retrieval.frames import MultiFrame
 
 
@@ -82,28 +81,24 @@ def found_path(frame, T_init, config: CalibrateConfig, model: LearnedModel | Non
     return calibrate_once(frame, T_init, config, model, **kwargs)
 
 
-# two paths whose rotations differ by more than this are different hypotheses (another heading, another basin)
-FAR_DEG = 10.0
-
-
-def pick_path(frame, results: tuple[CalibrationResult, CalibrationResult]) -> tuple[int, dict]:
+def pick_path(frame, results: tuple[CalibrationResult, CalibrationResult], intensity: bool) -> tuple[int, dict]:
     """Which of two results of one frame to keep, and the record of why: {"edge_self_scores": [a, b],
     "intensity_scores": [a, b] or None, "decided_by": "edge" | "intensity"}.
 
-    The edge rating (``_pick_by_edge``) compares poses near each other well, but between poses far apart (the
-    camera turned round, a start 90 deg off) on real frames it rates outlines that land on clutter (trees, fences)
-    about as high as the right ones: on five real frames without a guess it kept the wrong one of two such paths in
-    three (docs/training.md, "How long a calibration without a guess takes"). Between poses more than FAR_DEG apart
-    the vote goes to 1 - NID of LiDAR intensity against the image, each pose over the points it sees
-    (``calibrate.evidence.intensity_self_scores``), an objective that shares nothing with the edges; without a
-    usable intensity the edge rating decides."""
+    The edge rating (``_pick_by_edge``) decides, unless ``intensity`` and the cloud has a usable one: then 1 - NID of
+    LiDAR intensity against the image, each pose over the points it sees (``calibrate.evidence.
+    intensity_self_scores``), an objective that shares nothing with the edges. ``keep_better_heading`` asks for it:
+    between a camera and the same camera turned round, the edge rating on real frames rates outlines that land on
+    clutter about as high as the right ones (KITTI raw frame 20: the turned camera, 174 deg off, 0.378 against 0.236;
+    docs/training.md, "How long a calibration without a guess takes"). Between the global path and the default start
+    the intensity was also tried and not kept: on KITTI object frame 000002 it rated a pose 92 deg off 3.7 times
+    as high as the right one (docs/history.md)."""
     best, edge = _pick_by_edge(frame, results)
     record = {"edge_self_scores": edge, "intensity_scores": None, "decided_by": "edge"}
-    if rre_geodesic_deg(results[0].T_cam_lidar, results[1].T_cam_lidar) > FAR_DEG:
-        nid = intensity_self_scores(frames_of(frame), [r.T_cam_lidar for r in results])
-        if nid is not None:
-            best = int(np.argmax(nid))
-            record.update(intensity_scores=nid, decided_by="intensity")
+    nid = intensity_self_scores(frames_of(frame), [r.T_cam_lidar for r in results]) if intensity else None
+    if nid is not None:
+        best = int(np.argmax(nid))
+        record.update(intensity_scores=nid, decided_by="intensity")
     return best, record
 
 
@@ -125,7 +120,7 @@ def keep_better_start(frame, via_global: CalibrationResult, via_start: Calibrati
     rough guess. On synthetic scenes the first finds the pose from anywhere; on the real KITTI frames the shipped
     network, trained on synthetic scenes only, ends 12-81 deg off while their cameras do look along LiDAR +x
     (docs/method.md, "How calibrate puts them together"). The kept result says which it was in ``start_choice``."""
-    best, why = pick_path(frame, (via_global, via_start))
+    best, why = pick_path(frame, (via_global, via_start), intensity=False)
     kept = (via_global, via_start)[best]
     kept.start_choice = {"kept": ("global", "start")[best], **_named(why, ("global", "start")),
                          "other_T_cam_lidar": (via_start, via_global)[best].T_cam_lidar.tolist()}
@@ -140,8 +135,8 @@ def turned_round(T_cam_lidar: np.ndarray) -> np.ndarray:
 
 
 def keep_better_heading(frame, found: CalibrationResult, turned: CalibrationResult) -> CalibrationResult:
-    """Of ``auto``'s global path and the edge path from its result turned round, the better by ``pick_path`` (the two
-    are 180 deg apart, so the intensity decides where the cloud has one).
+    """Of ``auto``'s global path and the edge path from its result turned round, the better by ``pick_path``: the
+    intensity decides where the cloud has one, else the edge rating.
 
     A street or a parking lot looks alike ahead and behind at the network's 20x64 maps: on two unseen synthetic
     sets every paper-protocol failure of the learned global stage (12 of 100 each) ends 146-179 deg off
@@ -149,7 +144,7 @@ def keep_better_heading(frame, found: CalibrationResult, turned: CalibrationResu
     apart. The kept result says which it was in ``heading_choice``; T_init stays the caller's, and a kept
     turned path's stages begin with the global stage it was turned from, so its iterations are the found path's
     in number (the trace steps from the global stage's end to the turned start)."""
-    best, why = pick_path(frame, (found, turned))
+    best, why = pick_path(frame, (found, turned), intensity=True)
     kept = (found, turned)[best]
     if best:  # the run is the global stage, then the edge path from its result turned round (traces, eval's rows)
         kept.stages = [s for s in found.stages if s.stage.role == "global"] + kept.stages
