@@ -54,9 +54,9 @@ def zbuffer_visible(camera: PinholeCamera, points: np.ndarray, T_cam_lidar: np.n
     at least min_depth_m ahead, not behind the min-filtered (kernel (h, w) px) z-buffer of the cloud, the nearest one
     per pixel (as the edge scorer's anchor set, over all points)."""
     pc = apply(T_cam_lidar, points)
-    uv, z = camera.project(pc)
+    uv, z, inside = camera.project_in_frustum(pc, min_depth=min_depth_m)
     H, W = camera.height, camera.width
-    idx = np.flatnonzero(camera.in_frustum(pc, min_depth=min_depth_m, max_depth=np.inf))
+    idx = np.flatnonzero(inside)
     u = np.rint(uv[idx, 0]).astype(np.int64)
     v = np.rint(uv[idx, 1]).astype(np.int64)
     depth = np.full(H * W, 1e6, np.float32)

@@ -274,8 +274,7 @@ def visible_edge_points(camera: PinholeCamera, points: np.ndarray, edges: LidarE
         return np.zeros(0, np.int64)
     # z-buffer of the whole cloud
     pc = apply(T, points)
-    uv, z = camera.project(pc)
-    inside = (z > 0.5) & camera.in_image(uv) & camera.in_fov(pc)  # camera.in_frustum(pc, 0.5), projected once
+    uv, z, inside = camera.project_in_frustum(pc, min_depth=0.5)
     u = np.rint(uv[inside, 0]).astype(np.int64)
     v = np.rint(uv[inside, 1]).astype(np.int64)
     depth = np.full(H * W, 1e6, dtype=np.float32)

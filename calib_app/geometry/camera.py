@@ -127,8 +127,14 @@ class PinholeCamera:
         With distortion, points far outside the field of view can fold back into the image (the distortion
         polynomial turns round); ``in_fov`` removes them.
         """
+        return self.project_in_frustum(p_cam, min_depth, max_depth)[2]
+
+    def project_in_frustum(self, p_cam: np.ndarray, min_depth: float = 0.1,
+                           max_depth: float = np.inf) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``project`` and ``in_frustum`` of camera-frame points (N, 3) from one projection: uv (N, 2), z (N,),
+        mask (N,)."""
         uv, z = self.project(p_cam)
-        return (z > min_depth) & (z < max_depth) & self.in_image(uv) & self.in_fov(p_cam)
+        return uv, z, (z > min_depth) & (z < max_depth) & self.in_image(uv) & self.in_fov(p_cam)
 
     @functools.cached_property  # frozen dataclass: cached_property writes the instance __dict__ directly
     def max_normalized_radius(self) -> float:

@@ -40,6 +40,8 @@ def test_zero_coefficients_project_and_mask_as_no_distortion(rng):
     fov = zeros.in_fov(p)
     assert fov[:-3].all() and not fov[-3:].any()  # non-finite and behind: out
     assert np.array_equal(zeros.in_frustum(p), plain.in_frustum(p))
+    uv, z, mask = zeros.project_in_frustum(p, min_depth=0.5)
+    assert np.array_equal(uv, uv_b, equal_nan=True) and np.array_equal(mask, zeros.in_frustum(p, min_depth=0.5))
 
 
 def test_plumb_bob_matches_cv2_projectPoints(rng):
