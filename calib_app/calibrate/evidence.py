@@ -34,11 +34,8 @@ def intensity_check(frames: Sequence[Frame], T_start: np.ndarray, T_kept: np.nda
     Returns {"objective", "start", "kept", "frames", "passed"}: passed is True when T_kept scores at least T_start,
     None when no frame could say (no intensity, or fewer than MIN_INTENSITY_POINTS points seen)."""
     objective, scores = NID(), []
-    for f in frames:
-        if f.intensity is None or not np.ptp(np.asarray(f.intensity)) > 0:
-            continue
-        image, camera = undistorted_image(f.image, f.camera)
-        state = objective.anchor(objective.prepare(dataclasses.replace(f, image=image, camera=camera)), T_start)
+    for prepared in _intensity_frames(objective, frames):
+        state = objective.anchor(prepared, T_start)
         if len(state.anchor_points) >= MIN_INTENSITY_POINTS:
             scores.append(objective.score(state, np.stack([T_start, T_kept]).astype(np.float64)))
     out = {"objective": "1 - NID of LiDAR intensity against the image", "frames": len(scores)}
@@ -53,16 +50,20 @@ def intensity_self_scores(frames: Sequence[Frame], Ts: Sequence[np.ndarray]) -> 
     sees itself (poses far apart see different points), averaged over the frames with a usable intensity; None when
     no frame has one, or some pose sees fewer than MIN_INTENSITY_POINTS points in every frame."""
     objective, rows = NID(), []
-    for f in frames:
-        if f.intensity is None or not np.ptp(np.asarray(f.intensity)) > 0:
-            continue
-        image, camera = undistorted_image(f.image, f.camera)
-        prepared = objective.prepare(dataclasses.replace(f, image=image, camera=camera))
+    for prepared in _intensity_frames(objective, frames):
         states = [objective.anchor(prepared, np.asarray(T, dtype=np.float64)) for T in Ts]
         if all(len(st.anchor_points) >= MIN_INTENSITY_POINTS for st in states):
             rows.append([float(objective.score(st, np.asarray(T, dtype=np.float64)[None])[0])
                          for st, T in zip(states, Ts)])
     return [float(v) for v in np.mean(rows, axis=0)] if rows else None
+
+
+def _intensity_frames(objective: NID, frames: Sequence[Frame]):
+    """The NID state of each frame whose intensity has more than one value, its image undistorted (a pinhole)."""
+    for f in frames:
+        if f.intensity is not None and np.ptp(np.asarray(f.intensity)) > 0:
+            image, camera = undistorted_image(f.image, f.camera)
+            yield objective.prepare(dataclasses.replace(f, image=image, camera=camera))
 
 
 def _second_opinion(record: dict, frames: Sequence[Frame], T_start: np.ndarray, T: np.ndarray) -> np.ndarray:

@@ -146,7 +146,8 @@ def job_from_args(args: argparse.Namespace):
 
 
 def _votes(choice: dict, a: str, b: str) -> str:
-    """'edge self-scores A against B' or '1 - NID of intensity A against B (edge self-scores ...)': what decided."""
+    """What decided a path choice, for a note: 'edge self-scores A x, B y', preceded by both 1 - NID scores when the
+    intensity decided."""
     edge = choice["edge_self_scores"]
     text = f'edge self-scores {a} {edge[a]:.3f}, {b} {edge[b]:.3f}'
     if choice.get("decided_by") == "intensity":
