@@ -40,7 +40,8 @@ class LidarEdgeConfig(Config):
     ground_cell_m / ground_height_m: a point within ground_height_m of the lowest point of the surrounding 3x3
         cells of ground_cell_m counts as ground, and ground never makes a jump across rings (laser-to-laser range
         biases of a 64-beam sensor make ring-to-ring steps on the road look like outlines).
-    half_beam: place each edge point halfway (in angle) towards the far beam (see detect_depth_edges).
+    beam_fraction: where in the gap between the near and the far beam each edge point goes, as a fraction of the
+        angle from the near beam (0: at the near beam; 0.5: halfway, the default; see detect_depth_edges).
     min_support / support_cols: an outline point needs at least min_support points of the same outline next to it
         (same direction, range within 5% + 0.2 m; along a vertical outline: the rings above and below within
         +-support_cols columns; along a horizontal one: the same ring within +-support_cols columns). Foliage and
@@ -58,16 +59,20 @@ class LidarEdgeConfig(Config):
     weight_cap_m: float = 2.0
     ground_cell_m: float = 2.0
     ground_height_m: float = 0.25
-    half_beam: bool = True
+    beam_fraction: float = 0.5
     min_support: int = 1
     support_cols: int = 3
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.beam_fraction <= 1.0:
+            raise ValueError(f"beam_fraction must be in [0, 1], got {self.beam_fraction}")
 
 
 @dataclass(frozen=True, eq=False)
 class LidarEdges:
     """Depth-discontinuity points of one scan.
 
-    points: (E, 3) float32 in the LiDAR frame (at the near range; halfway to the far beam with half_beam);
+    points: (E, 3) float32 in the LiDAR frame (at the near range, beam_fraction of the way to the far beam);
     weights: (E,) float32 > 0; index: (E,) int64 of the near point in the input cloud;
     jump_m: (E,) float32 range jump behind each point; direction: (E,) int8, 0 = along a ring, 1 = across rings;
     gap_rad: (E,) float32 angle between the near and the far beam: the true outline lies somewhere in that gap.
@@ -90,9 +95,10 @@ def detect_depth_edges(points: np.ndarray, config: LidarEdgeConfig = LidarEdgeCo
 
     points: (N, 3) in the LiDAR frame (sensor at the origin). rings: optional (N,) ring id; by default from the scan
     order, falling back to elevation bins. A point can be found along and across rings; it is kept once with the
-    larger jump. With ``half_beam`` the edge point is placed at the near range but in the direction halfway to
-    the far beam: the true outline lies somewhere between the two beams, and the near beam alone sits inside the
-    object by half a beam step on average (about 2.5 px vertically on KITTI), which biases the fit.
+    larger jump. The edge point is placed at the near range but in the direction ``beam_fraction`` of the way to
+    the far beam (halfway by default): the true outline lies somewhere between the two beams, and the near beam
+    alone sits inside the object by half a beam step on average (about 2.5 px vertically on KITTI), which biases
+    the fit (docs/objective-study.md measures four placements).
     """
     p = check_points(points).astype(np.float64)
     n = p.shape[0]
@@ -296,9 +302,19 @@ def _pack(p: np.ndarray, jump: np.ndarray, far: np.ndarray, direction: np.ndarra
     d_near = q / np.maximum(r, 1e-9)
     d_far = p[far[idx]] / np.maximum(np.linalg.norm(p[far[idx]], axis=1, keepdims=True), 1e-9)
     gap = np.arccos(np.clip(np.sum(d_near * d_far, axis=1), -1.0, 1.0))
-    if config.half_beam and idx.size:
-        mid = d_near + d_far
-        q = r * mid / np.linalg.norm(mid, axis=1, keepdims=True)
+    if config.beam_fraction > 0 and idx.size:
+        q = r * _slerp(d_near, d_far, gap, config.beam_fraction)
     return LidarEdges(points=q.astype(np.float32), weights=w.astype(np.float32), index=idx.astype(np.int64),
                       jump_m=jump[idx].astype(np.float32), direction=direction[idx].astype(np.int8),
                       gap_rad=gap.astype(np.float32))
+
+
+def _slerp(u: np.ndarray, v: np.ndarray, angle: np.ndarray, f: float) -> np.ndarray:
+    """Unit directions (E, 3) the fraction f of the way from u to v (unit, (E, 3)) along the great circle;
+    angle: (E,) radians between them."""
+    s = np.sin(angle)
+    ok = s > 1e-9
+    a = np.where(ok, np.sin((1.0 - f) * angle) / np.where(ok, s, 1.0), 1.0 - f)
+    b = np.where(ok, np.sin(f * angle) / np.where(ok, s, 1.0), f)
+    w = a[:, None] * u + b[:, None] * v
+    return w / np.linalg.norm(w, axis=1, keepdims=True)

@@ -95,17 +95,22 @@ def test_outline_points_are_the_near_side_of_jumps_not_the_ground(scan):
     assert np.all(edges.gap_rad > 0) and np.all(edges.weights > 0)
 
 
-def test_half_beam_places_points_between_the_two_beams(scan):
+@pytest.mark.parametrize("fraction", [0.5, 0.75, 1.0])
+def test_beam_fraction_places_points_between_the_two_beams(scan, fraction):
     points, _ = scan
-    on = detect_depth_edges(points, LidarEdgeConfig(half_beam=True))
-    off = detect_depth_edges(points, LidarEdgeConfig(half_beam=False))
+    on = detect_depth_edges(points, LidarEdgeConfig(beam_fraction=fraction))
+    off = detect_depth_edges(points, LidarEdgeConfig(beam_fraction=0.0))
     np.testing.assert_array_equal(on.index, off.index)
-    # same range, direction moved by half the gap
+    # same range, direction moved by that fraction of the gap, towards the far beam
     np.testing.assert_allclose(np.linalg.norm(on.points, axis=1), np.linalg.norm(off.points, axis=1), rtol=1e-5)
-    u_on = on.points / np.linalg.norm(on.points, axis=1, keepdims=True)
-    u_off = off.points / np.linalg.norm(off.points, axis=1, keepdims=True)
-    moved = np.arccos(np.clip(np.sum(u_on * u_off, axis=1), -1, 1))
-    np.testing.assert_allclose(moved, on.gap_rad / 2, atol=2e-4)
+    unit = lambda q: q / np.linalg.norm(q, axis=1, keepdims=True)  # noqa: E731
+    moved = np.arccos(np.clip(np.sum(unit(on.points) * unit(off.points), axis=1), -1, 1))
+    np.testing.assert_allclose(moved, on.gap_rad * fraction, atol=2e-4)
+
+
+def test_beam_fraction_outside_the_gap_is_refused():
+    with pytest.raises(ValueError, match="beam_fraction"):
+        LidarEdgeConfig(beam_fraction=1.5)
 
 
 def test_support_filter_drops_isolated_jumps(scan):
