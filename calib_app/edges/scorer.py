@@ -43,6 +43,7 @@ from calib_app.edges.lidar_edges import LidarEdgeConfig, LidarEdges, detect_dept
 from calib_app.edges.reflectance_edges import ReflectanceEdgeConfig, detect_reflectance_edges
 from calib_app.geometry.camera import PinholeCamera
 from calib_app.geometry.se3 import apply, apply_planes
+from calib_app.io.images import undistorted_image
 from calib_app.io.rings import rings_for
 from calib_app.retrieval.schedule import Level, Schedule
 from calib_app.retrieval.scorers import register_scorer
@@ -64,6 +65,9 @@ class EdgeScorerConfig(Config):
     max_depth_m: anchor points beyond are ignored.
     chunk: candidates scored at once (memory: chunk * anchors * 3 floats).
     reflectance_weight: weight factor of reflectance edges (reflectance_edges.py; needs frame.intensity); 0 = off.
+    undistort: a distorted camera's image is undistorted once with its own K (``io.images.undistorted_image``) and
+        scored with the pinhole camera, so that no candidate pays for the distortion model (the extrinsic is the
+        same; the corners the undistortion leaves empty give no image edges).
     """
 
     lidar: LidarEdgeConfig = field(default_factory=LidarEdgeConfig)
@@ -82,6 +86,7 @@ class EdgeScorerConfig(Config):
     occlusion_m: float = 0.3
     max_depth_m: float = 60.0
     chunk: int = 256
+    undistort: bool = True
 
 
 @dataclass(frozen=True, eq=False)
@@ -133,6 +138,7 @@ class EdgeScorer:
         if image.shape[:2] != (camera.height, camera.width):
             raise ValueError(f"frame.image is {image.shape[1]}x{image.shape[0]}, "
                              f"but the camera is {camera.width}x{camera.height}")
+        image, camera, valid = _pinhole_view(image, camera) if self.config.undistort else (image, camera, None)
         rings = rings_for(points, getattr(frame, "ring", None))  # the file's ring field when it has one
         edges = detect_depth_edges(points, self.config.lidar, rings)
         intensity = getattr(frame, "intensity", None)
@@ -140,6 +146,8 @@ class EdgeScorer:
             refl = detect_reflectance_edges(points, intensity, self.config.reflectance, rings)
             edges = _concat_edges(edges, refl, self.config.reflectance_weight)
         img_edges = detect_image_edges(image, self.config.image)
+        if valid is not None:
+            img_edges &= valid
         if self.config.oriented:
             split = oriented_edges(image, img_edges, self.config.image)
             distance = np.stack([edge_distance(split[0]), edge_distance(split[1])])  # (2, H, W)
@@ -398,3 +406,16 @@ def _register() -> None:
 
 
 _register()
+
+
+def _pinhole_view(image: np.ndarray, camera: PinholeCamera) -> tuple[np.ndarray, PinholeCamera, np.ndarray | None]:
+    """(image (H, W, 3), camera) -> the image undistorted with its own K, the pinhole camera and the (H, W) bool mask
+    of pixels that the undistortion filled from the image, shrunk by 3 px (its border is no edge); a camera without
+    distortion comes back as is, with no mask."""
+    if not camera.is_distorted:
+        return image, camera, None
+    out, pinhole = undistorted_image(image, camera)
+    full = np.full((camera.height, camera.width), 255, np.uint8)
+    filled, _ = undistorted_image(full, camera)
+    valid = cv2.erode((filled == 255).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    return out, pinhole, valid

@@ -213,9 +213,10 @@ class PinholeCamera:
         Points with z <= 1e-6 get a huge uv (far outside the image) instead of nan, so masks stay cheap.
         """
         z = p_cam[..., 2]
-        zs = torch.where(z > 1e-6, z, torch.full_like(z, 1e-6))
-        xn = torch.where(z > 1e-6, p_cam[..., 0] / zs, torch.full_like(z, 1e6))
-        yn = torch.where(z > 1e-6, p_cam[..., 1] / zs, torch.full_like(z, 1e6))
+        behind = z <= 1e-6
+        zs = z.clamp_min(1e-6)
+        xn = (p_cam[..., 0] / zs).masked_fill(behind, 1e6)
+        yn = (p_cam[..., 1] / zs).masked_fill(behind, 1e6)
         if self.is_distorted:
             xd, yd = _distort_torch(xn, yn, self.distortion_model, self.dist)
         else:

@@ -147,3 +147,56 @@ def test_bad_input(toy):
         edge_alignment(frame.camera, prepared.distance, np.zeros((1, 3)), np.ones(1), None, None, T_gt[None], 0.0)
     empty = LidarEdges(*(np.zeros((0, 3), np.float32),) + tuple(np.zeros(0) for _ in range(5)))
     assert len(empty) == 0
+
+
+
+def distorted_toy(frame: Frame, k1: float) -> Frame:
+    """The toy frame as a camera with radial distortion k1 (< 0 barrel, > 0 pincushion) sees it."""
+    import cv2
+
+    from calib_app.geometry.camera import PinholeCamera
+
+    cam = frame.camera
+    dist = np.array([k1, 0.0, 0.0, 0.0, 0.0])
+    distorted = PinholeCamera(cam.width, cam.height, cam.K, "plumb_bob", dist)
+    u, v = np.meshgrid(np.arange(cam.width, dtype=np.float32), np.arange(cam.height, dtype=np.float32))
+    pts = np.stack([u.ravel(), v.ravel()], axis=1)[:, None]  # each distorted pixel -> where the pinhole saw it
+    und = cv2.undistortPoints(pts, cam.K, dist, P=cam.K).reshape(cam.height, cam.width, 2)
+    image = cv2.remap(frame.image, und[..., 0], und[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return Frame(points=frame.points, image=image, camera=distorted, intensity=frame.intensity)
+
+
+@pytest.mark.parametrize("k1", [-0.25, 0.25], ids=["barrel", "pincushion"])
+def test_a_distorted_camera_is_scored_on_its_undistorted_image(toy, k1):
+    from calib_app.edges.image_edges import detect_image_edges
+    from calib_app.io.images import undistorted_image
+
+    frame, T_gt, _, _ = toy
+    bent = distorted_toy(frame, k1)
+    scorer = EdgeScorer()
+    prepared = scorer.prepare(bent)
+    assert not prepared.camera.is_distorted and np.array_equal(prepared.camera.K, bent.camera.K)
+    state = scorer.with_sigma(scorer.anchored(prepared, T_gt), 2.0)
+    for axis in (1, 3):
+        s = scorer.score(state, axis_sweep(T_gt, axis, np.radians(1.0) if axis < 3 else 0.10))
+        assert abs(int(np.argmax(s)) - 5) <= 1 and s[5] > max(s[0], s[-1]) + 0.05
+    # the same peak as scoring the distorted camera directly, the slow way
+    direct = EdgeScorer(EdgeScorerConfig(undistort=False))
+    d_prepared = direct.prepare(bent)
+    assert d_prepared.camera.is_distorted
+    s_direct = direct.score(direct.with_sigma(direct.anchored(d_prepared, T_gt), 2.0),
+                            axis_sweep(T_gt, 1, np.radians(1.0)))
+    assert abs(int(np.argmax(s_direct)) - 5) <= 1
+    if k1 > 0:  # pincushion: the undistorted image's corners lie outside the image; their border is no edge
+        filled, _ = undistorted_image(np.full(bent.image.shape[:2], 255, np.uint8), bent.camera)
+        empty = filled < 255
+        assert empty[0, 0] and empty.mean() > 0.01
+        unmasked = detect_image_edges(undistorted_image(bent.image, bent.camera)[0])
+        near_empty = cv2_dilate(empty, 3)
+        assert unmasked[near_empty].sum() > 20 and not prepared.image_edges[near_empty].any()
+
+
+def cv2_dilate(mask: np.ndarray, px: int) -> np.ndarray:
+    import cv2
+
+    return cv2.dilate(mask.astype(np.uint8), np.ones((2 * px + 1, 2 * px + 1), np.uint8)) > 0
