@@ -115,7 +115,7 @@ def truth_scorer(synth, monkeypatch):
 
 @pytest.fixture
 def no_shipped_checkpoint(monkeypatch, tmp_path):
-    monkeypatch.setattr("calib_app.calibrate.inputs.SHIPPED_CHECKPOINT", tmp_path / "absent" / "mafree_small_synth.pt")
+    monkeypatch.setattr("calib_app.calibrate.inputs.SHIPPED_CHECKPOINT", tmp_path / "absent" / "mafree_small_real.pt")
 
 
 # ---------------------------------------------------------------------------------------------------------- plans

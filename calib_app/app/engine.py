@@ -95,7 +95,7 @@ def default_method_reason(method: str, has_init: bool) -> str:
                                               f"; learned ({ckpt.name}) and auto stay in the Method menu"))
     if method == "learned":
         return f"global search with the shipped checkpoint {ckpt}"
-    return "training-free; the shipped checkpoint static/checkpoints/mafree_small_synth.pt is missing"
+    return "training-free; the shipped checkpoint static/checkpoints/mafree_small_real.pt is missing"
 
 
 def available_schedules() -> list[str]:
@@ -106,7 +106,7 @@ def learned_model() -> Any:
     """The shipped checkpoint's LearnedModel (loaded once; reloaded when the file changes)."""
     path = checkpoint_path()
     if path is None:
-        raise ValueError("the learned and distance methods need static/checkpoints/mafree_small_synth.pt, "
+        raise ValueError("the learned and distance methods need static/checkpoints/mafree_small_real.pt, "
                          "which is missing")
     key = (str(path), path.stat().st_mtime)
     with _model_lock:

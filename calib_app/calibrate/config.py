@@ -25,7 +25,7 @@ GLOBAL_TAIL_VIEWS = 2  # image phase views those reruns spread over (mafree/phas
 # path"); an edge result further away has locked onto other outlines.
 GLOBAL_TRUST_ROT_DEG = 4.0
 FEATURE_SCORERS = ("learned", "distance")  # scorers that need the network's features (a checkpoint)
-SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[2] / "static" / "checkpoints" / "mafree_small_synth.pt"
+SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[2] / "static" / "checkpoints" / "mafree_small_real.pt"
 
 # LiDAR (x forward, y left, z up) -> camera (x right, y down, z forward) at the same origin: the global search's start.
 T_CAM_LIDAR_AXES = np.array([[0.0, -1.0, 0.0, 0.0],

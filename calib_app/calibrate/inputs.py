@@ -69,7 +69,7 @@ class LearnedModel:
 
 
 def default_checkpoint() -> Path | None:
-    """The shipped checkpoint (static/checkpoints/mafree_small_synth.pt) when present."""
+    """The shipped checkpoint (static/checkpoints/mafree_small_real.pt) when present."""
     return SHIPPED_CHECKPOINT if SHIPPED_CHECKPOINT.is_file() else None
 
 

@@ -52,7 +52,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                            'stored extrinsic (meta.yaml static_T_cam_lidar, or T_cam_lidar.txt)')
     p.add_argument('--method', default='auto', help='scorer: learned, edge, distance or auto (default auto)')
     p.add_argument('--checkpoint', help='model checkpoint for the learned/distance scorers (default: the shipped '
-                                        'static/checkpoints/mafree_small_synth.pt when present)')
+                                        'static/checkpoints/mafree_small_real.pt when present)')
     p.add_argument('--schedule', help='paper, fine or a schedule YAML file (default: paper without --init, fine '
                                       'with it; with --method auto it sets the fine stage)')
     p.add_argument('--out', required=True, help='calibration YAML to write (.yaml or .yml); with --rig and several '

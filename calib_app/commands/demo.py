@@ -9,7 +9,7 @@ from calib_app.errors import InputError
 HELP = 'Open the demo calibration session in the browser (synthetic scene with ground truth).'
 DESCRIPTION = '''Starts the viser web app on a simulator scene with known ground truth and a perturbed initial guess;
 needs no input file. Runs default to the training-free edge method (its own rotation-first fine schedule, then
-point-to-line refinement), which refines an initial guess best; learned (with static/checkpoints/mafree_small_synth.pt)
+point-to-line refinement), which refines an initial guess best; learned (with static/checkpoints/mafree_small_real.pt)
 and auto stay in the Method menu. It prints the method and why. The scene is kept as the session sessions/demo
 (reopened next time; --fresh makes a new one). Prints the URL to open.'''
 

@@ -1,4 +1,5 @@
-"""The shipped checkpoint loads and retrieves poses clearly better than an untrained network of the same shape."""
+"""The shipped checkpoints load (weights_only) and are small; the default is the real-trained one; it retrieves poses
+clearly better than an untrained network of the same shape."""
 
 from pathlib import Path
 
@@ -6,12 +7,12 @@ import numpy as np
 import pytest
 import torch
 
-SHIPPED = Path(__file__).resolve().parents[3] / "static" / "checkpoints" / "mafree_small_synth.pt"
-REAL = SHIPPED.with_name("mafree_small_real.pt")  # the real-trained network (not the default; docs/training.md)
+REAL = Path(__file__).resolve().parents[3] / "static" / "checkpoints" / "mafree_small_real.pt"  # the default
+SYNTH = REAL.with_name("mafree_small_synth.pt")  # trained on synthetic scenes only (docs/training.md)
 
 
 
-@pytest.mark.parametrize("path", [SHIPPED, REAL], ids=["synthetic", "real"])
+@pytest.mark.parametrize("path", [SYNTH, REAL], ids=["synthetic", "real"])
 def test_shipped_checkpoint_loads_weights_only_and_is_small(path):
     from calib_app.mafree.model import load_model
 
@@ -22,10 +23,12 @@ def test_shipped_checkpoint_loads_weights_only_and_is_small(path):
     assert model.feat_dim == raw["model_config"]["feat_dim"]
 
 
-def test_the_real_trained_checkpoint_carries_its_view_and_yaml():
+def test_the_default_checkpoint_is_the_real_trained_one_and_carries_its_view_and_yaml():
     from calib_app.calibrate import load_learned_model
+    from calib_app.calibrate.inputs import default_checkpoint
     from calib_app.train import TrainConfig
 
+    assert default_checkpoint() == REAL
     learned = load_learned_model(REAL)
     assert learned.data.focal_px == 180.0 and learned.data.rig_train_frames  # the view calibrate makes for it
     yaml_cfg = TrainConfig.load(REAL.with_suffix(".yaml"))
@@ -42,8 +45,8 @@ def test_shipped_checkpoint_retrieves_better_than_untrained(tmp_path):
 
     # a scene the model never saw (the training data used seed 1)
     root = generate.generate_dataset(tmp_path / "d", sequences=1, frames_per_sequence=3, seed=777, progress=False)
-    trained = load_model(SHIPPED)
-    cfg = torch.load(SHIPPED, weights_only=True)["train_config"]["data"]
+    trained = load_model(REAL)
+    cfg = torch.load(REAL, weights_only=True)["train_config"]["data"]
     from calib_app.data.protocol import ProtocolConfig
 
     ds = PairDataset(root.root, ProtocolConfig.from_dict(cfg), "all")
