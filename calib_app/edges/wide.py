@@ -11,7 +11,7 @@ grid in all six offsets, or a wide potential, cannot tell the basins apart. Two 
   (``EdgeScorer.self_scores``).
 
 So: a grid of translation offsets around T_init (5^3 over +-0.55 m: every start lies within half a step, 14 cm,
-of some grid point per axis; 7^3 over +-0.825 m after a global stage, ``after_global_config``), a rotation-only
+of some grid point per axis; 5^3 over +-0.825 m after a global stage, ``after_global_config``), a rotation-only
 retrieval from each (9^3 over +-rot_range_deg, then 7^3, then 5^3), the top_k results by self-score, each refined
 by ``rounds`` of wide point-to-line LM (+-lm_max_rot_deg, +-lm_max_trans_m) followed by the edge plan and its LM,
 and the best of those by self-score; where several score within ``tie_rel`` of the best (the self-score cannot tell
@@ -87,10 +87,11 @@ class WideResult:
 
 
 def after_global_config() -> WideConfig:
-    """The wide search's grid after a global stage (``auto`` without an initial guess): 7^3 starts over +-0.825 m,
-    the default's 0.275 m step. The learned global stage's translation error reaches 0.8-1.6 m on the pairs whose
-    result flips between checkpoints, beyond the default's +-0.55 m (docs/benchmarks.md measures both)."""
-    return WideConfig(trans_range_m=0.825, trans_counts=7)
+    """The wide search's grid after a global stage (``auto`` without an initial guess): 5^3 starts over +-0.825 m
+    (0.41 m steps). The learned global stage's translation error reaches 0.8-1.6 m on the pairs whose result flips
+    between checkpoints, beyond the default's +-0.55 m; 7^3 starts at the default's 0.275 m step took 1.6-2.6 times
+    as long without a guess and ended no nearer on the measured real and synthetic frames (docs/history.md, Speed)."""
+    return WideConfig(trans_range_m=0.825, trans_counts=5)
 
 
 def nearest_of_the_best(scores: np.ndarray, T: np.ndarray, T_init: np.ndarray, tie_rel: float) -> tuple[int, int]:

@@ -148,7 +148,7 @@ def test_auto_without_an_init_also_tries_the_default_start_and_keeps_the_better(
 
 
 def test_the_default_grid_is_wider_after_a_global_stage(rough, monkeypatch):
-    """Without wide_config, the search after a global stage gets after_global_config()'s 7^3 grid over +-0.825 m;
+    """Without wide_config, the search after a global stage gets after_global_config()'s 5^3 grid over +-0.825 m;
     around a user's rough guess the module default's 5^3 over +-0.55 m (the spy runs the small grid for speed)."""
     from calib_app.calibrate import calibrate_frame
     from calib_app.edges.wide import after_global_config
@@ -165,8 +165,8 @@ def test_the_default_grid_is_wider_after_a_global_stage(rough, monkeypatch):
                                                heading_flip=False))
     calibrate_frame(frame, T0, CalibrateConfig(method="edge", search="wide", n_iterations=1))
     assert configs == [after_global_config(), WideConfig()]
-    assert (configs[0].trans_counts, configs[0].trans_range_m) == (7, 0.825)
-    assert configs[0].trans_range_m / 3 == pytest.approx(WideConfig().trans_range_m / 2)  # the same grid step
+    assert (configs[0].trans_counts, configs[0].trans_range_m) == (5, 0.825)
+    assert configs[0].trans_range_m > WideConfig().trans_range_m  # wider than around a user's guess
 
 
 def test_auto_with_a_global_stage_also_tries_the_camera_turned_round(rough, monkeypatch):
