@@ -89,8 +89,9 @@ class WideResult:
 def after_global_config() -> WideConfig:
     """The wide search's grid after a global stage (``auto`` without an initial guess): 5^3 starts over +-0.825 m
     (0.41 m steps). The learned global stage's translation error reaches 0.8-1.6 m on the pairs whose result flips
-    between checkpoints, beyond the default's +-0.55 m; 7^3 starts at the default's 0.275 m step took 1.6-2.6 times
-    as long without a guess and ended no nearer on the measured real and synthetic frames (docs/history.md, Speed)."""
+    between checkpoints, beyond the default's +-0.55 m; 7^3 starts at the default's 0.275 m step took about 1.5-1.7
+    times as long without a guess and ended about as near on the measured real and synthetic frames (docs/history.md,
+    Speed)."""
     return WideConfig(trans_range_m=0.825, trans_counts=5)
 
 
