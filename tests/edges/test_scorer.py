@@ -2,6 +2,7 @@
 
 from types import SimpleNamespace
 
+import cv2
 import numpy as np
 import pytest
 
@@ -149,11 +150,8 @@ def test_bad_input(toy):
     assert len(empty) == 0
 
 
-
 def distorted_toy(frame: Frame, k1: float) -> Frame:
     """The toy frame as a camera with radial distortion k1 (< 0 barrel, > 0 pincushion) sees it."""
-    import cv2
-
     from calib_app.geometry.camera import PinholeCamera
 
     cam = frame.camera
@@ -192,11 +190,9 @@ def test_a_distorted_camera_is_scored_on_its_undistorted_image(toy, k1):
         empty = filled < 255
         assert empty[0, 0] and empty.mean() > 0.01
         unmasked = detect_image_edges(undistorted_image(bent.image, bent.camera)[0])
-        near_empty = cv2_dilate(empty, 3)
+        near_empty = dilated(empty, 3)
         assert unmasked[near_empty].sum() > 20 and not prepared.image_edges[near_empty].any()
 
 
-def cv2_dilate(mask: np.ndarray, px: int) -> np.ndarray:
-    import cv2
-
+def dilated(mask: np.ndarray, px: int) -> np.ndarray:
     return cv2.dilate(mask.astype(np.uint8), np.ones((2 * px + 1, 2 * px + 1), np.uint8)) > 0
