@@ -8,11 +8,14 @@ from edge_toy import toy_frame
 from calib_app.calibrate.config import CalibrateConfig, check_search
 from calib_app.calibrate.evidence import apply_evidence
 from calib_app.calibrate.once import calibrate_once
+from calib_app.edges import coupled as cs
 from calib_app.edges.coupled import PAIRS, CoupledConfig, coupled_search, pair_grid, rotation_grid
+from calib_app.edges.multi_frame import MultiFrameEdgeScorer
 from calib_app.edges.refine import retrieve_and_refine
 from calib_app.edges.scorer import EdgeScorer
 from calib_app.errors import InputError
 from calib_app.geometry.metrics import rre_geodesic_deg, rte_m
+from calib_app.retrieval.frames import MultiFrame
 from calib_app.retrieval.sampling import offsets_to_T
 
 
@@ -55,7 +58,46 @@ def test_the_grids_hold_the_zero_offset_and_move_only_their_axes():
         assert moved.tolist() == [ra, 3 + ta]
 
 
-@pytest.mark.parametrize("bad", [dict(rot_range_deg=0.0), dict(rot_step_deg=-1.0), dict(sigma_px=0.0),
+def test_the_rotation_grid_is_also_scored_at_shifted_translations():
+    g = rotation_grid(1.0, 0.5, shift_m=0.2)  # 125 rotations at 5 translations
+    assert g.shape == (5 * 125, 6) and (~g.any(axis=1)).sum() == 1 and not g[:, 5].any()
+    shifts = {tuple(t) for t in np.round(g[:, 3:5], 6)}
+    assert shifts == {(0.0, 0.0), (0.2, 0.0), (-0.2, 0.0), (0.0, 0.2), (0.0, -0.2)}
+    for t in shifts:  # every rotation at every translation
+        block = g[np.all(np.isclose(g[:, 3:5], t), axis=1)]
+        np.testing.assert_array_equal(block[:, :3], rotation_grid(1.0, 0.5)[:, :3])
+
+
+def test_a_translation_error_is_found_by_the_shifted_grid_not_made_up_by_a_rotation(off):
+    """A guess 20 cm off along camera x: at its own translation the rotation grid's best turns the camera to make up
+    for it; with the shifted translations it finds the truth."""
+    _, T_gt, scorer, prepared, _ = off
+    T0 = offsets_to_T(np.array([[0.0, 0.0, 0.0, 0.2, 0.0, 0.0]]))[0] @ T_gt
+    sigma = cs.rotation_sigma(prepared, 4.0, 0.75)
+    T_fixed, _ = cs.best_on_grid(scorer, prepared, T0, rotation_grid(6.0, 0.75), sigma, 2048)
+    T_shift, _ = cs.best_on_grid(scorer, prepared, T0, rotation_grid(6.0, 0.75, 0.2), sigma, 2048)
+    assert rre_geodesic_deg(T_fixed, T_gt) >= 0.7  # a compensating turn
+    assert rre_geodesic_deg(T_shift, T_gt) < 0.1 and rte_m(T_shift, T_gt) < 0.01
+
+
+def test_thinning_keeps_an_even_stride_of_each_frames_outline_points(off):
+    frame, T_gt, scorer, prepared, _ = off
+    state = scorer.anchored(prepared, T_gt)
+    n = state.n_anchor
+    assert cs.thinned(state, n) is state and cs.thinned(state, 10 * n) is state
+    half = cs.thinned(state, n // 2)
+    assert half.n_anchor <= n // 2 and half.n_anchor >= n // 2 - 1
+    np.testing.assert_array_equal(half.anchor, state.anchor[::2])
+    multi = MultiFrameEdgeScorer()
+    two = multi.anchored(multi.prepare(MultiFrame((frame, frame))), T_gt)
+    cut = cs.thinned(two, n)  # 2n points in all -> every second of each frame's
+    assert cut.n_anchor <= n and all(np.array_equal(p.anchor, state.anchor[::2]) for p in cut.parts)
+    T = offsets_to_T(np.array([[0.0, np.radians(0.3), 0.0, 0.0, 0.0, 0.0]]))[0] @ T_gt
+    assert abs(multi.score(cut, T[None])[0] - multi.score(two, T[None])[0]) < 0.05  # the same score, roughly
+
+
+@pytest.mark.parametrize("bad", [dict(rot_range_deg=0.0), dict(shift_m=-0.1), dict(grid_points=0),
+                                 dict(rot_step_deg=-1.0), dict(sigma_px=0.0),
                                  dict(levels=((1.0, 0.1, 0.2),)), dict(levels=((1.0, 0.0, 0.2, 0.01),))])
 def test_a_bad_config_is_refused(bad):
     with pytest.raises(ValueError):
