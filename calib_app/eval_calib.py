@@ -43,8 +43,9 @@ from calib_app.calibrate import (
     plan_stages,
     resolve_checkpoint,
 )
-from calib_app.calibrate.config import check_several_frames
+from calib_app.calibrate.config import T_CAM_LIDAR_AXES, check_several_frames, default_search
 from calib_app.calibrate.evidence import apply_evidence
+from calib_app.calibrate.pipeline import found_start
 from calib_app.edges.evidence import EvidenceConfig
 from calib_app.edges.repeatability import RepeatabilityConfig
 from calib_app.errors import InputError
@@ -82,7 +83,8 @@ class BenchConfig:
     ``calibrate --rig --frames N`` picks them (``spread_window``); rigs /
     cameras: names to keep (None: all). The calibrate settings (method, checkpoint, schedule, search, restarts,
     ego_speed, sweep_hz, clockwise, refine, guard_steps) mean what they mean for ``calib-app calibrate``; order /
-    rings_every change the scans first (``firing_order``, ``every_kth_ring``).
+    rings_every change the scans first (``firing_order``, ``every_kth_ring``); no_guess: calibrate without --init
+    instead (one run per window; levels and seeds do not apply; several frames: ``found_start``).
     """
 
     levels: tuple[tuple[float, float], ...] = DEFAULT_LEVELS
@@ -105,6 +107,7 @@ class BenchConfig:
     order: str = "file"
     rings_every: int = 1
     guard_steps: int = 1
+    no_guess: bool = False
 
     def __post_init__(self) -> None:
         if not self.levels:
@@ -367,22 +370,29 @@ def resolve_settings(config: BenchConfig) -> CalibrateSettings:
         speeds = parse_frame_speeds(config.ego_speed, config.n_frames)
     except ValueError as e:
         raise InputError(None, f"--ego-speed: {e}") from None
-    search = check_search(config.search, True, config.method, config.n_frames)
+    guess = not config.no_guess
+    search = check_search(config.search, guess, config.method, config.n_frames)
     sched = None if config.schedule is None else load_schedule(config.schedule)
-    ckpt = resolve_checkpoint(config.method, config.checkpoint, True)
+    ckpt = resolve_checkpoint(config.method, config.checkpoint, guess)
     model = None if ckpt is None else load_learned_model(ckpt)
-    stages = plan_stages(config.method, True, model is not None, sched)
+    stages = plan_stages(config.method, guess or config.method == "auto", model is not None, sched)
     if config.n_frames > 1:
         check_several_frames(stages, config.method)
     return CalibrateSettings(model, sched, search, speeds, RepeatabilityConfig(restarts=config.restarts))
 
 
-def calibrate_views(frames: list[Frame], T_init: np.ndarray, config: BenchConfig, settings: CalibrateSettings):
+def calibrate_views(frames: list[Frame], T_init: np.ndarray | None, config: BenchConfig,
+                    settings: CalibrateSettings):
     """calibrate --init on these frames (one camera, one extrinsic): calibrate_moving, apply_restarts, then the
-    held-out guard (apply_evidence) as calibrate applies them."""
+    held-out guard (apply_evidence) as calibrate applies them; T_init None: calibrate without --init (several
+    frames with auto: the start ``found_start`` picks, then the same)."""
     frame = frames[0] if len(frames) == 1 else MultiFrame(tuple(frames))
     calib = CalibrateConfig(method=config.method, schedule=settings.schedule, search=settings.search,
                             refine=config.refine)
+    if T_init is None and len(frames) > 1 and config.method == "auto":
+        T_init = found_start(frame, settings.speeds, config.sweep_hz, config.clockwise, config=calib,
+                             model=settings.model)[0]
+        calib = dataclasses.replace(calib, search=config.search or default_search(config.method, True, len(frames)))
     result = calibrate_moving(frame, T_init, settings.speeds, config.sweep_hz, config.clockwise, config=calib,
                               model=settings.model)
     apply_restarts(result, settings.repeat)
@@ -395,8 +405,9 @@ def run_one(frames: list[Frame], T_true: np.ndarray, T_init: np.ndarray, config:
             settings: CalibrateSettings) -> dict[str, Any]:
     """One calibration and its errors (a row without the rig/camera/level keys)."""
     t0, c0 = time.perf_counter(), time.process_time()
-    row: dict[str, Any] = {"start_rot_deg": float(rre_geodesic_deg(T_init, T_true)),
-                           "start_trans_cm": 100.0 * float(rte_m(T_init, T_true)), "failed": False, "error": ""}
+    T_start = T_CAM_LIDAR_AXES if T_init is None else T_init  # without a guess: where calibrate's search starts
+    row: dict[str, Any] = {"start_rot_deg": float(rre_geodesic_deg(T_start, T_true)),
+                           "start_trans_cm": 100.0 * float(rte_m(T_start, T_true)), "failed": False, "error": ""}
     try:
         res = calibrate_views(frames, T_init, config, settings)
         T, row["reverted"], row["method"] = res.T_cam_lidar, bool(res.reverted), res.method
@@ -408,10 +419,10 @@ def run_one(frames: list[Frame], T_true: np.ndarray, T_init: np.ndarray, config:
             row["spread"] = [*rep["rot_deg"], *(100.0 * np.asarray(rep["trans_m"])).tolist()]
             row["loose_axes"] = list(rep.get("loose_axes", []))
     except CalibrationFailed as e:  # exit 1 in calibrate: the start is what the user keeps
-        T, row["reverted"], row["method"], row["failed"], row["error"] = T_init, True, "", True, str(e)
+        T, row["reverted"], row["method"], row["failed"], row["error"] = T_start, True, "", True, str(e)
         row["restarts"] = 0
     except Exception as e:  # a bug on this input: recorded (the command exits 1 naming it), the benchmark goes on
-        T, row["reverted"], row["method"], row["failed"] = T_init, True, "", True
+        T, row["reverted"], row["method"], row["failed"] = T_start, True, "", True
         row["error"], row["restarts"], row["crashed"] = f"{type(e).__name__}: {e}", 0, True
     row["seconds"] = time.perf_counter() - t0
     row["cpu_seconds"] = time.process_time() - c0  # all threads; beside the wall time on a shared machine
@@ -447,6 +458,9 @@ def plan_runs(sources: list[BenchSource], config: BenchConfig) -> list[tuple[Ben
     for src in sources:
         wins = spread_window(src, config.n_frames) if config.spread else windows(src, config.n_frames, config.windows)
         for win in wins:
+            if config.no_guess:  # one run: nothing is drawn
+                plan.append((src, win, -1, config.first_seed))
+                continue
             for li in range(len(config.levels)):
                 for seed in range(config.first_seed, config.first_seed + config.seeds):
                     plan.append((src, win, li, seed))
@@ -468,12 +482,14 @@ def run_bench(sources: list[BenchSource], config: BenchConfig, progress: bool = 
         frames = [_loaded(cache, src, i, config) for i in win]
         T_true = src.items[win[0]].T_true
         names = "+".join(src.items[i].name for i in win)
-        deg, m = config.levels[li]
-        d = start_offsets(seed, f"{src.rig}/{src.camera}/{names}/{li}", deg, m)
-        T_init = offsets_to_T(d[None])[0] @ T_true
+        T_init, level = None, "no guess"
+        if li >= 0:
+            deg, m = config.levels[li]
+            d = start_offsets(seed, f"{src.rig}/{src.camera}/{names}/{li}", deg, m)
+            T_init, level = offsets_to_T(d[None])[0] @ T_true, _level_name(deg, m)
         row = run_one(frames, T_true, T_init, config, settings)
         report.runs.append({"rig": src.rig, "camera": src.camera, "frames": names, "n_frames": len(win),
-                            "level": _level_name(deg, m), "seed": seed, **row})
+                            "level": level, "seed": seed, **row})
         report.settings["seconds"] = time.perf_counter() - t_all
         if on_run is not None:
             on_run(report)

@@ -275,6 +275,52 @@ def test_auto_without_init_runs_global_then_fine_into_one_trace(synth, truth_sco
     np.testing.assert_allclose(tr.iterations[9].T_center, mean_pose(np.array(cons["ends"])), atol=1e-9)
 
 
+@pytest.mark.slow
+def test_auto_without_init_over_several_frames_finds_a_start_on_the_first_then_uses_all(
+        synth, truth_scorer, no_shipped_checkpoint, tmp_path, capsys):
+    out = tmp_path / "calib.yaml"
+    argv = ["calibrate", "--cloud", str(synth["cloud"]), str(synth["cloud"]), "--image", str(synth["image"]),
+            str(synth["image"]), "--intrinsics", str(synth["intrinsics"]), "--search", "fine", "--restarts", "0",
+            "--guard-steps", "0", "--out", str(out)]
+    assert main(argv) == 0
+    err = capsys.readouterr().err
+    assert "without --init, the start was found on the first frame" in err
+    cal = read_calibration(out)
+    T_true = synth["T_true"]
+    fs = cal.provenance["found_start"]
+    found = np.array(fs["T_cam_lidar"])
+    assert fs["frame"] == 0 and "edge" in fs["method"]
+    assert rre_geodesic_deg(T_CAM_LIDAR_AXES, T_true) > 90 and rre_geodesic_deg(found, T_true) < 1.0
+    # of its candidates the self-score over both frames keeps the first frame's result, not the default start
+    assert fs["kept"] == "result" and fs["self_scores"]["result"] > fs["self_scores"]["default_start"]
+    np.testing.assert_allclose(cal.provenance["T_start"], found)  # the several-frame path started there
+    # the edge path over both frames (the real edge scorer) moved it nearer
+    assert rre_geodesic_deg(cal.T_cam_lidar, T_true) < 0.3 and rte_m(cal.T_cam_lidar, T_true) < rte_m(found, T_true)
+    assert cal.method.endswith("+refine") and not np.allclose(cal.T_cam_lidar, found)
+    assert cal.provenance["inputs"]["cloud"] == [str(synth["cloud"])] * 2
+
+
+def test_the_start_candidates_of_a_no_guess_run():
+    from calib_app.calibrate import CalibrationResult
+    from calib_app.calibrate.pipeline import start_candidates
+
+    T = T_from_xyz_rpy(np.array([0.3, -0.1, 2.0]), np.radians([1.0, 2.0, 3.0])) @ T_CAM_LIDAR_AXES
+    other = T_from_xyz_rpy(np.array([-1.0, 0.0, 0.5]), np.radians([0.0, 90.0, 0.0])) @ T_CAM_LIDAR_AXES
+    res = CalibrationResult(T_cam_lidar=T, T_start=np.eye(4), T_init=None, score=1.0, start_score=0.0,
+                            reverted=False, stages=[], start_choice={"kept": "global", "other_T_cam_lidar":
+                                                                     other.tolist()})
+    names, cands = start_candidates(res)
+    assert names == ["result", "start_path", "result_at_origin", "start_path_at_origin", "default_start"]
+    np.testing.assert_allclose(cands[0], T)
+    np.testing.assert_allclose(cands[1], other)
+    for k in (2, 3):  # the same rotation, the camera centre at the LiDAR origin
+        np.testing.assert_allclose(cands[k][:3, :3], cands[k - 2][:3, :3])
+        assert not cands[k][:3, 3].any()
+    np.testing.assert_array_equal(cands[4], T_CAM_LIDAR_AXES)
+    res.start_choice = None
+    assert start_candidates(res)[0] == ["result", "result_at_origin", "default_start"]
+
+
 class PrefersStartAtTheEnd:
     """Pulls towards a far pose during the search, but prefers the start at the last level: must be reverted."""
 

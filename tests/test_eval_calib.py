@@ -35,6 +35,7 @@ from calib_app.eval_calib import (
     start_offsets,
     windows,
 )
+from calib_app.geometry.metrics import rre_geodesic_deg
 from calib_app.geometry.se3 import T_from_xyz_rpy, is_rigid
 from calib_app.retrieval.sampling import offsets_to_T
 
@@ -130,6 +131,31 @@ def test_a_run_that_ends_worse_is_counted(monkeypatch):
     monkeypatch.setattr(ec, "calibrate_views", away)
     report = run_bench([toy_source()], BenchConfig(**FAST), progress=False)
     assert all(r["worse"] for r in report.runs) and report.summaries[0]["worse"] == 2
+
+
+def test_no_guess_runs_once_per_window_from_calibrates_own_start(monkeypatch):
+    """--no-guess: calibrate without --init (T_init None), one run per window whatever the levels and seeds; the
+    start errors are those of the default start (camera along LiDAR +x) that calibrate's search begins at."""
+    from calib_app.calibrate.config import T_CAM_LIDAR_AXES
+
+    seen = []
+
+    def fake(frames, T_init, config, settings):
+        seen.append(T_init)
+        res = type("R", (), {})()
+        res.T_cam_lidar = toy_frame()[1]  # the truth
+        res.reverted, res.method, res.repeatability, res.evidence = False, "fake", None, None
+        return res
+
+    monkeypatch.setattr(ec, "calibrate_views", fake)
+    src = toy_source()
+    two = BenchSource("toyrig", "toy", src.items * 2)
+    config = BenchConfig(no_guess=True, n_frames=2, seeds=3, levels=((2.0, 0.1), (5.0, 0.25)), restarts=0)
+    report = run_bench([two], config, progress=False)
+    assert len(report.runs) == 1 and seen == [None] and report.runs[0]["level"] == "no guess"
+    r, T_true = report.runs[0], src.items[0].T_true
+    assert r["start_rot_deg"] == pytest.approx(rre_geodesic_deg(T_CAM_LIDAR_AXES, T_true))
+    assert r["rot_deg"] < 1e-6 and not r["worse"]
 
 
 def test_the_benchmark_applies_calibrates_held_out_guard_by_default():

@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
+import numpy as np
+
 from calib_app.calibrate.config import (
     FEATURE_SCORERS,
     METHODS,
@@ -20,10 +22,11 @@ from calib_app.calibrate.config import (
     check_search,
     check_several_frames,
     check_tail_restarts,
+    default_search,
 )
 from calib_app.calibrate.evidence import apply_evidence, frames_of
 from calib_app.calibrate.inputs import CalibrationInputs, load_inputs, load_learned_model, resolve_checkpoint
-from calib_app.calibrate.pipeline import calibrate_moving
+from calib_app.calibrate.pipeline import calibrate_moving, found_start
 from calib_app.calibrate.plan import plan_stages
 from calib_app.calibrate.restarts import apply_restarts
 from calib_app.calibrate.result import CalibrationResult
@@ -106,8 +109,22 @@ def check_job(out: str | Path, n_frames: int, job: CalibrateJob, has_init: bool)
     if job.init is not None:
         read_extrinsic(job.init)
     if n_frames > 1:
-        check_several_frames(plan_stages(cfg.method, has_init, True, cfg.schedule), cfg.method)
+        check_several_frames(plan_stages(cfg.method, has_init or cfg.method == "auto", True, cfg.schedule), cfg.method)
     resolve_checkpoint(cfg.method, job.checkpoint, has_init)
+
+
+def _halves(progress: Progress | None, k: int) -> Progress | None:
+    """Part k (0, 1) of a job run in two parts: its half of one progress bar."""
+    return None if progress is None else (lambda d, n: progress(k * 1000 + (1000 * d) // max(n, 1), 2000))
+
+
+def _start_summary(first: CalibrationResult, T_start, choice: dict) -> dict:
+    """The provenance of a start found without a guess (``pipeline.found_start``): the first frame's run, the
+    candidate kept by the self-score over all frames, and every candidate's score."""
+    return {"frame": 0, "method": first.method, "T_cam_lidar": first.T_cam_lidar.tolist(),
+            "start_choice": first.start_choice, "heading_choice": first.heading_choice, "kept": choice["kept"],
+            "T_start": np.asarray(T_start).tolist(), "self_scores": choice["self_scores"],
+            "seconds": float(first.timings.get("total_s", float("nan")))}
 
 
 def load_frames(clouds: list, images: list, intrinsics: str | Path, init: str | Path | None):
@@ -147,7 +164,7 @@ def _provenance(result: CalibrationResult, inputs: CalibrationInputs, paths: dic
         ego_speed_mps=result.ego_speed_mps, ego_speed_scores=result.ego_speed_scores, wide=result.wide,
         start_choice=result.start_choice, heading_choice=result.heading_choice, repeatability=result.repeatability,
         evidence=result.evidence, T_guard=None if result.T_guard is None else result.T_guard.tolist(),
-        guard_note=result.guard_note,
+        guard_note=result.guard_note, found_start=result.found_start,
         seconds=seconds, trace=paths["trace"])
 
 
@@ -164,15 +181,25 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
     out, trace_path, speeds, repeat_cfg, cfg = _check_job(out, len(clouds), job)
     inputs, frame = load_frames(clouds, images, intrinsics, job.init)
     has_init = inputs.T_init is not None
-    if isinstance(frame, MultiFrame):  # before any checkpoint is looked for
-        check_several_frames(plan_stages(cfg.method, has_init, True, cfg.schedule), cfg.method)
+    several = isinstance(frame, MultiFrame)
+    if several:  # before any checkpoint is looked for; auto finds a start on the first frame when none is given
+        check_several_frames(plan_stages(cfg.method, has_init or cfg.method == "auto", True, cfg.schedule),
+                             cfg.method)
     ckpt = resolve_checkpoint(cfg.method, job.checkpoint, has_init)
     model = None if ckpt is None else load_learned_model(ckpt)
     _network_notes(cfg.method, plan_stages(cfg.method, has_init, model is not None, cfg.schedule), has_init,
                    job.checkpoint is not None)
     t0 = time.perf_counter()
-    result = calibrate_moving(frame, inputs.T_init, speeds, job.sweep_hz, job.clockwise, progress=progress,
+    T_init, first = inputs.T_init, None
+    if several and T_init is None and cfg.method == "auto":
+        T_init, first, choice = found_start(frame, speeds, job.sweep_hz, job.clockwise, _halves(progress, 0), cfg,
+                                            model)
+        progress = _halves(progress, 1)
+        cfg = dataclasses.replace(cfg, search=job.config.search or default_search(cfg.method, True, len(frame.frames)))
+    result = calibrate_moving(frame, T_init, speeds, job.sweep_hz, job.clockwise, progress=progress,
                               config=cfg, model=model)
+    if first is not None:
+        result.found_start = _start_summary(first, T_init, choice)
     apply_restarts(result, repeat_cfg)
     if job.evidence is not None:
         apply_evidence(result, job.evidence, frames_of(frame))

@@ -58,6 +58,7 @@ class CalibrationResult:
     note: str = ""  # for the user, e.g. Repeatability.note()
     evidence: dict | None = None  # the held-out guard's decision and the per-axis uncertainty (apply_evidence)
     coupled: dict | None = None  # the coupled search's summary (search="coupled"), see calib_app.edges.coupled
+    found_start: dict | None = None  # several frames, no guess: the start found on the first (pipeline.found_start)
     edge_state: tuple | None = field(default=None, repr=False)  # (EdgeScorer, prepared) of the last edge stage
 
     @property

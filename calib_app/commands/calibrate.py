@@ -38,8 +38,8 @@ example (a KITTI object frame; its calib file serves as intrinsics):
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--cloud', nargs='+', metavar='CLOUD',
                    help='point cloud: KITTI .bin, .pcd, .ply, .npy or .npz; several (with as many --image, in the '
-                        'same order): frames of one rig calibrated together by the edge scorer (--method edge, or '
-                        'auto with --init)')
+                        'same order): frames of one rig calibrated together by the edge scorer (--method edge or '
+                        'auto; auto without --init finds the start on the first frame)')
     p.add_argument('--image', nargs='+', metavar='IMAGE', help='camera image (PNG or JPEG), one per '
                                                                               '--cloud')
     p.add_argument('--intrinsics', help='camera_info YAML, OpenCV YAML or KITTI calib file (with a recording: '

@@ -70,6 +70,11 @@ def print_notes(result, files, who: str = '') -> None:
 
     if files is not None and files.note:
         say('note', files.note)
+    if result.found_start:
+        f = result.found_start
+        say('note', f'without --init, the start was found on the first frame ({f["method"]}, {f["seconds"]:.0f} s; '
+                    f'kept its {f["kept"].replace("_", " ")} by the edge self-score over all frames) and refined '
+                    f'over all frames from there')
     if result.reverted and result.guard_note:
         say('warning', result.guard_note)
     elif result.reverted:

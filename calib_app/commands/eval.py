@@ -84,6 +84,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     b.add_argument('--spread', action='store_true',
                    help='instead of consecutive windows: one window per camera of --frames N frames spread evenly '
                         'over its frames that share one calibration, as calibrate --rig --frames N picks them')
+    b.add_argument('--no-guess', action='store_true',
+                   help='calibrate without --init instead (one run per window; --levels and --seeds do not apply; '
+                        'several frames: the start found on the first frame, then all of them)')
     b.add_argument('--levels', nargs='+', metavar='DEG,CM',
                    help='start errors, uniform per axis (default: 2,10 5,25)')
     b.add_argument('--seeds', type=int, default=3, metavar='K', help='starts per window and level (default 3; '
@@ -134,7 +137,8 @@ def run_bench(args: argparse.Namespace) -> int:
                          checkpoint=args.checkpoint, schedule=args.schedule, search=args.search,
                          restarts=8 if args.restarts is None else args.restarts, ego_speed=args.ego_speed,
                          sweep_hz=args.sweep_hz, clockwise=args.spin == 'cw', refine=not args.no_refine,
-                         order=args.order, rings_every=args.rings_every, guard_steps=args.guard_steps)
+                         order=args.order, rings_every=args.rings_every, guard_steps=args.guard_steps,
+                         no_guess=args.no_guess)
     sources = select_sources(bench_sources(args.data, args.synth, args.lidar), config.rigs, config.cameras)
     save = None if args.out is None else (lambda rep: write_report(rep, args.out))
     report = bench(sources, config, progress=not args.no_progress, on_run=save)

@@ -26,7 +26,7 @@ from calib_app.recordings.exports import write_exports
 from calib_app.recordings.frames import Recording
 from calib_app.recordings.rig_writer import camera_info_yaml
 
-SINGLE_FRAME_METHODS = ("auto", "learned", "distance")  # without an initial guess these search one frame only
+SINGLE_FRAME_METHODS = ("learned", "distance")  # without an initial guess these search one frame only
 
 
 @dataclass

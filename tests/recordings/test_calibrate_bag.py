@@ -68,11 +68,16 @@ def test_urdf_origin_and_launch_arguments_are_T_lidar_cam():
     np.testing.assert_allclose([float(kv[k]) for k in ("--x", "--y", "--z")], invert(T)[:3, 3], atol=1e-12)
 
 
-def test_without_an_init_one_frame_is_searched(tmp_path, kitti_sample):
+def test_without_an_init_the_network_searches_one_frame_and_auto_all(tmp_path, kitti_sample):
     bag = write_bag(tmp_path / "b", kitti_sample, spec())
-    files = prepare(read_bag(bag, BagOptions(pick=PickConfig(frames=3))), tmp_path / "calib.yaml")
+    files = prepare(read_bag(bag, BagOptions(pick=PickConfig(frames=3))), tmp_path / "calib.yaml", method="learned")
     try:
         assert len(files.clouds) == 1 and "searches one frame" in files.note and files.init is None
+    finally:
+        files.cleanup()
+    files = prepare(read_bag(bag, BagOptions(pick=PickConfig(frames=3))), tmp_path / "calib.yaml")  # auto
+    try:  # auto finds a start on the first frame and refines over all (calibrate.pipeline.found_start)
+        assert len(files.clouds) == 3 and not files.note and files.init is None
     finally:
         files.cleanup()
     assert not any(p.name.startswith(".calib") for p in tmp_path.iterdir())
