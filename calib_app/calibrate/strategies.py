@@ -117,8 +117,9 @@ def keep_better_start(frame, via_global: CalibrationResult, via_start: Calibrati
 
     via_global: the learned (or edge) global stage, the wide search around its result, the edge plan; via_start:
     the wide search and the edge plan around the default start T_CAM_LIDAR_AXES (camera along LiDAR +x), as for a
-    rough guess. On synthetic scenes the first finds the pose from anywhere; on the real KITTI frames the shipped
-    network, trained on synthetic scenes only, ends 12-81 deg off while their cameras do look along LiDAR +x
+    rough guess. On synthetic scenes the first finds the pose from anywhere; on real KITTI frames the synthetic-only
+    network ended 12-81 deg off (the real-trained default registers about a fifth of the real test pairs) while
+    their cameras do look along LiDAR +x
     (docs/method.md, "How calibrate puts them together"). The kept result says which it was in ``start_choice``."""
     best, why = pick_path(frame, (via_global, via_start), intensity=False)
     kept = (via_global, via_start)[best]

@@ -14,12 +14,14 @@ DESCRIPTION = '''Global retrieval (paper schedule) without --init; 6-DoF fine re
 --method auto: without --init, learned global retrieval (edge when no checkpoint is found) then the wide edge
 search and edge fine retrieval, and beside it the same edge search from the default start (camera looking along
 LiDAR +x, LiDAR z up) as if it were a rough guess; the result the edge scorer rates best is kept (the shipped
-network is trained on synthetic scenes only). With --init, edge fine retrieval only, then a held-out guard: the
+network registers about a fifth of real test frames). With --init, edge fine retrieval only, then a held-out guard: the
 same plan fit on half the image regions (or frames) must improve the other half, or the start (or the start's
 translation) is kept and the run says so. Writes the calibration YAML (parent folders
 are created); on bad input nothing is written and the exit code is 2; exit 1 when the scores carry no signal
 (nothing written). Several --cloud/--image pairs of one rig (same camera and extrinsic) are calibrated together:
-one extrinsic scored on all frames, which pins translation far better than one frame.
+one extrinsic scored on all frames, which pins translation far better than one frame; without --init, auto
+finds a start on the first frame (the candidate the edge self-score over all frames rates best) and refines it
+over all of them.
 
 example (a KITTI object frame; its calib file serves as intrinsics):
   calib-app calibrate --cloud velodyne/000000.bin --image image_2/000000.png --intrinsics calib/000000.txt \\
