@@ -43,7 +43,7 @@ from calib_app.calibrate import (
     plan_stages,
     resolve_checkpoint,
 )
-from calib_app.calibrate.config import T_CAM_LIDAR_AXES, check_several_frames, default_search
+from calib_app.calibrate.config import T_CAM_LIDAR_AXES, check_several_frames
 from calib_app.calibrate.evidence import apply_evidence
 from calib_app.calibrate.pipeline import found_start
 from calib_app.edges.evidence import EvidenceConfig
@@ -390,9 +390,8 @@ def calibrate_views(frames: list[Frame], T_init: np.ndarray | None, config: Benc
     calib = CalibrateConfig(method=config.method, schedule=settings.schedule, search=settings.search,
                             refine=config.refine)
     if T_init is None and len(frames) > 1 and config.method == "auto":
-        T_init = found_start(frame, settings.speeds, config.sweep_hz, config.clockwise, config=calib,
-                             model=settings.model)[0]
-        calib = dataclasses.replace(calib, search=config.search or default_search(config.method, True, len(frames)))
+        T_init, calib = found_start(frame, settings.speeds, config.sweep_hz, config.clockwise, config=calib,
+                                    model=settings.model, search=config.search)[:2]
     result = calibrate_moving(frame, T_init, settings.speeds, config.sweep_hz, config.clockwise, config=calib,
                               model=settings.model)
     apply_restarts(result, settings.repeat)

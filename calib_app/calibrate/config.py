@@ -36,6 +36,12 @@ T_CAM_LIDAR_AXES = np.array([[0.0, -1.0, 0.0, 0.0],
 Progress = Callable[[int, int], None]
 
 
+def half_bar(progress: Progress | None, k: int) -> Progress | None:
+    """For part k (0, 1) of a run made of two parts run one after the other: its half of one progress bar (their
+    totals differ)."""
+    return None if progress is None else (lambda d, n: progress(k * 1000 + (1000 * d) // max(n, 1), 2000))
+
+
 class CalibrationFailed(Exception):
     """The task itself failed (exit code 1): e.g. every candidate of every iteration scored the same (no signal)."""
 

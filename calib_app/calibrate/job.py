@@ -22,7 +22,7 @@ from calib_app.calibrate.config import (
     check_search,
     check_several_frames,
     check_tail_restarts,
-    default_search,
+    half_bar,
 )
 from calib_app.calibrate.evidence import apply_evidence, frames_of
 from calib_app.calibrate.inputs import CalibrationInputs, load_inputs, load_learned_model, resolve_checkpoint
@@ -113,11 +113,6 @@ def check_job(out: str | Path, n_frames: int, job: CalibrateJob, has_init: bool)
     resolve_checkpoint(cfg.method, job.checkpoint, has_init)
 
 
-def _halves(progress: Progress | None, k: int) -> Progress | None:
-    """Part k (0, 1) of a job run in two parts: its half of one progress bar."""
-    return None if progress is None else (lambda d, n: progress(k * 1000 + (1000 * d) // max(n, 1), 2000))
-
-
 def _start_summary(first: CalibrationResult, T_start, choice: dict) -> dict:
     """The provenance of a start found without a guess (``pipeline.found_start``): the first frame's run, the
     candidate kept by the self-score over all frames, and every candidate's score."""
@@ -192,10 +187,9 @@ def run_calibrate(cloud: str | Path | Sequence[str | Path], image: str | Path | 
     t0 = time.perf_counter()
     T_init, first = inputs.T_init, None
     if several and T_init is None and cfg.method == "auto":
-        T_init, first, choice = found_start(frame, speeds, job.sweep_hz, job.clockwise, _halves(progress, 0), cfg,
-                                            model)
-        progress = _halves(progress, 1)
-        cfg = dataclasses.replace(cfg, search=job.config.search or default_search(cfg.method, True, len(frame.frames)))
+        T_init, cfg, first, choice = found_start(frame, speeds, job.sweep_hz, job.clockwise, half_bar(progress, 0),
+                                                 cfg, model, search=job.config.search)
+        progress = half_bar(progress, 1)
     result = calibrate_moving(frame, T_init, speeds, job.sweep_hz, job.clockwise, progress=progress,
                               config=cfg, model=model)
     if first is not None:

@@ -4,9 +4,11 @@ apply; ``calibrate_moving``: the same on the cloud de-skewed for a moving rig, t
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
-from calib_app.calibrate.config import T_CAM_LIDAR_AXES, CalibrateConfig, Progress
+from calib_app.calibrate.config import T_CAM_LIDAR_AXES, CalibrateConfig, Progress, default_search
 from calib_app.calibrate.inputs import LearnedModel
 from calib_app.calibrate.result import CalibrationResult
 from calib_app.calibrate.strategies import found_path, start_hypothesis_applies, with_start_hypothesis
@@ -57,9 +59,11 @@ def calibrate_moving(frame, T_init: np.ndarray | None = None, speeds: tuple[floa
 
 def found_start(frame: MultiFrame, speeds: tuple = (0.0,), sweep_hz: float = 10.0, clockwise: bool = True,
                 progress: Progress | None = None, config: CalibrateConfig = CalibrateConfig(),
-                model: LearnedModel | None = None) -> tuple[np.ndarray, CalibrationResult, dict]:
-    """``auto`` without a guess over several frames of one rig: (the start of the several-frame edge path, the
-    no-guess run on the first frame, the choice record).
+                model: LearnedModel | None = None, search: str | None = None,
+                ) -> tuple[np.ndarray, CalibrateConfig, CalibrationResult, dict]:
+    """``auto`` without a guess over several frames of one rig: (the start of the several-frame edge path, that
+    path's config (``search``, the user's, else ``default_search`` with a guess), the no-guess run on the first
+    frame, the choice record).
 
     The no-guess path (the learned global stage, the wide edge search and auto's strategies; ``config``) runs on the
     first frame alone, de-skewed at each setting's first speed. Its candidates (``start_candidates``) are then rated
@@ -72,7 +76,8 @@ def found_start(frame: MultiFrame, speeds: tuple = (0.0,), sweep_hz: float = 10.
     scorer = edge_scorer_for(frame)
     prepared = scorer.prepare(frame)
     best, scores = pick_by_edge_score(scorer, [(prepared, T) for T in cands])
-    return cands[best], first, {"kept": names[best], "self_scores": dict(zip(names, scores))}
+    several = dataclasses.replace(config, search=search or default_search(config.method, True, len(frame.frames)))
+    return cands[best], several, first, {"kept": names[best], "self_scores": dict(zip(names, scores))}
 
 
 def start_candidates(first: CalibrationResult) -> tuple[list[str], list[np.ndarray]]:

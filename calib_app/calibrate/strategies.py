@@ -14,7 +14,7 @@ import dataclasses
 
 import numpy as np
 
-from calib_app.calibrate.config import T_CAM_LIDAR_AXES, CalibrateConfig, CalibrationFailed, Progress
+from calib_app.calibrate.config import T_CAM_LIDAR_AXES, CalibrateConfig, CalibrationFailed, Progress, half_bar
 from calib_app.calibrate.evidence import frames_of, intensity_self_scores
 from calib_app.calibrate.inputs import LearnedModel
 from calib_app.calibrate.once import calibrate_once
@@ -22,11 +22,6 @@ from calib_app.calibrate.result import CalibrationResult
 from calib_app.edges.multi_frame import edge_scorer_for
 from calib_app.edges.pick import pick_by_edge_score
 from calib_app.retrieval.frames import MultiFrame
-
-
-def _half_bar(progress: Progress | None, k: int) -> Progress | None:
-    """For path k (0, 1) of two run one after the other: its half of one progress bar (their totals differ)."""
-    return None if progress is None else (lambda d, n: progress(k * 1000 + (1000 * d) // max(n, 1), 2000))
 
 
 def _edge_path(config: CalibrateConfig) -> CalibrateConfig:
@@ -51,9 +46,9 @@ def with_start_hypothesis(frame, config: CalibrateConfig, model: LearnedModel | 
     """auto without a guess: the global path (with its turned heading) and the edge path from the default start."""
     found_cfg = dataclasses.replace(config, start_hypothesis=False)
     via_global = found_path(frame, None, found_cfg, model, T_gt=T_gt, net_frame=net_frame, features=features,
-                            progress=_half_bar(progress, 0))
+                            progress=half_bar(progress, 0))
     via_start = calibrate_once(frame, T_CAM_LIDAR_AXES, _edge_path(config), None, T_gt=T_gt,
-                               progress=_half_bar(progress, 1))
+                               progress=half_bar(progress, 1))
     return keep_better_start(frame, via_global, via_start)
 
 
@@ -62,10 +57,10 @@ def with_turned_heading(frame, T_init, config: CalibrateConfig, model: LearnedMo
     """auto with a global stage: that path, and the edge path from its result turned round."""
     plain = dataclasses.replace(config, start_hypothesis=False, heading_flip=False)
     found = calibrate_once(frame, T_init, plain, model, T_gt=T_gt, net_frame=net_frame, features=features,
-                           progress=_half_bar(progress, 0))
+                           progress=half_bar(progress, 0))
     try:
         turned = calibrate_once(frame, turned_round(found.T_cam_lidar), _edge_path(plain), None, T_gt=T_gt,
-                                progress=_half_bar(progress, 1))
+                                progress=half_bar(progress, 1))
     except CalibrationFailed:  # nothing of the scan in view behind (a forward-looking LiDAR): keep the found one
         found.heading_choice = {"kept": "found", "edge_self_scores": None, "other_T_cam_lidar": None}
         if progress is not None:
